@@ -1,0 +1,415 @@
+"""``Arm``: the researcher's handle on one robot served by ``vilc-server``.
+
+>>> from vilc.client import Arm
+>>> with Arm("panda", connect="tcp/127.0.0.1:7447") as arm:
+...     arm.goto_joints([0, -0.6, 0, -2.2, 0, 1.6, 0.8], duration=3.0)
+...     arm.goto_pose_delta([0, 0, -0.05], duration=2.0, stiffness=[800] * 3 + [30] * 3)
+
+Every call is a skill submitted to the server (trajectory generator + feedback controller +
+termination handler); with ``block=True`` it waits for the skill's end and returns its
+:class:`~vilc.client.state.SkillResult`, raising :class:`~vilc.client.errors.SkillFailed` when the
+server reports a failure. The same script drives the simulator and a real arm.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from vilc.client import poses
+from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout
+from vilc.client.state import ArmState, SkillResult
+from vilc.client.stream import ImpedanceStream, JointStreamHandle
+from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls
+from vilc.client.transport import ClientTransport
+from vilc.protocol import codec, common_pb2, skill_pb2, state_pb2
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: translational [N/m] and rotational [Nm/rad] stiffness of goto_pose when none is given
+DEFAULT_CARTESIAN_STIFFNESS = (2000.0, 2000.0, 2000.0, 150.0, 150.0, 150.0)
+#: the thesis's execution stiffness (Table 5.1)
+THESIS_STIFFNESS = (800.0, 800.0, 800.0, 30.0, 30.0, 30.0)
+QUERY_TIMEOUT_S = 10.0
+STATE_SILENCE_S = 3.0  # no state for this long while waiting → the server is gone
+
+
+def _impedance_fields(stiffness, damping, damping_ratio) -> dict:
+    out: dict = {"stiffness": list(map(float, np.ravel(stiffness)))}
+    if damping is not None:
+        out["damping"] = list(map(float, np.ravel(damping)))
+    elif damping_ratio is not None:
+        out["damping_ratio"] = float(damping_ratio)
+    return out
+
+
+def _nullspace(nullspace: dict | None) -> skill_pb2.NullSpace:
+    ns = skill_pb2.NullSpace()
+    if nullspace:
+        unknown = set(nullspace) - {"q", "stiffness", "damping"}
+        if unknown:
+            raise ValueError(f"nullspace: unknown keys {sorted(unknown)}; valid: q, stiffness, damping")
+        for key in ("q", "stiffness", "damping"):
+            if key in nullspace:
+                getattr(ns, key).extend(np.ravel(np.asarray(nullspace[key], float)).tolist())
+    return ns
+
+
+class Arm:
+    """A connection to one robot's server. Thread-safe for reading state; issue skills from one thread."""
+
+    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, timeout: float = 10.0) -> None:
+        self.robot = robot
+        self._t = ClientTransport(connect, robot)
+        self.keys = self._t.keys
+        self._cond = threading.Condition()
+        self._latest: state_pb2.State | None = None
+        self._latest_wall = 0.0
+        self._cache: ArmState | None = None
+        self._results: dict[int, SkillResult] = {}
+        self._last_skill = 0
+        self.notices: list[skill_pb2.StreamNotice] = []
+        self.server_errors: list[str] = []
+        self.bad_messages = 0
+        self.stepper = None  # set by Sim.lockstep(): waits then advance the simulation instead of sleeping
+        self._alive = True
+        self._t.subscribe(self.keys.state, self._on_state)
+        self._t.subscribe(self.keys.status, self._on_status)
+        self._t.watch_alive(self._on_alive)
+        self._wait_first_state(timeout)
+        self.info = codec.decode(common_pb2.ServerInfo, self._t.query(self.keys.info, None, QUERY_TIMEOUT_S),
+                                 what="server info")
+
+    # ------------------------------------------------------------------ subscriptions
+    def _on_state(self, payload: bytes) -> None:
+        try:
+            msg = codec.decode(state_pb2.State, payload, what="state")
+        except codec.CodecError:
+            self.bad_messages += 1
+            return
+        with self._cond:
+            if self._latest is None or msg.seq >= self._latest.seq or msg.seq + 1000 < self._latest.seq:
+                self._latest = msg
+                self._latest_wall = time.monotonic()
+                self._cache = None
+            self._cond.notify_all()
+
+    def _on_status(self, payload: bytes) -> None:
+        try:
+            upd = codec.decode(skill_pb2.StatusUpdate, payload, what="status")
+        except codec.CodecError:
+            self.bad_messages += 1
+            return
+        which = upd.WhichOneof("update")
+        with self._cond:
+            if which == "skill":
+                self._results[upd.skill.skill_id] = SkillResult.from_message(upd.skill)
+            elif which == "stream":
+                self.notices.append(upd.stream)
+                del self.notices[:-100]
+            elif which == "server_error":
+                self.server_errors.append(upd.server_error)
+            self._cond.notify_all()
+
+    def _on_alive(self, alive: bool) -> None:
+        with self._cond:
+            self._alive = alive
+            self._cond.notify_all()
+
+    def _wait_first_state(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._latest is None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self._t.close()
+                    raise ServerGone(
+                        f"no vilc server for robot '{self.robot}' at {self._t.endpoint} (no state within {timeout:g} s); "
+                        f"start one with: vilc-server --robot {self.robot} --listen {self._t.endpoint}")
+                self._cond.wait(min(left, 0.1))
+
+    # ------------------------------------------------------------------ state
+    @property
+    def state(self) -> ArmState:
+        """The newest state (non-blocking)."""
+        with self._cond:
+            if self._cache is None:
+                self._cache = ArmState.from_message(self._latest)
+            return self._cache
+
+    def get_joints(self) -> np.ndarray:
+        """Joint positions [rad], shape (7,)."""
+        return self.state.q.copy()
+
+    def get_pose(self) -> np.ndarray:
+        """End-effector pose in the base frame, 4x4."""
+        return self.state.O_T_EE.copy()
+
+    def wait_for_state(self, min_seq: int, timeout: float = 5.0) -> ArmState:
+        """Block until a state with ``seq >= min_seq`` arrived."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._latest.seq < min_seq:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise Timeout(f"no state with seq >= {min_seq} within {timeout:g} s (newest {self._latest.seq})")
+                if self.stepper is not None:
+                    self._cond.release()
+                    try:
+                        self.stepper.step(max(1, min(100, min_seq - self._latest.seq)))
+                    finally:
+                        self._cond.acquire()
+                else:
+                    self._cond.wait(min(left, 0.05))
+        return self.state
+
+    # ------------------------------------------------------------------ skills
+    def submit(self, request: skill_pb2.SkillRequest) -> int:
+        """Submit a SkillRequest; returns the skill id. Raises Refused with the server's field and reason."""
+        data = self._t.query(self.keys.skill, codec.encode(skill_pb2.SkillCommand(start=request)), QUERY_TIMEOUT_S)
+        try:
+            reply = codec.decode(skill_pb2.SkillReply, data, what="skill reply")
+        except codec.CodecError as exc:
+            raise ProtocolError(str(exc)) from None
+        if not reply.accepted:
+            raise Refused(reply.reason, reply.field)
+        with self._cond:
+            self._last_skill = reply.skill_id
+            self._results.setdefault(reply.skill_id, SkillResult(reply.skill_id, request.name, "running", "", "", 0, 0, 0.0))
+        return reply.skill_id
+
+    def stop_skill(self, skill_id: int | None = None) -> None:
+        """Stop the running skill (or ``skill_id``); the arm holds where it is."""
+        data = self._t.query(self.keys.skill, codec.encode(skill_pb2.SkillCommand(stop=skill_pb2.StopSkill(
+            skill_id=skill_id or 0))), QUERY_TIMEOUT_S)
+        reply = codec.decode(skill_pb2.SkillReply, data, what="stop reply")
+        if not reply.accepted:
+            raise Refused(reply.reason, reply.field)
+
+    def skill_result(self, skill_id: int | None = None) -> SkillResult | None:
+        with self._cond:
+            return self._results.get(skill_id or self._last_skill)
+
+    def is_skill_done(self, skill_id: int | None = None) -> bool:
+        result = self.skill_result(skill_id)
+        return result is not None and result.finished
+
+    def wait_for_skill(self, timeout: float | None = None, skill_id: int | None = None) -> SkillResult:
+        """Block until the skill ended; returns its result (raises Timeout, ServerGone)."""
+        skill_id = skill_id or self._last_skill
+        if not skill_id:
+            raise ValueError("no skill was submitted from this Arm")
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while True:
+                result = self._results.get(skill_id)
+                if result is not None and result.finished:
+                    return result
+                now = time.monotonic()
+                if deadline is not None and now > deadline:
+                    raise Timeout(f"skill {skill_id} still running after {timeout:g} s; "
+                                  "call arm.stop_skill() to stop it or wait longer")
+                if not self._alive or (self.stepper is None and now - self._latest_wall > STATE_SILENCE_S):
+                    raise ServerGone(f"the server of robot '{self.robot}' stopped answering while skill {skill_id} ran")
+                if self.stepper is not None:
+                    self._cond.release()
+                    try:
+                        self.stepper.step(10)
+                    finally:
+                        self._cond.acquire()
+                else:
+                    self._cond.wait(0.05)
+
+    def _run(self, request: skill_pb2.SkillRequest, block: bool, timeout: float | None) -> SkillResult | int:
+        skill_id = self.submit(request)
+        if not block:
+            return skill_id
+        result = self.wait_for_skill(timeout, skill_id)
+        if result.state == "failed":
+            raise SkillFailed(result)
+        return result
+
+    @staticmethod
+    def _termination(term: Termination | None, default: Termination | None, walls: VirtualWalls | None):
+        t = term if term is not None else default
+        if walls is not None:
+            t = walls if t is None else (t | walls)
+        return None if t is None else t.to_proto()
+
+    # ------------------------------------------------------------------ joint motions
+    def goto_joints(self, q: npt.ArrayLike, duration: float = 3.0, *, block: bool = True,
+                    stiffness: npt.ArrayLike | None = None, damping: npt.ArrayLike | None = None,
+                    termination: Termination | None = None, timeout: float | None = None,
+                    name: str = "goto_joints") -> SkillResult | int:
+        """Min-jerk move to joints ``q`` [rad] (7,) in ``duration`` [s], joint impedance with Coriolis
+        compensation. Ends when the joints are within 5e-4 rad of ``q`` (or 2 s after the trajectory)."""
+        q = np.asarray(q, dtype=float).ravel()
+        ctrl = skill_pb2.JointImpedance()
+        if stiffness is not None:
+            ctrl.stiffness.extend(np.ravel(np.asarray(stiffness, float)).tolist())
+        if damping is not None:
+            ctrl.damping.extend(np.ravel(np.asarray(damping, float)).tolist())
+        req = skill_pb2.SkillRequest(name=name, min_jerk_joints=skill_pb2.MinJerkJoints(q_goal=q.tolist(), duration=duration),
+                                     joint_impedance=ctrl)
+        default = FinalJoints(tolerance=5e-4, velocity_tolerance=5e-3) | TimeLimit(0.0, 2.0)
+        t = self._termination(termination, default, None)
+        req.termination.CopyFrom(t)
+        return self._run(req, block, timeout if timeout is not None else duration + 10.0)
+
+    # ------------------------------------------------------------------ Cartesian motions
+    def _cartesian(self, stiffness, damping, damping_ratio, inertia_shaping, inertia, nullspace,
+                   geometric_stiffness=False, variable=False) -> skill_pb2.CartesianImpedance:
+        ctrl = skill_pb2.CartesianImpedance(**_impedance_fields(stiffness, damping, damping_ratio),
+                                            inertia_shaping=inertia_shaping, geometric_stiffness=geometric_stiffness,
+                                            variable=variable)
+        if inertia is not None:
+            ctrl.inertia.extend(np.ravel(np.asarray(inertia, float)).tolist())
+        ctrl.nullspace.CopyFrom(_nullspace(nullspace))
+        return ctrl
+
+    def goto_pose(self, pose: poses.PoseLike, duration: float = 3.0, *, block: bool = True,
+                  stiffness: npt.ArrayLike = DEFAULT_CARTESIAN_STIFFNESS, damping: npt.ArrayLike | None = None,
+                  damping_ratio: float | None = 1.0, linear: bool = False, inertia_shaping: bool = False,
+                  inertia: npt.ArrayLike | None = None, geometric_stiffness: bool = False,
+                  nullspace: dict | None = None, termination: Termination | None = None,
+                  walls: VirtualWalls | None = None, timeout: float | None = None,
+                  name: str = "goto_pose") -> SkillResult | int:
+        """Move the end effector to ``pose`` (4x4, or (position, quaternion w-x-y-z)) in ``duration`` [s]
+        under Cartesian impedance. ``stiffness``: 6 values [N/m x3, Nm/rad x3] or a 6x6 SPD matrix;
+        damping: explicit, else ``damping_ratio`` zeta (d = 2 zeta sqrt(k lambda)), else None → the thesis's
+        d = 2 sqrt(k). Ends at the goal (1 mm, 0.01 rad) or 2 s after the trajectory."""
+        goal = poses.to_proto(pose)
+        ctrl = self._cartesian(stiffness, damping, damping_ratio, inertia_shaping, inertia, nullspace, geometric_stiffness)
+        req = skill_pb2.SkillRequest(name=name, cartesian_impedance=ctrl)
+        if linear:
+            req.linear_pose.CopyFrom(skill_pb2.LinearPose(goal=goal, duration=duration))
+        else:
+            req.min_jerk_pose.CopyFrom(skill_pb2.MinJerkPose(goal=goal, duration=duration))
+        req.termination.CopyFrom(self._termination(termination, FinalPose() | TimeLimit(0.0, 2.0), walls))
+        return self._run(req, block, timeout if timeout is not None else duration + 10.0)
+
+    def goto_pose_delta(self, translation: npt.ArrayLike = (0.0, 0.0, 0.0), rotation: npt.ArrayLike | None = None,
+                        duration: float = 3.0, *, frame: str = "base", block: bool = True,
+                        stiffness: npt.ArrayLike = DEFAULT_CARTESIAN_STIFFNESS, damping: npt.ArrayLike | None = None,
+                        damping_ratio: float | None = 1.0, linear: bool = False, nullspace: dict | None = None,
+                        termination: Termination | None = None, walls: VirtualWalls | None = None,
+                        timeout: float | None = None, name: str = "goto_pose_delta") -> SkillResult | int:
+        """Move by ``translation`` [m] and ``rotation`` (quaternion, rotation vector or matrix) from the
+        pose the skill starts at, expressed in the ``"base"`` frame or the ``"ee"`` frame."""
+        if frame not in ("base", "ee"):
+            raise ValueError(f"frame {frame!r}: use 'base' or 'ee'")
+        delta = common_pb2.Pose(position=list(map(float, translation)), quaternion=poses.rotation_to_quat(rotation).tolist())
+        ctrl = self._cartesian(stiffness, damping, damping_ratio, False, None, nullspace)
+        req = skill_pb2.SkillRequest(name=name, cartesian_impedance=ctrl, relative_pose=skill_pb2.RelativePose(
+            delta=delta, duration=duration, frame=skill_pb2.POSE_FRAME_EE if frame == "ee" else skill_pb2.POSE_FRAME_BASE,
+            linear=linear))
+        req.termination.CopyFrom(self._termination(termination, FinalPose() | TimeLimit(0.0, 2.0), walls))
+        return self._run(req, block, timeout if timeout is not None else duration + 10.0)
+
+    def execute_pose_trajectory(self, trajectory: Sequence[poses.PoseLike] | np.ndarray, rate_hz: float, *,
+                                stiffness: npt.ArrayLike = THESIS_STIFFNESS, stiffness_profile: npt.ArrayLike | None = None,
+                                damping: npt.ArrayLike | None = None, damping_ratio: float | None = None,
+                                goal_offset: npt.ArrayLike = (0.0, 0.0, 0.0), extend_s: float | None = None,
+                                velocity_feedforward: bool = False, termination: Termination | None = None,
+                                walls: VirtualWalls | None = None, block: bool = True, timeout: float | None = None,
+                                variable: bool = False, name: str = "pose_playback") -> SkillResult | int:
+        """Play back recorded poses at ``rate_hz`` under Cartesian impedance (the thesis's execution phase).
+
+        ``trajectory``: (N, 4, 4) poses or a sequence of poses; ``goal_offset`` [m] is reached ``extend_s``
+        after the last sample (default 2 s when an offset is given) — the thesis presses the brick home
+        with a goal 3 cm below. ``stiffness_profile``: optional (N, 3) translational stiffness per sample.
+        ``variable``: also take stiffness streamed during the playback (see :meth:`stream_stiffness`).
+        Damping defaults to the thesis's d = 2 sqrt(k)."""
+        Ts = np.asarray([poses.as_matrix(p) for p in trajectory]) if not isinstance(trajectory, np.ndarray) \
+            else np.asarray(trajectory, float)
+        if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] < 1:
+            raise ValueError(f"trajectory: expected (N, 4, 4) poses, got shape {Ts.shape}")
+        from vilc.protocol import geometry
+
+        offset = np.asarray(goal_offset, float)
+        if extend_s is None:
+            extend_s = 2.0 if np.any(offset != 0) else 0.0
+        pb = skill_pb2.PosePlayback(rate_hz=rate_hz, positions=Ts[:, :3, 3].ravel().tolist(),
+                                    quaternions=geometry.matrix_to_quat(Ts[:, :3, :3]).ravel().tolist(),
+                                    goal_offset=offset.tolist(), extend_s=extend_s,
+                                    velocity_feedforward=velocity_feedforward)
+        if stiffness_profile is not None:
+            prof = np.asarray(stiffness_profile, float)
+            if prof.shape != (Ts.shape[0], 3):
+                raise ValueError(f"stiffness_profile: expected shape ({Ts.shape[0]}, 3), got {prof.shape}")
+            pb.stiffness.extend(prof.ravel().tolist())
+        ctrl = self._cartesian(stiffness, damping, damping_ratio, False, None, None, variable=variable)
+        req = skill_pb2.SkillRequest(name=name, pose_playback=pb, cartesian_impedance=ctrl)
+        req.termination.CopyFrom(self._termination(termination, TimeLimit(0.0, 0.0), walls))
+        duration = (Ts.shape[0] - 1) / rate_hz + extend_s
+        return self._run(req, block, timeout if timeout is not None else duration + 10.0)
+
+    def run_guide_mode(self, duration: float, *, block: bool = True, damping: npt.ArrayLike | None = None,
+                       termination: Termination | None = None, name: str = "guide_mode") -> SkillResult | int:
+        """Gravity compensation only for ``duration`` [s]: the arm can be moved by hand (kinaesthetic teaching)."""
+        ctrl = skill_pb2.GuideMode()
+        if damping is not None:
+            ctrl.damping.extend(np.ravel(np.asarray(damping, float)).tolist())
+        req = skill_pb2.SkillRequest(name=name, hold=skill_pb2.Hold(), guide_mode=ctrl)
+        req.termination.CopyFrom(self._termination(termination, TimeLimit(duration, 0.0), None))
+        return self._run(req, block, duration + 10.0)
+
+    def hold(self, *, block: bool = False, termination: Termination | None = None, name: str = "hold",
+             stiffness: npt.ArrayLike | None = None) -> SkillResult | int:
+        """Hold the current joints with joint impedance (until another skill or the termination)."""
+        ctrl = skill_pb2.JointImpedance()
+        if stiffness is not None:
+            ctrl.stiffness.extend(np.ravel(np.asarray(stiffness, float)).tolist())
+        req = skill_pb2.SkillRequest(name=name, hold=skill_pb2.Hold(), joint_impedance=ctrl)
+        if termination is not None:
+            req.termination.CopyFrom(termination.to_proto())
+        return self._run(req, block, None)
+
+    # ------------------------------------------------------------------ streams
+    def start_impedance_stream(self, *, stiffness: npt.ArrayLike = DEFAULT_CARTESIAN_STIFFNESS,
+                               damping: npt.ArrayLike | None = None, damping_ratio: float | None = 1.0,
+                               timeout_s: float = 0.1, velocity_feedforward: bool = False,
+                               inertia_shaping: bool = False, inertia: npt.ArrayLike | None = None,
+                               nullspace: dict | None = None, termination: Termination | None = None,
+                               walls: VirtualWalls | None = None, name: str = "impedance_stream") -> ImpedanceStream:
+        """Start a pose stream under variable Cartesian impedance; returns the stream to ``send`` targets to.
+
+        The newest target wins; stiffness and damping may be streamed too. When nothing arrives for
+        ``timeout_s`` the skill ends and the arm holds where it is. Use as a context manager."""
+        ctrl = self._cartesian(stiffness, damping, damping_ratio, inertia_shaping, inertia, nullspace, variable=True)
+        req = skill_pb2.SkillRequest(name=name, pose_stream=skill_pb2.PoseStream(velocity_feedforward=velocity_feedforward),
+                                     cartesian_impedance=ctrl)
+        req.termination.CopyFrom(self._termination(termination, StreamTimeout(timeout_s), walls))
+        skill_id = self.submit(req)
+        return ImpedanceStream(self, skill_id)
+
+    def start_joint_stream(self, *, stiffness: npt.ArrayLike | None = None, timeout_s: float = 0.1,
+                           velocity_feedforward: bool = False, name: str = "joint_stream") -> JointStreamHandle:
+        """Start a joint-position stream under joint impedance; ``send(q=...)`` targets to it."""
+        ctrl = skill_pb2.JointImpedance()
+        if stiffness is not None:
+            ctrl.stiffness.extend(np.ravel(np.asarray(stiffness, float)).tolist())
+        req = skill_pb2.SkillRequest(name=name, joint_stream=skill_pb2.JointStream(velocity_feedforward=velocity_feedforward),
+                                     joint_impedance=ctrl)
+        req.termination.CopyFrom(StreamTimeout(timeout_s).to_proto())
+        return JointStreamHandle(self, self.submit(req))
+
+    def publish_stream(self, payload: bytes) -> None:
+        self._t.put(self.keys.stream, payload)
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def transport(self) -> ClientTransport:
+        return self._t
+
+    def close(self) -> None:
+        self._t.close()
+
+    def __enter__(self) -> "Arm":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,36 @@
+"""The client's exceptions — one small family; each message says what to do next."""
+
+from __future__ import annotations
+
+
+class VilcError(Exception):
+    """Base of every vilc.client exception."""
+
+
+class Refused(VilcError):
+    """The server refused a request; ``field`` names what was wrong and ``reason`` why."""
+
+    def __init__(self, reason: str, field: str = "") -> None:
+        super().__init__(f"refused: {field}: {reason}" if field else f"refused: {reason}")
+        self.field = field
+        self.reason = reason
+
+
+class Timeout(VilcError):
+    """Something did not happen in time (a reply, a skill's end)."""
+
+
+class ServerGone(VilcError):
+    """No server answers for this robot (never started, stopped, or the connection was lost)."""
+
+
+class ProtocolError(VilcError):
+    """Bytes from the server that are not a valid vilc message of this version."""
+
+
+class SkillFailed(VilcError):
+    """A skill ended in failure (safety, a robot error); ``result`` has the reason and detail."""
+
+    def __init__(self, result) -> None:
+        super().__init__(f"skill {result.skill_id} '{result.name}' failed: {result.reason}: {result.detail}")
+        self.result = result

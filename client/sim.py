@@ -1,0 +1,122 @@
+"""``Sim``: the simulator's own controls (``vilc/<robot>/sim/**``) — reset, external wrenches,
+object poses, pictures, and the lockstep clock. A server driving a real arm refuses them all."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import numpy as np
+import numpy.typing as npt
+
+from vilc.client import poses
+from vilc.client.errors import ProtocolError, Refused
+from vilc.client.state import ArmState
+from vilc.client.transport import ClientTransport
+from vilc.protocol import codec, geometry, sim_pb2
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+SIM_TIMEOUT_S = 30.0
+
+
+class Sim:
+    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT) -> None:
+        self.robot = robot
+        self._t = ClientTransport(connect, robot)
+        self.keys = self._t.keys
+
+    def _call(self, op: str, req: sim_pb2.SimRequest, timeout: float = SIM_TIMEOUT_S) -> sim_pb2.SimReply:
+        data = self._t.query(self.keys.sim(op), codec.encode(req), timeout)
+        try:
+            reply = codec.decode(sim_pb2.SimReply, data, what=f"sim/{op} reply")
+        except codec.CodecError as exc:
+            raise ProtocolError(str(exc)) from None
+        if not reply.ok:
+            raise Refused(reply.reason, reply.field)
+        return reply
+
+    @staticmethod
+    def _state(reply: sim_pb2.SimReply) -> ArmState | None:
+        return ArmState.from_message(reply.state) if reply.HasField("state") else None
+
+    def reset(self, joints: npt.ArrayLike | None = None, *, keep_objects: bool = False) -> ArmState | None:
+        """Teleport the arm to ``joints`` [rad] (default: home) at rest; objects back to their start unless kept.
+        A running skill is stopped; the arm holds the new posture."""
+        q = [] if joints is None else np.ravel(np.asarray(joints, float)).tolist()
+        return self._state(self._call("reset", sim_pb2.SimRequest(reset=sim_pb2.SimReset(q=q, keep_objects=keep_objects))))
+
+    def apply_wrench(self, wrench: npt.ArrayLike, frame: str = "ee", duration: float | None = None) -> None:
+        """Exert ``wrench`` (fx, fy, fz [N], mx, my, mz [Nm]), base-frame components, on body ``frame``
+        ("ee" or a body name) for ``duration`` [s] of simulated time (None: until cleared)."""
+        w = np.ravel(np.asarray(wrench, float)).tolist()
+        self._call("apply_wrench", sim_pb2.SimRequest(apply_wrench=sim_pb2.ApplyWrench(
+            wrench=w, frame=frame, duration=duration or 0.0)))
+
+    def clear_wrench(self) -> None:
+        self._call("clear_wrench", sim_pb2.SimRequest(clear_wrench=sim_pb2.ClearWrench()))
+
+    def body_pose(self, name: str) -> np.ndarray:
+        """A body's pose in the base frame, 4x4."""
+        r = self._call("body_pose", sim_pb2.SimRequest(body_pose=sim_pb2.BodyPose(body=name)))
+        return geometry.pose_matrix(r.pose.position, r.pose.quaternion)
+
+    def set_body_pose(self, name: str, pose: poses.PoseLike) -> None:
+        self._call("set_body_pose", sim_pb2.SimRequest(set_body_pose=sim_pb2.SetBodyPose(body=name, pose=poses.to_proto(pose))))
+
+    def render(self, width: int = 960, height: int = 720, camera: str = "") -> bytes:
+        """A PNG of the scene from ``camera`` ("front", "side", "closeup", or "" for the free view)."""
+        return self._call("render", sim_pb2.SimRequest(render=sim_pb2.Render(width=width, height=height, camera=camera))).png
+
+    def step(self, ticks: int = 1, sync: list[tuple[int, int]] | None = None) -> ArmState | None:
+        """Advance exactly ``ticks`` ticks (lockstep clock) once the stream messages ``sync``
+        [(sender, seq), ...] have arrived; returns the state after the last one."""
+        req = sim_pb2.SimRequest(step=sim_pb2.Step(ticks=ticks, sync=[sim_pb2.StreamSync(sender=s, seq=q) for s, q in (sync or [])]))
+        return self._state(self._call("step", req))
+
+    def release(self) -> None:
+        """Let the lockstep clock run freely again."""
+        self._call("release", sim_pb2.SimRequest(release=sim_pb2.Release()))
+
+    @contextlib.contextmanager
+    def lockstep(self, *arms) -> Iterator["Stepper"]:
+        """Hold the simulator's clock: inside, time advances only through ``stepper.step(n)``, and the
+        given arms' blocking calls (``wait_for_skill``, blocking moves) step it instead of sleeping."""
+        stepper = Stepper(self)
+        for arm in arms:
+            arm.stepper = stepper
+        try:
+            stepper.step(1)
+            yield stepper
+        finally:
+            for arm in arms:
+                arm.stepper = None
+            self.release()
+
+    def close(self) -> None:
+        self._t.close()
+
+    def __enter__(self) -> "Sim":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Stepper:
+    """Advances a lockstep simulation, waiting each time for the streams it was told about."""
+
+    def __init__(self, sim: Sim) -> None:
+        self.sim = sim
+        self.streams: list = []
+        self.ticks = 0
+        self.state: ArmState | None = None
+
+    def follow(self, stream) -> None:
+        """Make every step wait for ``stream``'s newest message."""
+        self.streams.append(stream)
+
+    def step(self, ticks: int = 1) -> ArmState | None:
+        sync = [s.sync for s in self.streams if s.seq > 0 and not s.closed]
+        self.state = self.sim.step(ticks, sync)
+        self.ticks += ticks
+        return self.state

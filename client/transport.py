@@ -1,0 +1,104 @@
+"""The only Zenoh code of the client. One session per endpoint and process, shared by every
+:class:`~vilc.client.Arm`, :class:`~vilc.client.Sim` and recorder that uses it."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from collections.abc import Callable
+
+import zenoh
+
+from vilc.client.errors import ProtocolError, ServerGone, Timeout
+from vilc.protocol import codec, common_pb2
+from vilc.protocol import keys as keys_mod
+
+_lock = threading.Lock()
+_sessions: dict[str, list] = {}  # endpoint → [session, users]
+
+
+class ClientTransport:
+    def __init__(self, connect: str, robot: str) -> None:
+        self.endpoint = connect
+        self.keys = keys_mod.Keys(robot)
+        allow_remote = os.environ.get("VILC_ALLOW_REMOTE") == "1"
+        conf = keys_mod.session_config(connect=[connect], allow_remote=allow_remote)
+        with _lock:
+            entry = _sessions.get(connect)
+            if entry is None:
+                zenoh.init_log_from_env_or("error")
+                try:
+                    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+                except zenoh.ZError as exc:
+                    raise ServerGone(f"cannot open a Zenoh session to {connect}: {exc}") from None
+                entry = _sessions[connect] = [session, 0]
+            entry[1] += 1
+        self.session: zenoh.Session = entry[0]
+        self._declared: list = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._closed = False
+
+    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(sample.payload.to_bytes())
+
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def watch_alive(self, callback: Callable[[bool], None]) -> None:
+        """``callback(True/False)`` when the server's liveliness token appears / disappears."""
+
+        def on_token(sample: zenoh.Sample) -> None:
+            callback(sample.kind == zenoh.SampleKind.PUT)
+
+        self._declared.append(self.session.liveliness().declare_subscriber(self.keys.alive, on_token, history=True))
+
+    def server_alive(self, timeout: float = 1.0) -> bool:
+        replies = self.session.liveliness().get(self.keys.alive, timeout=timeout)
+        return any(r.ok is not None for r in replies)
+
+    def put(self, key: str, payload: bytes) -> None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
+        pub.put(payload)
+
+    def query(self, key: str, payload: bytes | None, timeout: float) -> bytes:
+        """One reply's bytes. An error reply raises the Refused it carries; no reply raises Timeout."""
+        from vilc.client.errors import Refused
+
+        replies = self.session.get(key, payload=payload, timeout=timeout)
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            err = reply.err.payload.to_bytes()
+            try:
+                refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
+            except codec.CodecError:
+                raise ProtocolError(f"{key}: the server answered with an error that is not a vilc Refusal: {err[:200]!r}") from None
+            raise Refused(refusal.reason, refusal.field)
+        raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
+                      f"'{self.keys.robot}' on {self.endpoint}?")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for d in self._declared:
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass
+        for p in self._publishers.values():
+            try:
+                p.undeclare()
+            except zenoh.ZError:
+                pass
+        with _lock:
+            entry = _sessions.get(self.endpoint)
+            if entry is not None:
+                entry[1] -= 1
+                if entry[1] <= 0:
+                    del _sessions[self.endpoint]
+                    entry[0].close()

@@ -1,0 +1,217 @@
+"""The simulated Panda: MuJoCo behind the libfranka-shaped backend contract.
+
+Each tick runs ``tick_s / timestep`` physics sub-steps under the held torque (zero-order hold). The
+arm's bodies are gravity-compensated by the simulator itself, so commanded torques exclude gravity
+as on the real robot. Measurements mirror the Panda's: joint positions and velocities, link-side
+joint torques ``tau_J`` (the motor torque including gravity compensation, with Gaussian sensor
+noise), and the external torque / wrench *estimated* from them by a momentum observer with the
+nominal model (:mod:`.observer`) — there is no wrist force sensor, and with
+``inertia_mismatch > 0`` the estimate carries the model error a real arm has.
+"""
+
+from __future__ import annotations
+
+import io
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from vilc.server.backends import scene as scene_mod
+from vilc.server.backends.base import Backend, RobotState
+from vilc.server.backends.observer import MomentumObserver
+from vilc.server.config import ServerConfig
+from vilc.server.description import RobotDescription
+from vilc.server.errors import ConfigError, Refusal
+
+
+@dataclass
+class _Wrench:
+    """An external wrench applied by the simulator (a person, the virtual operator, a test)."""
+
+    force: np.ndarray
+    torque: np.ndarray
+    body: int
+    point_local: np.ndarray  # application point in the body frame [m]
+    until: float  # sim time at which it stops [s] (inf: until cleared)
+
+
+class MujocoBackend(Backend):
+    name = "mujoco"
+    paces_itself = False
+    simulated = True
+
+    def __init__(self, description: RobotDescription, config: ServerConfig,
+                 add_objects: Callable[[mujoco.MjSpec], object] | None = None) -> None:
+        super().__init__(description, config.tick_s)
+        cfg = config.mujoco
+        self.cfg = cfg
+        self.rng = np.random.default_rng(cfg.seed)
+        spec, self.names = scene_mod.build(description, cfg.timestep, cfg.gripper_width)
+        self.objects = add_objects(spec) if add_objects is not None else None
+        self.mismatch = scene_mod.apply_inertia_mismatch(spec, cfg.inertia_mismatch, np.random.default_rng(cfg.seed + 1))
+        self.spec = spec
+        self.m = spec.compile()
+        self.d = mujoco.MjData(self.m)
+        self.substeps = int(round(config.tick_s / cfg.timestep))
+        m = self.m
+        joints = [m.joint(n) for n in description.arm_joints]
+        self.qadr = np.array([j.qposadr[0] for j in joints])
+        self.vadr = np.array([j.dofadr[0] for j in joints])
+        self.act = np.array([m.actuator(f"tau_{n}").id for n in description.arm_joints])
+        self.grip_act = m.actuator(self.names.gripper_actuator).id
+        self.finger_qadr = [m.joint(n).qposadr[0] for n in description.finger_joints]
+        self.finger_vadr = [m.joint(n).dofadr[0] for n in description.finger_joints]
+        self.ee_body = m.body(self.names.ee_body).id
+        self.home = np.array(cfg.home) if cfg.home else description.home.copy()
+        if self.home.shape != (description.dof,):
+            raise ConfigError(f"mujoco.home: expected {description.dof} joint values, got {self.home.size}")
+        self.observer = MomentumObserver(description, cfg.observer_gain, config.tick_s, cfg.gripper_width)
+        self.time = 0.0
+        self.wrench: _Wrench | None = None
+        self.gripper_target = cfg.gripper_width / 2
+        self._tau = np.zeros(description.dof)
+        self._tau_m = np.zeros(description.dof)
+        self._qfrc = np.zeros(m.nv)
+        self._render_lock = threading.Lock()
+        self._render_data = mujoco.MjData(m)
+        self._initial_qpos = self.d.qpos.copy()  # objects' poses as built (keyframe of the scene)
+
+    # ------------------------------------------------------------------ backend contract
+    def start(self) -> RobotState:
+        self.reset(self.home)
+        return self.state
+
+    def read(self) -> RobotState:
+        m, d = self.m, self.d
+        d.ctrl[self.act] = self._tau
+        d.ctrl[self.grip_act] = self.gripper_target
+        for _ in range(self.substeps):
+            self._apply_wrench()
+            mujoco.mj_step(m, d)
+        self.time += self.tick_s
+        if self.wrench is not None and self.time >= self.wrench.until - 1e-12:
+            self.wrench = None
+            d.qfrc_applied[:] = 0.0
+        self._measure()
+        return self.state
+
+    def write(self, tau: np.ndarray) -> None:
+        self._tau[:] = tau
+
+    # ------------------------------------------------------------------ measurement
+    def _measure(self) -> None:
+        d, s, noise = self.d, self.state, self.cfg.noise
+        s.q[:] = d.qpos[self.qadr]
+        s.dq[:] = d.qvel[self.vadr]
+        # Link-side joint torque: what the motor delivers, gravity compensation included.
+        np.add(d.actuator_force[self.act], d.qfrc_gravcomp[self.vadr], out=self._tau_m)
+        s.tau_J[:] = self._tau_m
+        if noise.tau_J_std > 0:
+            s.tau_J += noise.tau_J_std * self.rng.standard_normal(self.description.dof)
+        if noise.q_std > 0:
+            s.q += noise.q_std * self.rng.standard_normal(self.description.dof)
+        if noise.dq_std > 0:
+            s.dq += noise.dq_std * self.rng.standard_normal(self.description.dof)
+        self.observer.update(s.q, s.dq, s.tau_J)
+        s.tau_ext_hat[:] = self.observer.tau_ext_hat
+        s.O_F_ext_hat_K[:] = self.observer.O_F_ext_hat_K
+        s.O_T_EE[:3, :3] = d.xmat[self.ee_body].reshape(3, 3)
+        s.O_T_EE[:3, 3] = d.xpos[self.ee_body]
+        s.time = self.time
+        s.gripper_width = float(d.qpos[self.finger_qadr[0]] + d.qpos[self.finger_qadr[1]])
+
+    def _apply_wrench(self) -> None:
+        w = self.wrench
+        if w is None:
+            return
+        d = self.d
+        point = d.xpos[w.body] + d.xmat[w.body].reshape(3, 3) @ w.point_local
+        self._qfrc[:] = 0.0
+        mujoco.mj_applyFT(self.m, d, w.force, w.torque, point, w.body, self._qfrc)
+        d.qfrc_applied[:] = self._qfrc
+
+    # ------------------------------------------------------------------ simulation operations
+    def reset(self, q: np.ndarray | None = None, keep_objects: bool = False) -> None:
+        m, d = self.m, self.d
+        objects = d.qpos.copy()
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = objects if keep_objects else self._initial_qpos
+        d.qpos[self.qadr] = self.home if q is None else q
+        for adr in self.finger_qadr:
+            d.qpos[adr] = self.gripper_target
+        d.qvel[:] = 0.0
+        self._tau[:] = 0.0
+        self.wrench = None
+        mujoco.mj_forward(m, d)
+        self.observer.reset()
+        self._measure()
+
+    def body_id(self, name: str, field: str = "body") -> int:
+        if name in ("ee", ""):
+            return self.ee_body
+        bid = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, name)
+        if bid < 0:
+            bodies = [self.m.body(i).name for i in range(1, self.m.nbody)]
+            raise Refusal(field, f"no body {name!r} in the scene; bodies: ee, {', '.join(bodies)}")
+        return bid
+
+    def apply_wrench(self, wrench: np.ndarray, frame: str, duration: float) -> None:
+        """Exert ``wrench`` (f, m) [N, Nm], base-frame components, at the origin of body ``frame``."""
+        body = self.body_id(frame, "apply_wrench.frame")
+        until = self.time + duration if duration > 0 else np.inf
+        self.wrench = _Wrench(np.array(wrench[:3], float), np.array(wrench[3:], float), body, np.zeros(3), until)
+
+    def clear_wrench(self) -> None:
+        self.wrench = None
+        self.d.qfrc_applied[:] = 0.0
+
+    @property
+    def wrench_active(self) -> bool:
+        return self.wrench is not None
+
+    def body_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Position [m] and quaternion (w, x, y, z) of a body in the base (world) frame."""
+        bid = self.body_id(name, "body_pose.body")
+        return self.d.xpos[bid].copy(), self.d.xquat[bid].copy()
+
+    def set_body_pose(self, name: str, position: np.ndarray, quat: np.ndarray) -> None:
+        bid = self.body_id(name, "set_body_pose.body")
+        jnt = self.m.body_jntadr[bid]
+        if jnt < 0 or self.m.jnt_type[jnt] != mujoco.mjtJoint.mjJNT_FREE:
+            raise Refusal("set_body_pose.body", f"body {name!r} is not a free object (only free bodies can be moved)")
+        adr = self.m.jnt_qposadr[jnt]
+        self.d.qpos[adr : adr + 3] = position
+        self.d.qpos[adr + 3 : adr + 7] = quat
+        self.d.qvel[self.m.jnt_dofadr[jnt] : self.m.jnt_dofadr[jnt] + 6] = 0.0
+        mujoco.mj_forward(self.m, self.d)
+
+    def snapshot_for_render(self) -> mujoco.MjData:
+        """Copy the current physics state for a renderer on another thread (cheap, no allocation)."""
+        mujoco.mj_copyData(self._render_data, self.m, self.d)
+        return self._render_data
+
+    def render(self, width: int, height: int, camera: str, data: mujoco.MjData | None = None) -> bytes:
+        """A PNG of the scene. Needs an OpenGL context (MUJOCO_GL=egl or osmesa)."""
+        cams = [self.m.camera(i).name for i in range(self.m.ncam)]
+        if camera and camera not in cams:
+            raise Refusal("render.camera", f"no camera {camera!r}; cameras: {', '.join(cams)} (or empty: free view)")
+        with self._render_lock:
+            data = data if data is not None else self.d
+            try:
+                renderer = mujoco.Renderer(self.m, height, width)
+            except Exception as exc:  # no GL context on this machine
+                raise Refusal("render", f"offscreen rendering is not available here ({exc}); "
+                              "set MUJOCO_GL=egl (or osmesa with Debian's libosmesa6)") from None
+            try:
+                renderer.update_scene(data, camera=camera if camera else -1)
+                image = renderer.render()
+            finally:
+                renderer.close()
+        from matplotlib import image as mpimg  # lazy: only rendering needs it
+
+        buf = io.BytesIO()
+        mpimg.imsave(buf, image, format="png")
+        return buf.getvalue()

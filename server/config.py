@@ -1,0 +1,208 @@
+"""The server's configuration: typed dataclasses, built from a TOML/JSON file, command-line flags and
+``--set section.key=value`` overrides. Unknown keys and values of the wrong type are refused with the
+key's path and the valid choices."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+from vilc.server.errors import ConfigError
+
+BACKENDS = ("mujoco", "libfranka")
+CLOCKS = ("realtime", "lockstep")
+SCENES = ("table", "duplo")
+ROBOT_MODELS = ("panda", "fr3")
+
+
+@dataclass
+class SafetyConfig:
+    """Applied on every tick whatever the skill (SPEC §5 for the torque limits)."""
+
+    torque_rate_limit: float = 1000.0  # [Nm/s]
+    joint_position_margin: float = 0.05  # [rad] soft zone inside each hard joint limit
+    joint_position_stiffness: float = 200.0  # [Nm/rad] push-back inside the soft zone
+    joint_velocity_fraction: float = 0.9  # soft velocity limit as a fraction of the joint's max
+    joint_velocity_damping: float = 5.0  # [Nms/rad] added beyond the soft velocity limit
+    stiffness_translational: tuple[float, float] = (0.0, 3000.0)  # [N/m]
+    stiffness_rotational: tuple[float, float] = (0.0, 300.0)  # [Nm/rad]
+    damping_translational: tuple[float, float] = (0.0, 600.0)  # [Ns/m]
+    damping_rotational: tuple[float, float] = (0.0, 60.0)  # [Nms/rad]
+    stiffness_rate_alpha: float = 20.0  # [1/s] Theorem 1's alpha; 0 turns the rise-rate limit off
+
+
+@dataclass
+class NoiseConfig:
+    """Sensor noise of the simulated arm (Gaussian, seeded)."""
+
+    tau_J_std: float = 0.05  # [Nm] joint torque sensors
+    q_std: float = 0.0  # [rad]
+    dq_std: float = 0.0  # [rad/s]
+
+
+@dataclass
+class MujocoConfig:
+    timestep: float = 0.0005  # [s] physics step; the 1 ms tick runs tick_s / timestep sub-steps
+    scene: str = "table"  # "table" or "duplo" (the brick-insertion experiment)
+    seed: int = 0  # noise and mismatch
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    inertia_mismatch: float = 0.0  # relative std of the simulated link masses/inertias vs the model
+    observer_gain: float = 150.0  # [1/s] momentum observer of the external torque (as on the Panda)
+    gripper_width: float = 0.08  # [m] initial opening
+    home: tuple[float, ...] = ()  # initial joints [rad]; empty: the description's home
+
+
+@dataclass
+class LibfrankaConfig:
+    robot_ip: str = ""
+    realtime: str = "ignore"  # "enforce" needs a real-time kernel; "ignore" runs on any Linux
+    collision_torque: tuple[float, float] = (20.0, 40.0)  # [Nm] lower/upper contact/collision thresholds (all joints)
+    collision_force: tuple[float, float] = (20.0, 40.0)  # [N] Cartesian thresholds
+    load_mass: float = 0.0  # [kg] payload set on the robot
+
+
+@dataclass
+class ServerConfig:
+    robot: str = "panda"  # name in the keys vilc/<robot>/...
+    robot_model: str = "panda"
+    backend: str = "mujoco"
+    clock: str = "realtime"
+    listen: str = "tcp/127.0.0.1:7447"
+    tick_s: float = 0.001
+    history_s: float = 30.0  # telemetry kept for history queries [s]
+    spin_us: float = 250.0  # realtime clock: busy-wait this long before each deadline [us]
+    step_lease_s: float = 2.0  # lockstep: a stepping client that is silent this long is let go [s]
+    joint_stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # idle hold [Nm/rad]
+    nullspace_stiffness: float = 10.0  # [Nm/rad] default posture stiffness of Cartesian controllers
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    mujoco: MujocoConfig = field(default_factory=MujocoConfig)
+    libfranka: LibfrankaConfig = field(default_factory=LibfrankaConfig)
+
+    def validate(self) -> "ServerConfig":
+        _choice("backend", self.backend, BACKENDS)
+        _choice("clock", self.clock, CLOCKS)
+        _choice("robot_model", self.robot_model, ROBOT_MODELS)
+        _choice("mujoco.scene", self.mujoco.scene, SCENES)
+        if not self.listen.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")):
+            raise ConfigError(
+                f"listen: {self.listen!r} is not a loopback endpoint; use tcp/127.0.0.1:<port> "
+                "(other interfaces go through a Zenoh router you configure yourself)"
+            )
+        if not (1e-4 <= self.tick_s <= 0.01):
+            raise ConfigError(f"tick_s: {self.tick_s} is outside [0.0001, 0.01] s")
+        steps = self.tick_s / self.mujoco.timestep
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ConfigError(f"mujoco.timestep: {self.mujoco.timestep} s must divide tick_s {self.tick_s} s")
+        if self.history_s <= 0 or self.history_s > 600:
+            raise ConfigError(f"history_s: {self.history_s} is outside (0, 600] s")
+        if self.backend == "libfranka" and not self.libfranka.robot_ip:
+            raise ConfigError("libfranka.robot_ip: the libfranka backend needs --robot-ip")
+        if self.backend == "libfranka" and self.clock != "realtime":
+            raise ConfigError("clock: a real robot runs only in realtime; lockstep is for the simulator")
+        for name in ("stiffness_translational", "stiffness_rotational", "damping_translational", "damping_rotational"):
+            lo, hi = getattr(self.safety, name)
+            if not (0 <= lo <= hi):
+                raise ConfigError(f"safety.{name}: bounds ({lo}, {hi}) need 0 <= lower <= upper")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _choice(key: str, value: str, valid: tuple[str, ...]) -> None:
+    if value not in valid:
+        raise ConfigError(f"{key}: {value!r} is not one of {', '.join(valid)}")
+
+
+def _convert(path: str, hint: Any, value: Any) -> Any:
+    origin = get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path}: expected a table of keys, got {value!r}")
+        return from_dict(hint, value, path)
+    if origin is tuple:
+        args = get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{path}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(f"{path}[{i}]", args[0], v) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{path}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(f"{path}[{i}]", a, v) for i, (a, v) in enumerate(zip(args, value)))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true or false, got {value!r}")
+        return value
+    raise ConfigError(f"{path}: unsupported type {hint}")  # pragma: no cover
+
+
+def from_dict(cls: type, data: dict[str, Any], path: str = "") -> Any:
+    """Build dataclass ``cls`` from ``data``; unknown keys are refused with the valid ones listed."""
+    hints = get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in data.items():
+        full = f"{path}.{key}" if path else key
+        if key not in hints:
+            raise ConfigError(f"{full}: unknown key; valid keys here: {', '.join(names)}")
+        kwargs[key] = _convert(full, hints[key], value)
+    return cls(**kwargs)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """``"mujoco.noise.tau_J_std=0.1"`` → nested dict; the value is parsed as JSON, else kept as a string."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    key, raw = text.split("=", 1)
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    out: dict[str, Any] = {}
+    node = out
+    parts = key.strip().split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+    return out
+
+
+def load(file: str | Path | None = None, overrides: list[dict[str, Any]] | None = None) -> ServerConfig:
+    """Defaults, then ``file`` (TOML or JSON), then each override in order; validated."""
+    data: dict[str, Any] = {}
+    if file:
+        p = Path(file)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise ConfigError(f"--config {p}: cannot read it ({exc.strerror})") from None
+        try:
+            data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"--config {p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") from None
+    for o in overrides or []:
+        data = _merge(data, o)
+    return from_dict(ServerConfig, data).validate()

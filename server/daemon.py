@@ -1,0 +1,335 @@
+"""``vilc-server``: command line, configuration, wiring; runs the loop until SIGINT/SIGTERM.
+
+    vilc-server --robot panda --backend mujoco --clock realtime --listen tcp/127.0.0.1:7447
+
+The request handlers below run on Zenoh's threads: they decode and validate (refusing with the
+field and the reason) and hand validated work to the engine or, for simulator operations, to the
+loop thread. Nothing a client sends can raise into the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+from importlib import metadata
+from pathlib import Path
+
+from vilc.protocol import codec, common_pb2, geometry, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol.keys import Keys
+from vilc.server import config as config_mod
+from vilc.server import description as description_mod
+from vilc.server.backends.base import Backend
+from vilc.server.config import ServerConfig
+from vilc.server.errors import ConfigError, Refusal
+from vilc.server.loop import Loop
+from vilc.server.model import RobotModel
+from vilc.server.skills import build as build_mod
+from vilc.server.skills import validate as v
+from vilc.server.skills.engine import IDLE_ID, Engine
+from vilc.server.streams import NoticeLimiter, to_sample
+from vilc.server.telemetry import Telemetry
+from vilc.server.transport import Handlers, ServerTransport
+
+log = logging.getLogger("vilc.server")
+
+MAX_STEP_TICKS = 1_000_000
+
+
+def package_version() -> str:
+    try:
+        return metadata.version("vilc")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def git_revision() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=2)
+        if out.returncode == 0:
+            dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain"], capture_output=True, text=True,
+                                   timeout=2).stdout.strip()
+            return out.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return ""
+
+
+def make_backend(config: ServerConfig, desc: description_mod.RobotDescription) -> Backend:
+    if config.backend == "mujoco":
+        from vilc.server.backends.mujoco import MujocoBackend
+
+        add_objects = None
+        if config.mujoco.scene == "duplo":
+            from vilc.server.backends.duplo import add_duplo
+
+            add_objects = add_duplo
+        return MujocoBackend(desc, config, add_objects)
+    from vilc.server.backends.libfranka import make_libfranka_backend
+
+    return make_libfranka_backend(desc, config)
+
+
+class Server:
+    """Everything of one robot's server, wired; :meth:`run` blocks in the loop."""
+
+    def __init__(self, config: ServerConfig) -> None:
+        self.config = config
+        self.keys = Keys(config.robot)
+        self.desc = description_mod.load(config.robot_model)
+        self.backend = make_backend(config, self.desc)
+        self.model = RobotModel(self.desc, finger_width=config.mujoco.gripper_width)
+        self.telemetry = Telemetry(config.history_s, config.tick_s)
+        self.build_ctx = build_mod.BuildContext(self.desc, config, self._extra_controllers())
+        self.notices = NoticeLimiter()
+        self.transport: ServerTransport | None = None
+        self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
+        busy = (lambda: self.backend.wrench_active) if self.backend.simulated else (lambda: False)
+        self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
+                         notify=self._notify, busy=busy)
+        self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
+            skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim))
+        self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
+                                          version=package_version(), git_revision=git_revision(),
+                                          config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
+
+    def _extra_controllers(self) -> dict:
+        return {}
+
+    def _notify(self) -> None:
+        if self.transport is not None:
+            self.transport.notify()
+
+    def _publish_status(self, status: skill_pb2.SkillStatus) -> None:
+        if self.transport is not None:
+            self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(skill=status)))
+
+    def run(self) -> None:
+        log.info("vilc-server %s: robot %s (%s, %s backend, %s clock) on %s", package_version(), self.config.robot,
+                 self.desc.name, self.config.backend, self.config.clock, self.config.listen)
+        try:
+            self.loop.run()
+        finally:
+            self.close()
+
+    def stop(self) -> None:
+        self.loop.stop()
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+            self.transport = None
+
+    # ------------------------------------------------------------------ handlers (network threads)
+    def on_skill(self, payload: bytes) -> bytes:
+        try:
+            cmd = codec.decode(skill_pb2.SkillCommand, payload, what="skill query")
+        except codec.CodecError as exc:
+            return codec.encode(skill_pb2.SkillReply(accepted=False, field="payload", reason=str(exc)))
+        which = cmd.WhichOneof("command")
+        if which == "start":
+            try:
+                spec = build_mod.build(cmd.start, self.build_ctx)
+            except Refusal as r:
+                return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
+            skill_id = self.engine.submit(spec)
+            return codec.encode(skill_pb2.SkillReply(accepted=True, skill_id=skill_id))
+        if which == "stop":
+            ok, reason = self.engine.request_stop(cmd.stop.skill_id)
+            return codec.encode(skill_pb2.SkillReply(accepted=ok, skill_id=cmd.stop.skill_id,
+                                                     field="" if ok else "stop.skill_id", reason=reason))
+        return codec.encode(skill_pb2.SkillReply(accepted=False, field="command", reason="set start or stop"))
+
+    def on_stream(self, payload: bytes) -> None:
+        skill = self.engine.current
+        msg = None
+        try:
+            msg = codec.decode(stream_pb2.StreamTarget, payload, what="stream message")
+            sample = to_sample(msg, skill, self.desc.dof)
+        except (Refusal, codec.CodecError) as exc:
+            self.engine.inbox.refused += 1
+            field, reason = (exc.field, exc.reason) if isinstance(exc, Refusal) else ("payload", str(exc))
+            if self.transport is not None and self.notices.allow(field + reason[:40]):
+                notice = skill_pb2.StreamNotice(skill_id=msg.skill_id if msg else 0, sender=msg.sender if msg else 0,
+                                                seq=msg.seq if msg else 0, field=field, reason=reason,
+                                                refused_total=self.engine.inbox.refused)
+                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)))
+            return
+        self.engine.inbox.offer(sample)
+
+    def on_history(self, payload: bytes) -> bytes:
+        try:
+            req = codec.decode(state_pb2.HistoryRequest, payload, what="history query")
+        except codec.CodecError as exc:
+            raise Refusal("payload", str(exc)) from None
+        seconds = v.non_negative("seconds", req.seconds)
+        records = self.telemetry.history(seconds, req.since_seq, req.until_seq, self.config.tick_s)
+        return codec.state_batch(records)
+
+    def on_info(self) -> bytes:
+        return codec.encode(common_pb2.ServerInfo.FromString(self.info.SerializeToString()))
+
+    def on_sim(self, op: str, payload: bytes, reply) -> None:
+        def refuse(field: str, reason: str) -> None:
+            reply(codec.encode(sim_pb2.SimReply(ok=False, field=field, reason=reason)))
+
+        if not self.backend.simulated:
+            return refuse("op", f"the server runs the {self.config.backend} backend, not a simulator; "
+                                "vilc/<robot>/sim/** works only with --backend mujoco")
+        try:
+            req = codec.decode(sim_pb2.SimRequest, payload, what=f"sim/{op} query")
+        except codec.CodecError as exc:
+            return refuse("payload", str(exc))
+        which = req.WhichOneof("op")
+        if which is None:
+            return refuse("op", "is not set")
+        if which != op:
+            return refuse("op", f"the message is a {which} request but was sent to sim/{op}")
+        try:
+            self._sim(which, getattr(req, which), reply)
+        except Refusal as r:
+            refuse(f"{which}.{r.field}" if not r.field.startswith(which) else r.field, r.reason)
+
+    def _state_reply(self) -> bytes:
+        msg = sim_pb2.SimReply(ok=True)
+        rec = self.telemetry.record_bytes(self.telemetry.latest)
+        if rec is not None:
+            msg.state.ParseFromString(rec)
+        return codec.encode(msg)
+
+    def _sim(self, op: str, m, reply) -> None:
+        backend = self.backend
+        ok = lambda: reply(codec.encode(sim_pb2.SimReply(ok=True)))  # noqa: E731
+        if op == "step":
+            if self.config.clock != "lockstep":
+                raise Refusal("ticks", f"stepping needs the lockstep clock; this server runs {self.config.clock}")
+            if not 1 <= m.ticks <= MAX_STEP_TICKS:
+                raise Refusal("ticks", f"{m.ticks} is outside [1, {MAX_STEP_TICKS}]")
+            sync = [(s.sender, s.seq) for s in m.sync]
+            self.loop.gate.request(m.ticks, sync, lambda: reply(self._state_reply()))
+            return
+        if op == "release":
+            self.loop.gate.release()
+            return ok()
+        if op == "reset":
+            q = v.joints("q", m.q, self.desc) if len(m.q) else None
+
+            def do_reset() -> None:
+                backend.reset(q, keep_objects=m.keep_objects)
+                self.engine.reset(backend.state)
+                reply(self._state_reply())
+
+            return self.loop.call_soon(do_reset)
+        if op == "apply_wrench":
+            w = v.vector("wrench", m.wrench, 6)
+            duration = v.non_negative("duration", m.duration)
+            backend.body_id(m.frame or "ee", "frame")  # refuse an unknown body now
+
+            return self.loop.call_soon(lambda: (backend.apply_wrench(w, m.frame or "ee", duration), ok()))
+        if op == "clear_wrench":
+            return self.loop.call_soon(lambda: (backend.clear_wrench(), ok()))
+        if op == "body_pose":
+            backend.body_id(m.body, "body")
+
+            def do_pose() -> None:
+                p, quat = backend.body_pose(m.body)
+                reply(codec.encode(sim_pb2.SimReply(ok=True, pose=common_pb2.Pose(position=p, quaternion=quat))))
+
+            return self.loop.call_soon(do_pose)
+        if op == "set_body_pose":
+            p, R = v.pose("pose", m.pose)
+            quat = geometry.matrix_to_quat(R)
+
+            def do_set() -> None:
+                try:
+                    backend.set_body_pose(m.body, p, quat)
+                except Refusal as r:
+                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
+                    return
+                ok()
+
+            return self.loop.call_soon(do_set)
+        if op == "render":
+            width = int(m.width or 960)
+            height = int(m.height or 720)
+            if not (16 <= width <= 4096 and 16 <= height <= 4096):
+                raise Refusal("width", f"{width}x{height} is outside 16..4096 pixels")
+
+            def snapshot() -> None:
+                data = backend.snapshot_for_render()
+
+                def render() -> None:
+                    try:
+                        png = backend.render(width, height, m.camera, data)
+                    except Refusal as r:
+                        reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
+                        return
+                    reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
+
+                threading.Thread(target=render, name="vilc-render", daemon=True).start()
+
+            return self.loop.call_soon(snapshot)
+        raise Refusal("op", f"unknown sim op {op}")  # pragma: no cover
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="vilc-server", description="The vilc Control-PC daemon: runs skills at 1 kHz.")
+    p.add_argument("--robot", help="robot name in the keys vilc/<robot>/... (default panda)")
+    p.add_argument("--robot-model", choices=config_mod.ROBOT_MODELS, help="which arm (default panda)")
+    p.add_argument("--backend", choices=config_mod.BACKENDS, help="mujoco (simulated, default) or libfranka")
+    p.add_argument("--clock", choices=config_mod.CLOCKS, help="realtime (default) or lockstep (simulation only)")
+    p.add_argument("--listen", help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--robot-ip", help="the robot's address (libfranka backend)")
+    p.add_argument("--scene", choices=config_mod.SCENES, help="simulated scene (default table)")
+    p.add_argument("--seed", type=int, help="simulator seed (noise, mismatch)")
+    p.add_argument("--config", help="a TOML or JSON file with any of the settings")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one setting, e.g. --set mujoco.noise.tau_J_std=0.1 (repeatable)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--print-config", action="store_true", help="print the resulting configuration and exit")
+    return p.parse_args(argv)
+
+
+def config_from_args(args: argparse.Namespace) -> ServerConfig:
+    flags: dict = {}
+    for key in ("robot", "robot_model", "backend", "clock", "listen"):
+        if getattr(args, key) is not None:
+            flags[key] = getattr(args, key)
+    if args.robot_ip is not None:
+        flags.setdefault("libfranka", {})["robot_ip"] = args.robot_ip
+    if args.scene is not None:
+        flags.setdefault("mujoco", {})["scene"] = args.scene
+    if args.seed is not None:
+        flags.setdefault("mujoco", {})["seed"] = args.seed
+    overrides = [config_mod.parse_override(s) for s in args.set] + [flags]
+    return config_mod.load(args.config, overrides)
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display
+    args = parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    try:
+        config = config_from_args(args)
+        if args.print_config:
+            print(json.dumps(config.to_dict(), indent=2))
+            return 0
+        server = Server(config)
+    except (ConfigError, ValueError) as exc:
+        print(f"vilc-server: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    print(f"vilc-server ready: robot {config.robot} ({config.backend}, {config.clock}) on {config.listen}", flush=True)
+    server.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

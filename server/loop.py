@@ -1,0 +1,214 @@
+"""The 1 kHz run loop and its clocks.
+
+``realtime``: each tick starts on a 1 ms grid of the monotonic clock — sleep (releasing the GIL
+for the network threads) until shortly before the slot, then spin to it. A tick that ends after
+its slot is a deadline miss; when the loop falls more than a period behind it skips the lost slots
+instead of bursting to catch up. The only mode on a real robot, whose ``read`` blocks on its own
+cycle (the backend then paces itself).
+
+``lockstep`` (simulation): simulated time advances as fast as the machine allows while a skill
+runs or a simulated wrench acts; while the arm only idles it is paced like realtime (no CPU is
+burnt on nothing, the state stream stays at 1 kHz). A client *holds* the clock with step requests
+(``vilc/<robot>/sim/step``): each advances exactly N ticks after the stream messages it names have
+arrived, then the loop waits — so a client in step with the simulator gets the same result every
+run. A holder silent for ``step_lease_s`` is let go.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+from vilc.server.backends.base import Backend, RobotState
+from vilc.server.skills.engine import IDLE_ID, Engine
+
+log = logging.getLogger("vilc.server.loop")
+
+#: how long a step request waits for the stream messages it names [s]
+STEP_SYNC_TIMEOUT_S = 1.0
+
+
+def reduce_timer_slack() -> None:
+    """Ask Linux for 1 ns timer slack (default 50 µs), so sleeps end closer to their deadline."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):  # not Linux
+        pass
+
+
+class RealtimeClock:
+    """Paces ticks on a fixed grid; counts deadline misses."""
+
+    def __init__(self, period_s: float, spin_us: float) -> None:
+        self.period_ns = int(round(period_s * 1e9))
+        self.spin_ns = int(spin_us * 1e3)
+        self.slot_ns = 0  # start of the current tick's slot
+        self.skipped = 0  # slots skipped after falling behind
+
+    def reset(self) -> None:
+        self.slot_ns = 0
+
+    def wait(self) -> None:
+        now = time.perf_counter_ns()
+        if self.slot_ns == 0:
+            self.slot_ns = now
+            return
+        nxt = self.slot_ns + self.period_ns
+        if now > nxt + self.period_ns:  # more than a whole period late: skip the lost slots
+            lost = (now - nxt) // self.period_ns
+            self.skipped += lost
+            nxt += lost * self.period_ns
+        remaining = nxt - now
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) * 1e-9)
+        while time.perf_counter_ns() < nxt:
+            pass
+        self.slot_ns = nxt
+
+    @property
+    def deadline_ns(self) -> int:
+        return self.slot_ns + self.period_ns if self.slot_ns else 0
+
+
+class StepGate:
+    """Lets a client advance the simulation N ticks at a time (lockstep clock only)."""
+
+    def __init__(self, lease_s: float, seen: Callable[[int, int], bool]) -> None:
+        self.lease_s = lease_s
+        self.seen = seen
+        self.holding = False
+        self.budget = 0
+        self._requests: deque[tuple[int, list[tuple[int, int]], Callable[[], None]]] = deque()
+        self._pending_reply: Callable[[], None] | None = None
+        self._event = threading.Event()
+        self._last_request = 0.0
+        self.sync_timeouts = 0
+
+    def request(self, ticks: int, sync: list[tuple[int, int]], reply: Callable[[], None]) -> None:
+        """From a network thread: run ``ticks`` more ticks, then call ``reply``."""
+        self._requests.append((ticks, sync, reply))
+        self.holding = True
+        self._last_request = time.monotonic()
+        self._event.set()
+
+    def release(self) -> None:
+        self.holding = False
+        self._event.set()
+
+    def wake(self) -> None:
+        self._event.set()
+
+    def before_tick(self, run_commands: Callable[[], None]) -> bool:
+        """Block until a tick may run. Returns False when the gate is not holding (free run)."""
+        while True:
+            run_commands()
+            if self.budget > 0:
+                self.budget -= 1
+                return True
+            if self._pending_reply is not None:
+                reply, self._pending_reply = self._pending_reply, None
+                reply()
+            if self._requests:
+                ticks, sync, reply = self._requests.popleft()
+                self._wait_for(sync, run_commands)
+                self.budget = ticks
+                self._pending_reply = reply
+                continue
+            if not self.holding:
+                return False
+            self._event.wait(0.05)
+            self._event.clear()
+            if not self._requests and time.monotonic() - self._last_request > self.lease_s:
+                log.warning("stepping client silent for %.1f s: lockstep runs freely again", self.lease_s)
+                self.holding = False
+
+    def _wait_for(self, sync: list[tuple[int, int]], run_commands: Callable[[], None]) -> None:
+        deadline = time.monotonic() + STEP_SYNC_TIMEOUT_S
+        for sender, seq in sync:
+            while not self.seen(sender, seq):
+                if time.monotonic() > deadline:
+                    self.sync_timeouts += 1
+                    log.warning("step waited %.1f s for stream message %d of sender %x; stepping anyway",
+                                STEP_SYNC_TIMEOUT_S, seq, sender)
+                    return
+                run_commands()
+                time.sleep(50e-6)
+
+
+class Loop:
+    """Drives a backend and the engine at the configured clock."""
+
+    def __init__(self, backend: Backend, engine: Engine, clock: str, period_s: float, spin_us: float,
+                 step_lease_s: float, notify: Callable[[], None], busy: Callable[[], bool] = lambda: False) -> None:
+        self.backend = backend
+        self.engine = engine
+        self.clock_mode = clock
+        self.clock = RealtimeClock(period_s, spin_us)
+        self.gate = StepGate(step_lease_s, engine.inbox.seen)
+        self.notify = notify
+        self.busy = busy
+        self._commands: deque[Callable[[], None]] = deque()
+        self._running = True
+        self._wait_end = 0
+        self.state: RobotState | None = None
+
+    # ------------------------------------------------------------------ commands between ticks
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the loop thread before the next tick (sim operations, from network threads)."""
+        self._commands.append(fn)
+        self.gate.wake()
+
+    def _run_commands(self) -> None:
+        while self._commands:
+            fn = self._commands.popleft()
+            try:
+                fn()
+            except Exception:
+                log.exception("loop command failed")
+
+    def stop(self) -> None:
+        self._running = False
+        self.gate.release()
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> None:
+        reduce_timer_slack()
+        self.state = self.backend.start()
+        self.engine.start(self.state)
+        try:
+            self.backend.control(self._tick, lambda: self._running, self._wait)
+        finally:
+            self.backend.stop()
+
+    def _wait(self) -> None:
+        self._run_commands()
+        if self.backend.paces_itself:
+            pass
+        elif self.clock_mode == "lockstep":
+            if self.gate.before_tick(self._run_commands):
+                self.clock.reset()
+            elif self.busy() or self.engine.current.id != IDLE_ID:
+                self.clock.reset()
+                time.sleep(0)  # let the network threads have the GIL between free-running ticks
+            else:
+                self.clock.wait()
+        else:
+            self.clock.wait()
+        self._wait_end = time.perf_counter_ns()
+
+    def _tick(self, state: RobotState) -> object:
+        engine = self.engine
+        now = time.perf_counter_ns()
+        engine.backend_ns = now - self._wait_end if self._wait_end else 0
+        deadline = self.clock.deadline_ns if self.clock.slot_ns else 0
+        tau = engine.tick(state)
+        if deadline and time.perf_counter_ns() > deadline:
+            engine.deadline_misses += 1
+        self.state = state
+        self.notify()
+        return tau

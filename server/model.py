@@ -1,0 +1,129 @@
+"""The robot model (pinocchio): kinematics and dynamics, computed once per tick and shared by every part.
+
+:meth:`RobotModel.update` fills preallocated arrays — ``M``, ``M_inv``, ``J``, ``Lambda``,
+``coriolis`` (C(q, dq) dq), ``gravity`` (g(q)), ``dJ_dq`` (J̇ q̇), the end-effector pose and
+twist — so that the trajectory generator, controller and termination handler of a skill read the
+same numbers without recomputing them. Frames: ``J`` and the twist are expressed in the base frame
+at the end-effector point (pinocchio's LOCAL_WORLD_ALIGNED), linear part first.
+"""
+
+from __future__ import annotations
+
+import eigenpy
+import numpy as np
+import pinocchio as pin
+
+from vilc.server.description import RobotDescription
+
+# Regularisation of J M^-1 J^T before inverting it for Lambda: keeps Lambda finite at singularities.
+LAMBDA_EPS = 1e-9
+
+
+def build_pinocchio(desc: RobotDescription, finger_width: float = 0.08) -> pin.Model:
+    """The arm's 7-DoF model: the URDF with the finger joints locked at ``finger_width`` (total) [m]."""
+    full = pin.buildModelFromUrdf(str(desc.urdf))
+    q_lock = pin.neutral(full)
+    locked = []
+    for name in desc.finger_joints:
+        jid = full.getJointId(name)
+        if jid >= full.njoints:
+            continue
+        locked.append(jid)
+        q_lock[full.joints[jid].idx_q] = finger_width / 2
+    model = pin.buildReducedModel(full, locked, q_lock)
+    if model.nq != desc.dof:
+        raise AssertionError(f"reduced model has {model.nq} DoF, expected {desc.dof}")
+    return model
+
+
+class RobotModel:
+    """Per-tick kinematics and dynamics of one arm. Not thread-safe: one per loop."""
+
+    def __init__(self, desc: RobotDescription, finger_width: float = 0.08) -> None:
+        self.desc = desc
+        self.model = build_pinocchio(desc, finger_width)
+        self.data = self.model.createData()
+        self.ee_id = self.model.getFrameId(desc.ee_frame)
+        self.link_ids = [self.model.getFrameId(f) for f in desc.link_frames]
+        n = self.model.nv
+        self.n = n
+        #: outputs of update(), overwritten every tick
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.M = np.zeros((n, n))
+        self.M_inv = np.zeros((n, n))
+        self.J = np.zeros((6, n))
+        self.Lambda = np.zeros((6, 6))
+        self.Lambda_inv = np.zeros((6, 6))
+        self.coriolis = np.zeros(n)  # C(q, dq) dq [Nm]
+        self.gravity = np.zeros(n)  # g(q) [Nm]
+        self.dJ_dq = np.zeros(6)  # J̇(q, dq) dq [m/s^2, rad/s^2]
+        self.O_T_EE = np.eye(4)
+        self.position = self.O_T_EE[:3, 3]  # views into O_T_EE
+        self.rotation = self.O_T_EE[:3, :3]
+        self.twist = np.zeros(6)  # (v, w) [m/s, rad/s]
+        self._zero = np.zeros(n)
+        self._eye6 = np.eye(6)
+        self._eye_n = np.eye(n)
+        self._strict_lower = np.tril(np.ones((n, n), dtype=bool), -1)
+        self._tmp67 = np.zeros((6, n))
+        self._links_seq = -1
+        self._links = np.zeros((len(self.link_ids), 3))
+        self.seq = -1
+
+    def update(self, q: np.ndarray, dq: np.ndarray, seq: int = 0) -> None:
+        """Recompute everything for joint positions ``q`` [rad] and velocities ``dq`` [rad/s], shape (7,)."""
+        model, data = self.model, self.data
+        self.q[:] = q
+        self.dq[:] = dq
+        self.seq = seq
+        # Forward kinematics with zero joint acceleration → frame accelerations are J̇ q̇.
+        pin.forwardKinematics(model, data, self.q, self.dq, self._zero)
+        pin.updateFramePlacements(model, data)
+        pin.computeJointJacobians(model, data)
+        self.J[:] = pin.getFrameJacobian(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        acc = pin.getFrameClassicalAcceleration(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        self.dJ_dq[:3] = acc.linear
+        self.dJ_dq[3:] = acc.angular
+        self.O_T_EE[:] = data.oMf[self.ee_id].homogeneous
+        np.dot(self.J, self.dq, out=self.twist)
+        # Dynamics: M (upper triangle from CRBA, mirrored), C dq + g, g.
+        pin.crba(model, data, self.q)
+        M = self.M
+        M[:] = data.M
+        np.copyto(M, data.M.T, where=self._strict_lower)
+        pin.nonLinearEffects(model, data, self.q, self.dq)
+        self.gravity[:] = pin.computeGeneralizedGravity(model, data, self.q)
+        np.subtract(data.nle, self.gravity, out=self.coriolis)
+        # M^-1 and the operational-space inertia Lambda = (J M^-1 J^T)^-1.
+        self.M_inv[:] = eigenpy.LLT(M).solve(self._eye_n)
+        np.dot(self.J, self.M_inv, out=self._tmp67)
+        np.dot(self._tmp67, self.J.T, out=self.Lambda_inv)
+        self.Lambda_inv.flat[::7] += LAMBDA_EPS
+        self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        """End-effector orientation as a unit quaternion (w, x, y, z)."""
+        x, y, z, w = pin.Quaternion(self.rotation).coeffs()
+        return np.array([w, x, y, z])
+
+    def link_positions(self) -> np.ndarray:
+        """Origins of the description's link frames in the base frame [m], shape (n_links, 3)."""
+        if self._links_seq != self.seq:
+            for i, fid in enumerate(self.link_ids):
+                self._links[i] = self.data.oMf[fid].translation
+            self._links_seq = self.seq
+        return self._links
+
+    # ---- helpers used outside the tick (validation, tests, tools)
+
+    def forward(self, q: np.ndarray) -> np.ndarray:
+        """End-effector pose for joints ``q``, 4x4, without touching the per-tick outputs."""
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
+        return data.oMf[self.ee_id].homogeneous.copy()
+
+    def gravity_at(self, q: np.ndarray) -> np.ndarray:
+        data = self.model.createData()
+        return pin.computeGeneralizedGravity(self.model, data, np.asarray(q, dtype=float)).copy()

@@ -1,0 +1,168 @@
+"""The safety layer, applied on every tick whatever the skill.
+
+Impedance (before the controller turns it into torque):
+
+* stiffness and damping bounded per block (translational / rotational; eigenvalues for full
+  matrices), each clip counted;
+* the rise of a *varying* stiffness limited by Theorem 1's diagonal condition (Kronander 2015,
+  SPEC §2): ``dk/dt < 2 alpha sqrt(k)^3 / (sqrt(k) + zeta alpha sqrt(m))``. Stiffness may fall freely.
+  The limit acts within a skill; a new skill starts from its own stiffness.
+
+Torque (after the controller), in this order:
+
+* a non-finite command is never sent: the engine replaces the skill by a hold (counted here);
+* soft joint-position limits push back inside a margin of each hard limit;
+* soft joint-velocity limits add damping beyond a fraction of each joint's maximum;
+* each torque is clamped to the joint's limit (87 / 12 Nm), then its rate to 1000 Nm/s.
+
+Every clip increments a counter published in the state message (``SafetyCounters``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vilc.server.config import SafetyConfig
+from vilc.server.description import RobotDescription
+from vilc.server.skills.base import Impedance
+
+#: order of the counters in :attr:`Safety.counts` (names of ``SafetyCounters`` fields)
+COUNTERS = ("torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite",
+            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output")
+_I = {name: i for i, name in enumerate(COUNTERS)}
+
+#: below this stiffness [N/m, Nm/rad] the rise-rate bound uses this value, so that a stiffness that
+#: starts near zero can still rise (Theorem 1 assumes K_P positive definite)
+RISE_FLOOR = 10.0
+
+
+class Safety:
+    def __init__(self, desc: RobotDescription, cfg: SafetyConfig, dt: float) -> None:
+        self.desc = desc
+        self.cfg = cfg
+        self.dt = dt
+        self.counts = np.zeros(len(COUNTERS), dtype=np.uint64)
+        self.tau_prev = np.zeros(desc.dof)
+        self._dtau = cfg.torque_rate_limit * dt
+        self.k_lo = np.array([cfg.stiffness_translational[0]] * 3 + [cfg.stiffness_rotational[0]] * 3)
+        self.k_hi = np.array([cfg.stiffness_translational[1]] * 3 + [cfg.stiffness_rotational[1]] * 3)
+        self.d_lo = np.array([cfg.damping_translational[0]] * 3 + [cfg.damping_rotational[0]] * 3)
+        self.d_hi = np.array([cfg.damping_translational[1]] * 3 + [cfg.damping_rotational[1]] * 3)
+        self.q_soft_lo = desc.q_min + cfg.joint_position_margin
+        self.q_soft_hi = desc.q_max - cfg.joint_position_margin
+        self.dq_soft = desc.dq_max * cfg.joint_velocity_fraction
+        self.alpha = cfg.stiffness_rate_alpha
+        self.K_prev = np.zeros((6, 6))
+        self.rise_limited = False  # set per skill by the engine: True for varying stiffness
+        self._has_prev = False
+        self._tmp = np.zeros(desc.dof)
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counts[_I[name]] += n
+
+    # ------------------------------------------------------------------ impedance
+    def new_skill(self, rise_limited: bool) -> None:
+        """A new skill starts: its stiffness is not rate-limited against the previous skill's."""
+        self.rise_limited = rise_limited
+        self._has_prev = False
+
+    @staticmethod
+    def _clip_block(block: np.ndarray, lo: float, hi: float) -> bool:
+        """Clip the eigenvalues of a symmetric 3x3 block into [lo, hi]; True if anything changed."""
+        w, v = np.linalg.eigh(block)
+        if np.all(w >= lo) and np.all(w <= hi):
+            return False
+        block[:] = (v * np.clip(w, lo, hi)) @ v.T
+        return True
+
+    def limit_stiffness(self, imp: Impedance) -> None:
+        K = imp.K
+        if imp.diagonal:
+            k = np.diagonal(K)
+            if np.any(k < self.k_lo) or np.any(k > self.k_hi):
+                self.count("stiffness_bound")
+                np.fill_diagonal(K, np.clip(k, self.k_lo, self.k_hi))
+        else:
+            hit = self._clip_block(K[:3, :3], self.k_lo[0], self.k_hi[0])
+            hit |= self._clip_block(K[3:, 3:], self.k_lo[3], self.k_hi[3])
+            if hit:
+                self.count("stiffness_bound")
+        if self.rise_limited and self.alpha > 0 and self._has_prev:
+            self._limit_rise(imp)
+        self.K_prev[:] = K
+        self._has_prev = True
+
+    def rise_bound(self, k: np.ndarray, zeta: np.ndarray, mass: np.ndarray) -> np.ndarray:
+        """Theorem 1's largest allowed dk/dt per axis [stiffness unit / s]."""
+        k = np.maximum(k, RISE_FLOOR)
+        a = self.alpha
+        sk = np.sqrt(k)
+        return 2.0 * a * sk ** 3 / (sk + zeta * a * np.sqrt(mass))
+
+    def _limit_rise(self, imp: Impedance) -> None:
+        K = imp.K
+        k_prev = np.diagonal(self.K_prev)
+        rise = np.diagonal(K) - k_prev
+        allowed = self.rise_bound(k_prev, imp.zeta, imp.mass) * self.dt
+        over = rise > allowed
+        if not over.any():
+            return
+        self.count("stiffness_rate")
+        if imp.diagonal:
+            np.fill_diagonal(K, np.where(over, k_prev + allowed, np.diagonal(K)))
+        else:
+            # blend towards the request: K_prev + s (K - K_prev) stays symmetric positive definite
+            s = float(np.min(np.where(over, allowed / np.maximum(rise, 1e-12), 1.0)))
+            K[:] = self.K_prev + s * (K - self.K_prev)
+
+    def limit_damping(self, imp: Impedance) -> None:
+        D = imp.D
+        if imp.diagonal:
+            d = np.diagonal(D)
+            if np.any(d < self.d_lo) or np.any(d > self.d_hi):
+                self.count("damping_bound")
+                np.fill_diagonal(D, np.clip(d, self.d_lo, self.d_hi))
+        else:
+            hit = self._clip_block(D[:3, :3], self.d_lo[0], self.d_hi[0])
+            hit |= self._clip_block(D[3:, 3:], self.d_lo[3], self.d_hi[3])
+            if hit:
+                self.count("damping_bound")
+
+    # ------------------------------------------------------------------ torque
+    def filter_torque(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
+        """Soft joint limits, torque clamp, torque rate — in place on ``tau`` (finite by now)."""
+        cfg = self.cfg
+        tmp = self._tmp
+        # soft position limits: a spring back into the allowed range
+        below = q < self.q_soft_lo
+        above = q > self.q_soft_hi
+        if below.any() or above.any():
+            self.count("joint_position")
+            np.subtract(self.q_soft_lo, q, out=tmp)
+            tau += np.where(below, cfg.joint_position_stiffness * tmp, 0.0)
+            np.subtract(self.q_soft_hi, q, out=tmp)
+            tau += np.where(above, cfg.joint_position_stiffness * tmp, 0.0)
+        # soft velocity limits: damping beyond the soft limit
+        np.abs(dq, out=tmp)
+        fast = tmp > self.dq_soft
+        if fast.any():
+            self.count("joint_velocity")
+            excess = np.sign(dq) * (tmp - self.dq_soft)
+            tau -= np.where(fast, cfg.joint_velocity_damping * excess, 0.0)
+        # torque clamp
+        lim = self.desc.tau_max
+        np.abs(tau, out=tmp)
+        if np.any(tmp > lim):
+            self.count("torque_clamp")
+            np.clip(tau, -lim, lim, out=tau)
+        # torque rate
+        np.subtract(tau, self.tau_prev, out=tmp)
+        if np.any(np.abs(tmp) > self._dtau):
+            self.count("torque_rate")
+            np.clip(tmp, -self._dtau, self._dtau, out=tmp)
+            np.add(self.tau_prev, tmp, out=tau)
+        self.tau_prev[:] = tau
+
+    def reset_torque(self, tau: np.ndarray) -> None:
+        """The torque the robot currently holds (at start-up or after a robot error)."""
+        self.tau_prev[:] = tau

@@ -1,0 +1,1 @@
+"""Skills: trajectory generator + feedback controller + termination handler (see :mod:`.base`)."""

@@ -1,0 +1,58 @@
+"""Cartesian impedance control: constant or variable (streamed) stiffness and damping.
+
+The law is :mod:`.cartesian_law`. With ``variable``, each tick takes the newest streamed
+stiffness (and damping, else the damping rule) — the thesis's variable impedance control; a
+playback trajectory's own per-sample stiffness profile is used the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vilc.server.skills.base import Command, Desired, FeedbackController, Impedance, Space, TickContext
+from vilc.server.skills.control.cartesian_law import CartesianLaw
+from vilc.server.skills.control.damping import DampingRule
+
+
+class CartesianImpedance(FeedbackController):
+    spaces = frozenset({Space.CARTESIAN})
+    cartesian = True
+
+    def __init__(self, K: np.ndarray, diagonal: bool, rule: DampingRule, law: CartesianLaw,
+                 variable: bool = False) -> None:
+        self.K0 = np.asarray(K, float).copy()
+        self.diagonal0 = diagonal
+        self.rule = rule
+        self.law = law
+        self.variable = variable
+        self.stream_fields = frozenset({"stiffness", "damping"}) if variable else frozenset()
+        self.K = self.K0.copy()
+        self.diagonal = diagonal
+        self.D_stream: np.ndarray | None = None
+
+    def start(self, ctx: TickContext) -> None:
+        self.law.start(ctx)
+
+    def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
+        sample = ctx.stream
+        if self.variable and sample is not None and sample.stiffness is not None:
+            self.K = sample.stiffness
+            self.diagonal = sample.stiffness_diagonal
+            self.D_stream = sample.damping
+        out.K[:] = self.K
+        out.diagonal = self.diagonal
+        if not np.isnan(desired.stiffness[0]):  # the trajectory's own translational profile
+            for i in range(3):
+                out.K[i, i] = desired.stiffness[i]
+        self.rule.prepare(ctx, out)
+        if self.D_stream is not None:
+            out.derive_damping = False
+            out.D[:] = self.D_stream
+        out.K_q[:] = 0.0
+        out.D_q[:] = 0.0
+
+    def damping(self, ctx: TickContext, out: Impedance) -> None:
+        self.rule.derive(out)
+
+    def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
+        self.law.torque(ctx, desired, imp, out)

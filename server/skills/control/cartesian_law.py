@@ -1,0 +1,118 @@
+"""The Cartesian impedance law shared by the Cartesian controllers (SPEC §2, thesis 2.11–2.18).
+
+Without inertia shaping (2.14), the closed loop is (2.15) ``Lambda dv + K_D v + K_P x = h_e``::
+
+    h_c = Lambda dv_d + K_D (v_d - v) + K_P dx
+
+With inertia shaping (2.11)–(2.12), the closed loop is (2.13) ``K_M dv + K_D v + K_P x = h_e``::
+
+    alpha = dv_d + K_M^-1 (K_D (v_d - v) + K_P dx - h_e),   h_c = Lambda alpha + h_e
+
+``h_e`` is the estimated wrench the end effector exerts (``O_F_ext_hat_K``): shaping the inertia
+needs a good estimate of it, and the thesis found this controller unstable on the real arm.
+
+Joint torques (4.1), gravity left to the backend, redundancy resolved with the dynamically
+consistent null-space projector ``N = I - J^T Jbar^T``, ``Jbar = M^-1 J^T Lambda``::
+
+    tau = J^T (h_c - Lambda Jdot dq) + C(q, dq) dq + N (K_n (q_n - q) - D_n dq)
+
+where ``C dq - J^T Lambda Jdot dq`` is the joint-space form of the task-space Coriolis term
+``Gamma v_e`` of (2.10). The pose error is ``dx = [p_d - p; R_e eps]`` with ``eps`` the vector part
+of the difference quaternion ``q_e^-1 ⊗ q_d`` (2.7), taken the short way. With
+``geometric_stiffness``, ``K_P dx`` is replaced by the wrench ``h_Delta`` of (2.16)–(2.18), with
+the stiffness blocks expressed in the end-effector frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from vilc.server.skills.base import Command, Desired, Impedance, TickContext
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """S(v) of (2.1): S(u) w = u × w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def orientation_error(R_e: np.ndarray, R_d: np.ndarray) -> tuple[float, np.ndarray]:
+    """(eta, eps) of the difference quaternion q_e^-1 ⊗ q_d (2.7), eps in the EE frame, eta >= 0."""
+    x, y, z, w = pin.Quaternion(R_e.T @ R_d).coeffs()
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    return w, np.array([x, y, z])
+
+
+class CartesianLaw:
+    def __init__(self, *, inertia_shaping: bool = False, K_M: np.ndarray | None = None, geometric: bool = False,
+                 coriolis: bool = True, acceleration_feedforward: bool = False, q_null: np.ndarray | None = None,
+                 K_null: np.ndarray | None = None, D_null: np.ndarray | None = None) -> None:
+        self.inertia_shaping = inertia_shaping
+        self.K_M_inv = None if K_M is None else np.linalg.inv(np.asarray(K_M, float))
+        self.geometric = geometric
+        self.coriolis = coriolis
+        self.acceleration_feedforward = acceleration_feedforward
+        self.q_null = None if q_null is None else np.asarray(q_null, float).copy()
+        self.K_null = np.zeros(7) if K_null is None else np.asarray(K_null, float)
+        self.D_null = 2.0 * np.sqrt(self.K_null) if D_null is None else np.asarray(D_null, float)
+        self.dx = np.zeros(6)
+        self.dv = np.zeros(6)
+        self._h = np.zeros(6)
+        self._tmp6 = np.zeros(6)
+        self._tn = np.zeros(7)
+
+    def start(self, ctx: TickContext) -> None:
+        if self.q_null is None:
+            self.q_null = ctx.state.q.copy()
+
+    def pose_error(self, model, desired: Desired) -> None:
+        np.subtract(desired.position, model.position, out=self.dx[:3])
+        _, eps = orientation_error(model.rotation, desired.rotation)
+        np.dot(model.rotation, eps, out=self.dx[3:])
+
+    def _geometric_wrench(self, model, desired: Desired, K: np.ndarray, out: np.ndarray) -> None:
+        """h_Delta of (2.17)–(2.18); K's 3x3 diagonal blocks are K_Pt and K_Po in the EE frame."""
+        R_e, R_d = model.rotation, desired.rotation
+        dp = self.dx[:3]
+        K_t, K_o = K[:3, :3], K[3:, 3:]
+        K1 = 0.5 * (R_d @ K_t @ R_d.T) + 0.5 * (R_e @ K_t @ R_e.T)
+        K2 = 0.5 * skew(dp) @ R_d @ K_t @ R_d.T
+        eta, eps = orientation_error(R_e, R_d)
+        E = eta * np.eye(3) - skew(eps)
+        out[:3] = K1 @ dp
+        out[3:] = K2 @ dp + R_e @ (2.0 * E.T @ K_o @ eps)
+
+    def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
+        model, state = ctx.model, ctx.state
+        self.pose_error(model, desired)
+        np.subtract(desired.twist, model.twist, out=self.dv)
+        h = self._h
+        if self.geometric:
+            self._geometric_wrench(model, desired, imp.K, h)
+        else:
+            np.dot(imp.K, self.dx, out=h)
+        h += imp.D @ self.dv
+        if self.inertia_shaping:
+            # alpha = a_d + K_M^-1 (K_D dv + K_P dx - h_e);  h_c = Lambda alpha + h_e
+            np.subtract(h, state.O_F_ext_hat_K, out=self._tmp6)
+            alpha = self.K_M_inv @ self._tmp6
+            if self.acceleration_feedforward:
+                alpha += desired.accel
+            np.dot(model.Lambda, alpha, out=h)
+            h += state.O_F_ext_hat_K
+        elif self.acceleration_feedforward:
+            h += model.Lambda @ desired.accel
+        out.wrench[:] = h
+        if self.coriolis:
+            h = h - model.Lambda @ model.dJ_dq
+        np.dot(model.J.T, h, out=out.tau)
+        if self.coriolis:
+            out.tau += model.coriolis
+        # null-space posture: N tau_n = tau_n - J^T Lambda J M^-1 tau_n
+        tn = self._tn
+        np.subtract(self.q_null, state.q, out=tn)
+        tn *= self.K_null
+        tn -= self.D_null * state.dq
+        out.tau += tn
+        out.tau -= model.J.T @ (model.Lambda @ (model.J @ (model.M_inv @ tn)))

@@ -1,0 +1,64 @@
+"""How damping follows from stiffness, per axis of a Cartesian impedance.
+
+* ``sqrt`` (the thesis, §4.2): ``d = 2 sqrt(k)`` — critical damping of a unit mass;
+* ``ratio``: ``d = 2 zeta sqrt(k lambda)`` with ``lambda`` the axis's apparent mass (the diagonal of
+  the operational-space inertia Lambda), so the damping ratio is ``zeta`` whatever the posture;
+* ``explicit``: the damping the client gave.
+
+For a full (non-diagonal) stiffness, ``sqrt`` uses the matrix square root ``D = 2 K^(1/2)`` and
+``ratio`` applies per diagonal element. Each rule also says which damping ratio and mass per axis
+enter Theorem 1's stiffness rise-rate bound (SPEC §2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vilc.server.skills.base import Impedance, TickContext
+
+
+class DampingRule:
+    def __init__(self, kind: str, zeta: float = 1.0, D: np.ndarray | None = None) -> None:
+        if kind not in ("sqrt", "ratio", "explicit"):
+            raise ValueError(f"unknown damping rule {kind!r}")
+        self.kind = kind
+        self.zeta = float(zeta)
+        self.D = None if D is None else np.asarray(D, float)
+        self._lam = np.ones(6)
+
+    def prepare(self, ctx: TickContext, imp: Impedance) -> None:
+        """Phase 1: explicit damping, and the (zeta, mass) per axis for the rise-rate bound."""
+        np.copyto(self._lam, np.diagonal(ctx.model.Lambda))
+        if self.kind == "explicit":
+            imp.derive_damping = False
+            imp.D[:] = self.D
+            k = np.maximum(np.diagonal(imp.K), 1e-9)
+            imp.mass[:] = self._lam
+            imp.zeta[:] = np.diagonal(self.D) / (2.0 * np.sqrt(k * self._lam))
+        elif self.kind == "ratio":
+            imp.derive_damping = True
+            imp.mass[:] = self._lam
+            imp.zeta[:] = self.zeta
+        else:
+            imp.derive_damping = True
+            imp.mass[:] = 1.0
+            imp.zeta[:] = 1.0
+
+    def derive(self, imp: Impedance) -> None:
+        """Phase 2: damping from the (bounded) stiffness."""
+        if not imp.derive_damping:
+            return
+        if imp.diagonal:
+            k = np.maximum(np.diagonal(imp.K), 0.0)
+            imp.D[:] = 0.0
+            if self.kind == "ratio":
+                np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(k * self._lam))
+            else:
+                np.fill_diagonal(imp.D, 2.0 * np.sqrt(k))
+            return
+        if self.kind == "ratio":
+            imp.D[:] = 0.0
+            np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(np.maximum(np.diagonal(imp.K), 0.0) * self._lam))
+        else:
+            w, v = np.linalg.eigh(imp.K)
+            imp.D[:] = (v * (2.0 * np.sqrt(np.maximum(w, 0.0)))) @ v.T

@@ -1,0 +1,336 @@
+"""The skill engine: one tick = model update → trajectory generator → feedback controller →
+termination handler → safety layer → telemetry.
+
+The engine always has a skill: when no user skill runs, an *idle* skill holds the arm (at the
+end of the trajectory after a normal end, where it is after a stop, a contact, a wall or a fault).
+A skill submitted from a network thread waits in a queue and replaces the running one between two
+ticks; the tick that swaps computes its command with the new skill, so there is no gap. Nothing here
+raises into the loop: a part that fails or commands NaN is replaced by a hold and reported.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from vilc.protocol import common_pb2, skill_pb2
+from vilc.server.backends.base import RobotState
+from vilc.server.config import ServerConfig
+from vilc.server.description import RobotDescription
+from vilc.server.model import RobotModel
+from vilc.server.safety import Safety
+from vilc.server.skills.base import (
+    FAILED_REASONS,
+    HOLD_DESIRED_REASONS,
+    Command,
+    Desired,
+    Ending,
+    Impedance,
+    Space,
+    StreamSample,
+    TickContext,
+)
+from vilc.server.skills.build import SkillSpec
+from vilc.server.skills.control.cartesian_impedance import CartesianImpedance
+from vilc.server.skills.control.cartesian_law import CartesianLaw
+from vilc.server.skills.control.damping import DampingRule
+from vilc.server.skills.control.joint_impedance import JointImpedance
+from vilc.server.skills.termination.compose import Never
+from vilc.server.skills.trajectory.hold import Hold
+from vilc.server.telemetry import Telemetry
+
+log = logging.getLogger("vilc.server.engine")
+
+IDLE_ID = 0
+
+
+@dataclass
+class Skill:
+    """A skill in the engine: its parts, id and life."""
+
+    id: int
+    spec: SkillSpec
+    state: int = common_pb2.SKILL_RUNNING
+    t0: float = 0.0
+    start_seq: int = 0
+
+    def __post_init__(self) -> None:
+        self.generator = self.spec.generator
+        self.controller = self.spec.controller
+        self.termination = self.spec.termination
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+class Inbox:
+    """The newest validated stream sample (newest wins) — written by the stream callback thread,
+    read once per tick. Reference assignment is atomic, so no lock is needed."""
+
+    def __init__(self) -> None:
+        self.latest: StreamSample | None = None
+        self.refused = 0
+        self.superseded = 0
+        self.last_seq: dict[int, int] = {}  # sender → highest seq received (lockstep barriers)
+
+    def offer(self, sample: StreamSample) -> None:
+        prev = self.latest
+        if prev is not None and not prev.used:
+            self.superseded += 1
+        self.latest = sample
+        if sample.seq > self.last_seq.get(sample.sender, 0):
+            self.last_seq[sample.sender] = sample.seq
+
+    def seen(self, sender: int, seq: int) -> bool:
+        return self.last_seq.get(sender, 0) >= seq
+
+
+StatusSink = Callable[[skill_pb2.SkillStatus], None]
+
+
+class Engine:
+    def __init__(self, desc: RobotDescription, model: RobotModel, config: ServerConfig, telemetry: Telemetry,
+                 publish_status: StatusSink) -> None:
+        self.desc = desc
+        self.model = model
+        self.config = config
+        self.dt = config.tick_s
+        self.telemetry = telemetry
+        self.publish_status = publish_status
+        self.safety = Safety(desc, config.safety, config.tick_s)
+        self.inbox = Inbox()
+        self.ctx = TickContext(state=RobotState(), model=model, dt=self.dt)
+        self.desired = Desired()
+        self.imp = Impedance()
+        self.cmd = Command()
+        self.tau = np.zeros(desc.dof)
+        self._pending: deque[Skill] = deque()
+        self._stops: deque[int] = deque()
+        self._next_id = 1
+        self.current: Skill = self._idle_hold(None, None)
+        self.seq = 0
+        self.last_stream_time = -np.inf
+        self.stream_seq = 0
+        self.stream_sent_time = 0.0
+        # timings reported by the loop
+        self.period_ns = 0
+        self.backend_ns = 0
+        self.deadline_misses = 0
+        self.compute_ns = 0
+        self._last_start_ns = 0
+        self.started = False
+
+    # ------------------------------------------------------------------ from network threads
+    def submit(self, spec: SkillSpec) -> int:
+        """Queue a validated skill; it starts at the next tick. Returns its id."""
+        skill_id = self._next_id
+        self._next_id += 1
+        self._pending.append(Skill(skill_id, spec))
+        return skill_id
+
+    def request_stop(self, skill_id: int) -> tuple[bool, str]:
+        current = self.current
+        if skill_id and skill_id != current.id and all(s.id != skill_id for s in self._pending):
+            if current.id == IDLE_ID:
+                return False, f"skill {skill_id} is not running (no skill is running)"
+            return False, f"skill {skill_id} is not running (skill {current.id} '{current.name}' is)"
+        self._stops.append(skill_id)
+        return True, ""
+
+    @property
+    def running_skill(self) -> Skill:
+        return self.current
+
+    # ------------------------------------------------------------------ the tick
+    def start(self, state: RobotState) -> None:
+        """Before the first tick: hold where the arm is, with the torque it holds (zero)."""
+        self.model.update(state.q, state.dq, 0)
+        self.ctx.state = state
+        self.current = self._idle_hold(None, None)
+        self._start_skill(self.current, state)
+        self.safety.reset_torque(np.zeros(self.desc.dof))
+        self.started = True
+
+    def reset(self, state: RobotState) -> None:
+        """The simulator was reset (the arm teleported): end the skill, hold the new posture."""
+        self.model.update(state.q, state.dq, self.seq)
+        self.ctx.state = state
+        skill = self.current
+        if skill.id != IDLE_ID:
+            self._finish(skill, common_pb2.SKILL_STOPPED, common_pb2.TERMINATION_STOP_REQUESTED,
+                         "the simulation was reset", state)
+        self._pending.clear()
+        self.current = self._idle_hold(None, None)
+        self._start_skill(self.current, state)
+        self.safety.reset_torque(np.zeros(self.desc.dof))
+
+    def tick(self, state: RobotState) -> np.ndarray:
+        """Compute this tick's command [Nm] (gravity excluded), shape (7,). Never raises."""
+        t_start = time.perf_counter_ns()
+        if self._last_start_ns:
+            self.period_ns = t_start - self._last_start_ns
+        self._last_start_ns = t_start
+        ctx = self.ctx
+        ctx.state = state
+        self.model.update(state.q, state.dq, self.seq)
+        ctx.seq = self.seq
+        if state.error:
+            self._end(Ending(common_pb2.TERMINATION_ROBOT_ERROR, state.error), state)
+        self._take_pending(state)
+        self._take_stops()
+        self._take_stream(state)
+        ending = self._step(self.current, state)
+        if ending is not None:
+            self._end(ending, state)
+            if self._step(self.current, state) is not None:  # the hold failed too: command nothing
+                self.cmd.tau[:] = 0.0
+        tau = self.cmd.tau
+        self.safety.filter_torque(tau, state.q, state.dq)
+        self.tau[:] = tau
+        self.compute_ns = time.perf_counter_ns() - t_start
+        skill = self.current
+        self.telemetry.record(
+            self.seq, state, self.model, self.desired, self.imp, self.cmd, self.tau, skill.id,
+            common_pb2.SKILL_IDLE if skill.id == IDLE_ID else skill.state, self.compute_ns, self.period_ns,
+            self.backend_ns, self.deadline_misses, self.stream_seq, self.stream_sent_time, self.safety.counts,
+            self.inbox.refused, self.inbox.superseded)
+        self.seq += 1
+        return self.tau
+
+    def _step(self, skill: Skill, state: RobotState) -> Ending | None:
+        """Run the skill's three parts and the impedance safety; None, or why it must end now."""
+        ctx, des, imp, cmd = self.ctx, self.desired, self.imp, self.cmd
+        ctx.t = state.time - skill.t0
+        try:
+            skill.generator.step(ctx, des)
+            ctrl = skill.controller
+            ctrl.impedance(ctx, des, imp)
+            if ctrl.cartesian:
+                self.safety.limit_stiffness(imp)
+            ctrl.damping(ctx, imp)
+            if ctrl.cartesian:
+                self.safety.limit_damping(imp)
+            ctrl.torque(ctx, des, imp, cmd)
+        except Exception as exc:  # a part's bug must not stop the loop
+            log.exception("skill %d '%s' raised; holding", skill.id, skill.name)
+            return Ending(common_pb2.TERMINATION_NON_FINITE, f"controller error: {type(exc).__name__}: {exc}")
+        if not np.isfinite(cmd.tau).all():
+            self.safety.count("non_finite")
+            return Ending(common_pb2.TERMINATION_NON_FINITE, "the controller commanded a non-finite torque; holding")
+        if skill.id == IDLE_ID:
+            return None
+        try:
+            return skill.termination.check(ctx, des, cmd)
+        except Exception as exc:
+            log.exception("termination of skill %d raised", skill.id)
+            return Ending(common_pb2.TERMINATION_NON_FINITE, f"termination error: {type(exc).__name__}: {exc}")
+
+    # ------------------------------------------------------------------ skill life
+    def _take_pending(self, state: RobotState) -> None:
+        if not self._pending:
+            return
+        newest = None
+        while self._pending:
+            skill = self._pending.popleft()
+            if newest is not None:  # replaced before it ever ran
+                self._finish(newest, common_pb2.SKILL_PREEMPTED, common_pb2.TERMINATION_PREEMPTED,
+                             f"replaced by skill {skill.id} before it started", state)
+            newest = skill
+        old = self.current
+        if old.id != IDLE_ID:
+            self._finish(old, common_pb2.SKILL_PREEMPTED, common_pb2.TERMINATION_PREEMPTED,
+                         f"replaced by skill {newest.id} '{newest.name}'", state)
+        self._start_skill(newest, state)
+        self.current = newest
+        self._status(newest, common_pb2.SKILL_RUNNING, common_pb2.TERMINATION_REASON_UNSPECIFIED, "started", state)
+
+    def _take_stops(self) -> None:
+        while self._stops:
+            skill_id = self._stops.popleft()
+            if skill_id in (0, self.current.id) and self.current.id != IDLE_ID:
+                self._end(Ending(common_pb2.TERMINATION_STOP_REQUESTED, "stopped on request"), self.ctx.state)
+
+    def _take_stream(self, state: RobotState) -> None:
+        sample = self.inbox.latest
+        ctx = self.ctx
+        if sample is None or sample.skill_id != self.current.id:
+            ctx.stream = None
+            ctx.stream_age = np.inf
+            return
+        if not sample.used:
+            sample.used = True
+            self.last_stream_time = state.time
+            self.stream_seq = sample.seq
+            self.stream_sent_time = sample.sent_time
+        ctx.stream = sample
+        ctx.stream_age = state.time - self.last_stream_time
+
+    def _start_skill(self, skill: Skill, state: RobotState) -> None:
+        skill.t0 = state.time
+        skill.start_seq = self.seq
+        self.ctx.t = 0.0
+        self.ctx.stream = None
+        self.ctx.stream_age = np.inf
+        self.last_stream_time = -np.inf
+        skill.generator.start(self.ctx)
+        skill.controller.start(self.ctx)
+        skill.termination.start(self.ctx, skill.generator)
+        self.safety.new_skill(skill.spec.rise_limited)
+
+    def _end(self, ending: Ending, state: RobotState) -> None:
+        """The running skill ends now; the idle hold takes over in this very tick."""
+        skill = self.current
+        if ending.reason == common_pb2.TERMINATION_STOP_REQUESTED:
+            final = common_pb2.SKILL_STOPPED
+        elif ending.reason in FAILED_REASONS:
+            final = common_pb2.SKILL_FAILED
+        else:
+            final = common_pb2.SKILL_DONE
+        if skill.id != IDLE_ID:
+            self._finish(skill, final, ending.reason, ending.detail, state)
+        elif final == common_pb2.SKILL_FAILED:
+            log.error("idle hold failed: %s", ending.detail)
+        hold = self._idle_hold(skill, ending)
+        self._start_skill(hold, state)
+        self.current = hold
+
+    def _finish(self, skill: Skill, final: int, reason: int, detail: str, state: RobotState) -> None:
+        skill.state = final
+        self._status(skill, final, reason, detail, state)
+
+    def _status(self, skill: Skill, final: int, reason: int, detail: str, state: RobotState) -> None:
+        msg = skill_pb2.SkillStatus(skill_id=skill.id, name=skill.name, state=final, reason=reason, detail=detail,
+                                    start_seq=skill.start_seq, end_seq=self.seq, time=state.time)
+        try:
+            self.publish_status(msg)
+        except Exception:  # the network must never stop the loop
+            log.exception("publishing a status failed")
+
+    def _idle_hold(self, previous: Skill | None, ending: Ending | None) -> Skill:
+        """The skill that holds the arm after ``previous`` ended (or at start-up)."""
+        des = self.desired
+        hold_desired = ending is not None and ending.reason in HOLD_DESIRED_REASONS
+        ctrl = previous.controller if previous is not None else None
+        if isinstance(ctrl, CartesianImpedance) and ending is not None and ending.reason not in FAILED_REASONS:
+            K = self.imp.K.copy()
+            D = self.imp.D.copy()
+            law = ctrl.law
+            hold_ctrl = CartesianImpedance(K, self.imp.diagonal, DampingRule("explicit", D=D),
+                                           CartesianLaw(inertia_shaping=False, geometric=law.geometric,
+                                                        coriolis=law.coriolis, K_null=law.K_null, D_null=law.D_null))
+            gen = Hold(Space.CARTESIAN, position=des.position if hold_desired else None,
+                       rotation=des.rotation if hold_desired else None)
+        elif isinstance(ctrl, JointImpedance) and ending is not None and ending.reason not in FAILED_REASONS:
+            hold_ctrl = JointImpedance(ctrl.K, ctrl.D, coriolis=ctrl.coriolis)
+            gen = Hold(Space.JOINT, q=des.q if hold_desired else None)
+        else:
+            hold_ctrl = JointImpedance(np.array(self.config.joint_stiffness))
+            gen = Hold(Space.JOINT)
+        spec = SkillSpec("idle", gen, hold_ctrl, Never(), [], frozenset(), False)
+        return Skill(IDLE_ID, spec, state=common_pb2.SKILL_IDLE)

@@ -1,0 +1,1 @@
+"""Termination handlers: when a skill is over, and why."""

@@ -1,0 +1,1 @@
+"""Trajectory generators: where the arm should be at each tick."""

@@ -1,0 +1,67 @@
+"""Playback of a recorded pose trajectory at its recorded rate, then an offset goal.
+
+Samples are interpolated linearly in position and by slerp in orientation between recorded
+instants. After the last sample the pose moves over ``extend_s`` (min-jerk) to the last sample
+plus ``goal_offset``: the thesis displaces the goal 3 cm below the real one so that impedance
+control presses the brick home (SPEC §4), extending 8 s of demonstration to 10 s.
+The desired velocity is zero unless ``velocity_feedforward`` (the thesis's choice, §5.1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from vilc.server.skills.base import Desired, Space, TickContext, TrajectoryGenerator
+from vilc.server.skills.trajectory.profiles import min_jerk
+
+
+class PosePlayback(TrajectoryGenerator):
+    space = Space.CARTESIAN
+
+    def __init__(self, positions: np.ndarray, rotations: np.ndarray, rate_hz: float, goal_offset: np.ndarray,
+                 extend_s: float, stiffness: np.ndarray | None = None, velocity_feedforward: bool = False) -> None:
+        self.positions = np.asarray(positions, float)  # (N, 3)
+        self.rotations = np.asarray(rotations, float)  # (N, 3, 3)
+        self.n = self.positions.shape[0]
+        self.rate = float(rate_hz)
+        self.goal_offset = np.asarray(goal_offset, float)
+        self.extend_s = float(extend_s)
+        self.stiffness = None if stiffness is None else np.asarray(stiffness, float)  # (N, 3)
+        self.velocity_feedforward = velocity_feedforward
+        self.t_samples = (self.n - 1) / self.rate
+        self.duration = self.t_samples + self.extend_s
+        # relative rotations between consecutive samples, for slerp
+        self._omega = np.array([pin.log3(self.rotations[i].T @ self.rotations[i + 1]) for i in range(self.n - 1)]
+                               ) if self.n > 1 else np.zeros((0, 3))
+        self._velocity = np.diff(self.positions, axis=0) * self.rate if self.n > 1 else np.zeros((0, 3))
+        self.goal_position = self.positions[-1] + self.goal_offset
+        self.goal_rotation = self.rotations[-1]
+
+    def step(self, ctx: TickContext, out: Desired) -> None:
+        t = ctx.t
+        out.space = Space.CARTESIAN
+        out.twist[:] = 0.0
+        out.accel[:] = 0.0
+        if t < self.t_samples:
+            x = t * self.rate
+            i = int(x)
+            a = x - i
+            out.position[:] = self.positions[i] + a * (self.positions[i + 1] - self.positions[i])
+            np.dot(self.rotations[i], pin.exp3(self._omega[i] * a), out=out.rotation)
+            if self.velocity_feedforward:
+                out.twist[:3] = self._velocity[i]
+                out.twist[3:] = self.rotations[i] @ self._omega[i] * self.rate
+            k = i
+        else:
+            s, ds, dds = min_jerk(t - self.t_samples, self.extend_s) if self.extend_s > 0 else (1.0, 0.0, 0.0)
+            out.position[:] = self.positions[-1] + s * self.goal_offset
+            out.rotation[:] = self.rotations[-1]
+            if self.velocity_feedforward:
+                out.twist[:3] = ds * self.goal_offset
+            k = self.n - 1
+        if self.stiffness is not None:
+            out.stiffness[:] = self.stiffness[k]
+        out.finished = t >= self.duration
+        out.goal_position = self.goal_position
+        out.goal_rotation = self.goal_rotation

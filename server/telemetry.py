@@ -1,0 +1,108 @@
+"""The state message of each tick, and the ring buffer that answers history queries.
+
+Each tick's State is encoded in place (:class:`~vilc.protocol.codec.StateEncoder`, fixed layout)
+and copied into a preallocated ring of ``history_s / tick_s`` records — no allocation in the
+tick. The transport's publisher thread sends records from the ring; history queries copy a range
+of it. A record is complete before :attr:`Telemetry.latest` points at it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vilc.protocol.codec import LAYOUT, StateEncoder
+from vilc.server.backends.base import RobotState
+from vilc.server.model import RobotModel
+from vilc.server.skills.base import Command, Desired, Impedance, Space
+
+
+class Telemetry:
+    def __init__(self, history_s: float, tick_s: float) -> None:
+        self.capacity = max(1, int(round(history_s / tick_s)))
+        self.ring = np.zeros((self.capacity, LAYOUT.size), dtype=np.uint8)
+        self.latest = -1  # seq of the newest complete record
+        e = self.enc = StateEncoder()
+        self._O_T_EE = e.O_T_EE.reshape(4, 4).T  # column-major views: [i, j] ↔ slot 4 j + i
+        self._O_T_EE_d = e.O_T_EE_d.reshape(4, 4).T
+        self._K = e.K.reshape(6, 6)
+        self._D = e.D.reshape(6, 6)
+        self._O_T_EE_d[3, :] = (0.0, 0.0, 0.0, 1.0)
+        self._safety = [e.views[f"safety.{n}"] for n in (
+            "torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite",
+            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output")]
+
+    def record(self, seq: int, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance, cmd: Command,
+               tau: np.ndarray, skill_id: int, skill_state: int, compute_ns: int, period_ns: int, backend_ns: int,
+               deadline_misses: int, stream_seq: int, stream_sent_time: float, safety_counts: np.ndarray,
+               stream_refused: int, stream_superseded: int) -> None:
+        e = self.enc
+        e.seq[0] = seq
+        e.time[0] = state.time
+        e.wall_time[0] = time.time()
+        e.q[:] = state.q
+        e.dq[:] = state.dq
+        e.tau_J[:] = state.tau_J
+        e.tau_ext_hat[:] = state.tau_ext_hat
+        self._O_T_EE[:] = state.O_T_EE
+        e.O_F_ext_hat_K[:] = state.O_F_ext_hat_K
+        e.O_dP_EE[:] = model.twist
+        e.tau_c[:] = tau
+        e.O_F_c[:] = cmd.wrench
+        if desired.space == Space.CARTESIAN:
+            self._O_T_EE_d[:3, :3] = desired.rotation
+            self._O_T_EE_d[:3, 3] = desired.position
+            e.q_d[:] = np.nan
+        else:
+            self._O_T_EE_d[:3, :] = np.nan
+            e.q_d[:] = desired.q
+        self._K[:] = imp.K
+        self._D[:] = imp.D
+        e.K_q[:] = imp.K_q
+        e.D_q[:] = imp.D_q
+        e.skill_id[0] = skill_id
+        e.skill_state[0] = skill_state
+        e.compute_ns[0] = min(compute_ns, 0xFFFFFFFF)
+        e.period_ns[0] = min(period_ns, 0xFFFFFFFF)
+        e.backend_ns[0] = min(backend_ns, 0xFFFFFFFF)
+        e.deadline_misses[0] = deadline_misses
+        e.stream_seq[0] = stream_seq
+        e.stream_sent_time[0] = stream_sent_time
+        for view, n in zip(self._safety, safety_counts):
+            view[0] = n
+        e.safety_stream_refused[0] = stream_refused
+        e.safety_stream_superseded[0] = stream_superseded
+        e.gripper_width[0] = state.gripper_width
+        self.ring[seq % self.capacity] = e.u8
+        self.latest = seq
+
+    def record_bytes(self, seq: int) -> bytes | None:
+        """The encoded State of tick ``seq`` if the ring still holds it."""
+        if seq < 0 or seq > self.latest or seq <= self.latest - self.capacity:
+            return None
+        rec = self.ring[seq % self.capacity].tobytes()
+        return rec if int.from_bytes(rec[3:11], "little") == seq else None
+
+    def history(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0, tick_s: float = 0.001) -> np.ndarray:
+        """Records, oldest first, as an (N, size) uint8 copy; only complete, consistent ones."""
+        latest = self.latest
+        if latest < 0:
+            return np.zeros((0, LAYOUT.size), dtype=np.uint8)
+        # keep one record of slack: the loop may be writing the slot after `latest`
+        oldest = max(0, latest - self.capacity + 2)
+        start = oldest
+        if since_seq > 0:
+            start = max(start, since_seq)
+        elif seconds > 0:
+            start = max(start, latest - int(round(seconds / tick_s)) + 1)
+        end = latest if until_seq <= 0 else min(latest, until_seq)
+        if end < start:
+            return np.zeros((0, LAYOUT.size), dtype=np.uint8)
+        idx = np.arange(start, end + 1) % self.capacity
+        out = self.ring[idx]
+        # a slot the loop overwrote while we copied carries a newer seq: drop it (only the oldest can be)
+        seq_slot = LAYOUT.slots["seq"]
+        seqs = out[:, seq_slot.offset:seq_slot.offset + 8].copy().view("<u8")[:, 0]
+        ok = seqs == np.arange(start, end + 1, dtype=np.uint64)
+        return out if ok.all() else out[ok]

@@ -1,0 +1,178 @@
+"""The only Zenoh code of the server.
+
+* Callbacks run on Zenoh's threads; they decode, validate and hand over — they never block and
+  never wait for the loop (a blocked callback would hold up every other message on the link).
+* Everything the server sends goes through one *outbox* thread: each tick's state record, status
+  updates, and replies that the loop produces (sim operations). A Zenoh put costs tens of
+  microseconds, which the 1 kHz tick does not pay: it only marks a record ready.
+* The state publisher drops rather than blocks when a subscriber is slow; a client that misses
+  states can fetch them from the history queryable (the ring buffer keeps every tick).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import zenoh
+
+from vilc.protocol import codec, common_pb2
+from vilc.protocol import keys as keys_mod
+from vilc.server.errors import Refusal
+from vilc.server.telemetry import Telemetry
+
+log = logging.getLogger("vilc.server.transport")
+
+#: the outbox publishes states one by one; further behind than this, it skips to the newest
+MAX_PUBLISH_BACKLOG = 100
+
+
+@dataclass
+class Handlers:
+    """What the daemon does with each request. Each returns the reply's bytes (or None when it
+    replies later through :meth:`ServerTransport.reply_later`)."""
+
+    skill: Callable[[bytes], bytes]
+    stream: Callable[[bytes], None]
+    history: Callable[[bytes], bytes]
+    info: Callable[[], bytes]
+    sim: Callable[[str, bytes, Callable[[bytes], None]], None]
+
+
+class ServerTransport:
+    def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers) -> None:
+        self.keys = keys
+        self.telemetry = telemetry
+        self.handlers = handlers
+        zenoh.init_log_from_env_or("error")
+        allow_remote = os.environ.get("VILC_ALLOW_REMOTE") == "1"
+        conf = keys_mod.session_config(listen=[listen], allow_remote=allow_remote)
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        self._outbox: deque[Callable[[], None]] = deque()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.published = 0
+        self.publish_skipped = 0
+        self._next_seq = 0
+        s = self.session
+        self.pub_state = s.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP,
+                                             priority=zenoh.Priority.REAL_TIME, express=True)
+        self.pub_status = s.declare_publisher(keys.status, congestion_control=zenoh.CongestionControl.BLOCK,
+                                              reliability=zenoh.Reliability.RELIABLE)
+        self._subs = [
+            s.declare_subscriber(keys.stream, self._on_stream),
+            s.declare_queryable(keys.skill, self._on_skill),
+            s.declare_queryable(keys.history, self._on_history),
+            s.declare_queryable(keys.info, self._on_info),
+            s.declare_queryable(keys.sim_all, self._on_sim),
+        ]
+        self._alive = s.liveliness().declare_token(keys.alive)
+        self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ from the loop thread
+    def notify(self) -> None:
+        """A new state record is ready (cheap: sets an event)."""
+        self._wake.set()
+
+    def send_status(self, payload: bytes) -> None:
+        self._outbox.append(lambda: self.pub_status.put(payload))
+        self._wake.set()
+
+    def later(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the outbox thread (replies produced by the loop)."""
+        self._outbox.append(fn)
+        self._wake.set()
+
+    # ------------------------------------------------------------------ outbox thread
+    def _run_outbox(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(0.05)
+            self._wake.clear()
+            try:
+                self._publish_states()
+                while self._outbox:
+                    self._outbox.popleft()()
+            except Exception:
+                log.exception("outbox")
+
+    def _publish_states(self) -> None:
+        latest = self.telemetry.latest
+        if latest < self._next_seq:
+            return
+        if latest - self._next_seq >= MAX_PUBLISH_BACKLOG:
+            self.publish_skipped += latest - self._next_seq
+            self._next_seq = latest
+        while self._next_seq <= latest:
+            rec = self.telemetry.record_bytes(self._next_seq)
+            self._next_seq += 1
+            if rec is not None:
+                self.pub_state.put(rec)
+                self.published += 1
+
+    # ------------------------------------------------------------------ Zenoh callbacks
+    @staticmethod
+    def _payload(obj) -> bytes:
+        p = obj.payload
+        return b"" if p is None else p.to_bytes()
+
+    def _reply(self, query: zenoh.Query, data: bytes) -> None:
+        try:
+            query.reply(query.key_expr, data)
+        finally:
+            query.drop()
+
+    def _reply_or_refuse(self, query: zenoh.Query, produce: Callable[[], bytes]) -> None:
+        """Reply with ``produce()``, or with an error reply carrying the Refusal it raised."""
+        try:
+            data = produce()
+        except Refusal as r:
+            try:
+                query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
+            finally:
+                query.drop()
+            return
+        self._reply(query, data)
+
+    def _guard(self, what: str, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except Exception:  # a bug in a handler must not take the session down
+            log.exception("handling %s", what)
+
+    def _on_stream(self, sample: zenoh.Sample) -> None:
+        self._guard("stream", lambda: self.handlers.stream(self._payload(sample)))
+
+    def _on_skill(self, query: zenoh.Query) -> None:
+        self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))))
+
+    def _on_history(self, query: zenoh.Query) -> None:
+        self._guard("history", lambda: self._reply_or_refuse(query, lambda: self.handlers.history(self._payload(query))))
+
+    def _on_info(self, query: zenoh.Query) -> None:
+        self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info))
+
+    def _on_sim(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        op = key.rsplit("/", 1)[-1]
+        payload = self._payload(query)
+
+        def reply(data: bytes) -> None:
+            self.later(lambda: self._reply(query, data))
+
+        self._guard("sim", lambda: self.handlers.sim(op, payload, reply))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=2.0)
+        try:
+            self._alive.undeclare()
+        except Exception:
+            pass
+        self.session.close()
