@@ -400,6 +400,21 @@ class Arm:
     def publish_stream(self, payload: bytes) -> None:
         self._t.put(self.keys.stream, payload)
 
+    # ------------------------------------------------------------------ telemetry
+    def history_records(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0) -> np.ndarray:
+        """Encoded States kept by the server (its ring buffer, default 30 s), oldest first, (N, size) uint8."""
+        req = state_pb2.HistoryRequest(seconds=seconds, since_seq=since_seq, until_seq=until_seq)
+        data = self._t.query(self.keys.history, codec.encode(req), QUERY_TIMEOUT_S)
+        try:
+            return codec.state_batch_records(data, what="history reply")
+        except codec.CodecError as exc:
+            raise ProtocolError(str(exc)) from None
+
+    def history(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0) -> dict[str, np.ndarray]:
+        """The last ``seconds`` of telemetry (or ticks ``since_seq``..``until_seq``) as numpy columns,
+        one row per tick: ``seq``, ``time`` [s], ``q`` (N, 7), ``O_T_EE`` (N, 16, column-major), ..."""
+        return codec.state_columns(self.history_records(seconds, since_seq, until_seq))
+
     # ------------------------------------------------------------------ lifecycle
     @property
     def transport(self) -> ClientTransport:

@@ -74,7 +74,8 @@ class ServerConfig:
     listen: str = "tcp/127.0.0.1:7447"
     tick_s: float = 0.001
     history_s: float = 30.0  # telemetry kept for history queries [s]
-    spin_us: float = 250.0  # realtime clock: busy-wait this long before each deadline [us]
+    spin_us: float = 900.0  # realtime clock: spin (yielding) this long before each slot instead of sleeping [us]
+    gil_switch_us: float = 200.0  # Python's GIL switch interval: how long another thread may hold up the tick [us]
     step_lease_s: float = 2.0  # lockstep: a stepping client that is silent this long is let go [s]
     joint_stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # idle hold [Nm/rad]
     nullspace_stiffness: float = 10.0  # [Nm/rad] default posture stiffness of Cartesian controllers

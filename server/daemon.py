@@ -111,6 +111,7 @@ class Server:
             self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(skill=status)))
 
     def run(self) -> None:
+        sys.setswitchinterval(self.config.gil_switch_us * 1e-6)
         log.info("vilc-server %s: robot %s (%s, %s backend, %s clock) on %s", package_version(), self.config.robot,
                  self.desc.name, self.config.backend, self.config.clock, self.config.listen)
         try:
@@ -293,6 +294,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="override one setting, e.g. --set mujoco.noise.tau_J_std=0.1 (repeatable)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.add_argument("--print-config", action="store_true", help="print the resulting configuration and exit")
+    p.add_argument("--benchmark-empty-loop", type=float, metavar="SECONDS",
+                   help="run the realtime clock with no work for SECONDS, print its statistics as JSON, exit")
     return p.parse_args(argv)
 
 
@@ -314,7 +317,13 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display
     args = parse_args(argv)
+    if args.benchmark_empty_loop:
+        from vilc.server.loop import empty_loop_benchmark
+
+        print(json.dumps(empty_loop_benchmark(args.benchmark_empty_loop)))
+        return 0
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)
     try:
         config = config_from_args(args)
         if args.print_config:

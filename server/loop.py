@@ -17,6 +17,8 @@ run. A holder silent for ``step_lease_s`` is let go.
 from __future__ import annotations
 
 import ctypes
+import gc
+import os
 import logging
 import threading
 import time
@@ -66,8 +68,10 @@ class RealtimeClock:
         remaining = nxt - now
         if remaining > self.spin_ns:
             time.sleep((remaining - self.spin_ns) * 1e-9)
+        # Spin to the slot, yielding the GIL and the CPU on every turn: the core stays awake (a tick
+        # after a deep sleep runs up to 3x slower on a VM) and the network threads still run.
         while time.perf_counter_ns() < nxt:
-            pass
+            os.sched_yield()
         self.slot_ns = nxt
 
     @property
@@ -180,6 +184,9 @@ class Loop:
         reduce_timer_slack()
         self.state = self.backend.start()
         self.engine.start(self.state)
+        # Everything built so far lives as long as the server: keep the collector from walking it.
+        gc.collect()
+        gc.freeze()
         try:
             self.backend.control(self._tick, lambda: self._running, self._wait)
         finally:
@@ -199,7 +206,9 @@ class Loop:
                 self.clock.wait()
         else:
             self.clock.wait()
-        self._wait_end = time.perf_counter_ns()
+        now = time.perf_counter_ns()
+        self.engine.period_ns = now - self._wait_end if self._wait_end else 0
+        self._wait_end = now
 
     def _tick(self, state: RobotState) -> object:
         engine = self.engine
@@ -212,3 +221,33 @@ class Loop:
         self.state = state
         self.notify()
         return tau
+
+
+def empty_loop_benchmark(seconds: float, period_s: float = 0.001, spin_us: float = 250.0) -> dict:
+    """The same realtime clock with no work: this machine's own pacing limit, for ``vilc bench``.
+
+    Returns period statistics [us] and deadline misses (a tick whose slot started late by more than
+    a period, or that ended after its slot) over ``seconds``.
+    """
+    import numpy as np
+
+    reduce_timer_slack()
+    clock = RealtimeClock(period_s, spin_us)
+    n = int(seconds / period_s)
+    starts = np.zeros(n, dtype=np.int64)
+    misses = 0
+    for i in range(n):
+        clock.wait()
+        starts[i] = time.perf_counter_ns()
+        if starts[i] > clock.deadline_ns:
+            misses += 1
+    periods = np.diff(starts) / 1e3
+    return {
+        "ticks": n,
+        "seconds": seconds,
+        "period_us": {"p50": float(np.percentile(periods, 50)), "p99": float(np.percentile(periods, 99)),
+                      "max": float(periods.max())},
+        "period_jitter_p99_us": float(np.percentile(np.abs(periods - period_s * 1e6), 99)),
+        "deadline_misses": misses + clock.skipped,
+        "skipped_slots": clock.skipped,
+    }

@@ -51,10 +51,12 @@ class RobotModel:
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
         self.M = np.zeros((n, n))
-        self.M_inv = np.zeros((n, n))
+        self.Minv_Jt = np.zeros((n, 6))
+        self.M_llt = None
         self.J = np.zeros((6, n))
         self.Lambda = np.zeros((6, 6))
         self.Lambda_inv = np.zeros((6, 6))
+        # Lambda, Lambda_inv, Minv_Jt and dJ_dq are valid after dynamics() in the same tick
         self.coriolis = np.zeros(n)  # C(q, dq) dq [Nm]
         self.gravity = np.zeros(n)  # g(q) [Nm]
         self.dJ_dq = np.zeros(6)  # J̇(q, dq) dq [m/s^2, rad/s^2]
@@ -66,41 +68,53 @@ class RobotModel:
         self._eye6 = np.eye(6)
         self._eye_n = np.eye(n)
         self._strict_lower = np.tril(np.ones((n, n), dtype=bool), -1)
-        self._tmp67 = np.zeros((6, n))
         self._links_seq = -1
         self._links = np.zeros((len(self.link_ids), 3))
         self.seq = -1
+        self._dyn_seq = -1
 
     def update(self, q: np.ndarray, dq: np.ndarray, seq: int = 0) -> None:
-        """Recompute everything for joint positions ``q`` [rad] and velocities ``dq`` [rad/s], shape (7,)."""
+        """Recompute for joint positions ``q`` [rad] and velocities ``dq`` [rad/s], shape (7,).
+
+        Kinematics, J, M, C dq and g are computed here in one pass (pinocchio's computeAllTerms);
+        M^-1, Lambda and J̇ q̇ on first use in the tick (:meth:`dynamics`), once.
+        """
         model, data = self.model, self.data
         self.q[:] = q
         self.dq[:] = dq
         self.seq = seq
-        # Forward kinematics with zero joint acceleration → frame accelerations are J̇ q̇.
-        pin.forwardKinematics(model, data, self.q, self.dq, self._zero)
+        pin.computeAllTerms(model, data, self.q, self.dq)  # FK, joint Jacobians, M (upper), nle, g
         pin.updateFramePlacements(model, data)
-        pin.computeJointJacobians(model, data)
         self.J[:] = pin.getFrameJacobian(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
-        acc = pin.getFrameClassicalAcceleration(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
-        self.dJ_dq[:3] = acc.linear
-        self.dJ_dq[3:] = acc.angular
         self.O_T_EE[:] = data.oMf[self.ee_id].homogeneous
         np.dot(self.J, self.dq, out=self.twist)
-        # Dynamics: M (upper triangle from CRBA, mirrored), C dq + g, g.
-        pin.crba(model, data, self.q)
         M = self.M
         M[:] = data.M
         np.copyto(M, data.M.T, where=self._strict_lower)
-        pin.nonLinearEffects(model, data, self.q, self.dq)
-        self.gravity[:] = pin.computeGeneralizedGravity(model, data, self.q)
-        np.subtract(data.nle, self.gravity, out=self.coriolis)
-        # M^-1 and the operational-space inertia Lambda = (J M^-1 J^T)^-1.
-        self.M_inv[:] = eigenpy.LLT(M).solve(self._eye_n)
-        np.dot(self.J, self.M_inv, out=self._tmp67)
-        np.dot(self._tmp67, self.J.T, out=self.Lambda_inv)
+        self.gravity[:] = data.g
+        np.subtract(data.nle, data.g, out=self.coriolis)
+        self._dyn_seq = -1
+
+    def dynamics(self) -> None:
+        """Lambda = (J M^-1 J^T)^-1, M^-1 J^T and J̇ q̇ for this tick (computed once, on first call)."""
+        if self._dyn_seq == self.seq:
+            return
+        model, data = self.model, self.data
+        self.M_llt = eigenpy.LLT(self.M)
+        self.Minv_Jt[:] = self.M_llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
+        np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)
         self.Lambda_inv.flat[::7] += LAMBDA_EPS
         self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)
+        pin.computeJointJacobiansTimeVariation(model, data, self.q, self.dq)
+        dJ = pin.getFrameJacobianTimeVariation(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        np.dot(dJ, self.dq, out=self.dJ_dq)
+        self._dyn_seq = self.seq
+
+    @property
+    def M_inv(self) -> np.ndarray:
+        """M^-1 (7, 7) of this tick (a new array; the tick's own code uses ``Minv_Jt``)."""
+        self.dynamics()
+        return self.M_llt.solve(self._eye_n)
 
     @property
     def quaternion(self) -> np.ndarray:

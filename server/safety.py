@@ -56,6 +56,7 @@ class Safety:
         self.rise_limited = False  # set per skill by the engine: True for varying stiffness
         self._has_prev = False
         self._tmp = np.zeros(desc.dof)
+        self._tmp2 = np.zeros(desc.dof)
 
     def count(self, name: str, n: int = 1) -> None:
         self.counts[_I[name]] += n
@@ -78,8 +79,8 @@ class Safety:
     def limit_stiffness(self, imp: Impedance) -> None:
         K = imp.K
         if imp.diagonal:
-            k = np.diagonal(K)
-            if np.any(k < self.k_lo) or np.any(k > self.k_hi):
+            k = K.diagonal()
+            if (k < self.k_lo).any() or (k > self.k_hi).any():
                 self.count("stiffness_bound")
                 np.fill_diagonal(K, np.clip(k, self.k_lo, self.k_hi))
         else:
@@ -101,15 +102,17 @@ class Safety:
 
     def _limit_rise(self, imp: Impedance) -> None:
         K = imp.K
-        k_prev = np.diagonal(self.K_prev)
-        rise = np.diagonal(K) - k_prev
+        k_prev = self.K_prev.diagonal()
+        rise = K.diagonal() - k_prev
+        if (rise <= 0.0).all():  # constant or falling: nothing to limit
+            return
         allowed = self.rise_bound(k_prev, imp.zeta, imp.mass) * self.dt
         over = rise > allowed
         if not over.any():
             return
         self.count("stiffness_rate")
         if imp.diagonal:
-            np.fill_diagonal(K, np.where(over, k_prev + allowed, np.diagonal(K)))
+            np.fill_diagonal(K, np.where(over, k_prev + allowed, K.diagonal()))
         else:
             # blend towards the request: K_prev + s (K - K_prev) stays symmetric positive definite
             s = float(np.min(np.where(over, allowed / np.maximum(rise, 1e-12), 1.0)))
@@ -118,8 +121,8 @@ class Safety:
     def limit_damping(self, imp: Impedance) -> None:
         D = imp.D
         if imp.diagonal:
-            d = np.diagonal(D)
-            if np.any(d < self.d_lo) or np.any(d > self.d_hi):
+            d = D.diagonal()
+            if (d < self.d_lo).any() or (d > self.d_hi).any():
                 self.count("damping_bound")
                 np.fill_diagonal(D, np.clip(d, self.d_lo, self.d_hi))
         else:
@@ -134,30 +137,31 @@ class Safety:
         cfg = self.cfg
         tmp = self._tmp
         # soft position limits: a spring back into the allowed range
-        below = q < self.q_soft_lo
-        above = q > self.q_soft_hi
-        if below.any() or above.any():
+        if (q < self.q_soft_lo).any() or (q > self.q_soft_hi).any():
             self.count("joint_position")
             np.subtract(self.q_soft_lo, q, out=tmp)
-            tau += np.where(below, cfg.joint_position_stiffness * tmp, 0.0)
+            np.maximum(tmp, 0.0, out=tmp)  # > 0 only below the soft lower limit
+            tau += cfg.joint_position_stiffness * tmp
             np.subtract(self.q_soft_hi, q, out=tmp)
-            tau += np.where(above, cfg.joint_position_stiffness * tmp, 0.0)
+            np.minimum(tmp, 0.0, out=tmp)  # < 0 only above the soft upper limit
+            tau += cfg.joint_position_stiffness * tmp
         # soft velocity limits: damping beyond the soft limit
         np.abs(dq, out=tmp)
-        fast = tmp > self.dq_soft
-        if fast.any():
+        if (tmp > self.dq_soft).any():
             self.count("joint_velocity")
-            excess = np.sign(dq) * (tmp - self.dq_soft)
-            tau -= np.where(fast, cfg.joint_velocity_damping * excess, 0.0)
+            tmp -= self.dq_soft
+            np.maximum(tmp, 0.0, out=tmp)
+            tau -= cfg.joint_velocity_damping * np.sign(dq) * tmp
         # torque clamp
         lim = self.desc.tau_max
         np.abs(tau, out=tmp)
-        if np.any(tmp > lim):
+        if (tmp > lim).any():
             self.count("torque_clamp")
             np.clip(tau, -lim, lim, out=tau)
         # torque rate
         np.subtract(tau, self.tau_prev, out=tmp)
-        if np.any(np.abs(tmp) > self._dtau):
+        np.abs(tmp, out=self._tmp2)
+        if (self._tmp2 > self._dtau).any():
             self.count("torque_rate")
             np.clip(tmp, -self._dtau, self._dtau, out=tmp)
             np.add(self.tau_prev, tmp, out=tau)

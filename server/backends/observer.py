@@ -11,6 +11,7 @@ the end effector through the Jacobian's damped pseudo-inverse; so does this esti
 
 from __future__ import annotations
 
+import eigenpy
 import numpy as np
 import pinocchio as pin
 
@@ -34,7 +35,8 @@ class MomentumObserver:
         self._started = False
         self.tau_ext_hat = np.zeros(n)  # libfranka's sign: -r
         self.O_F_ext_hat_K = np.zeros(6)  # wrench the end effector exerts, base frame
-        self._tmp = np.zeros(n)
+        self._M = np.zeros((n, n))
+        self._strict_lower = np.tril(np.ones((n, n), dtype=bool), -1)
 
     def reset(self) -> None:
         self.r[:] = 0.0
@@ -44,8 +46,10 @@ class MomentumObserver:
     def update(self, q: np.ndarray, dq: np.ndarray, tau_m: np.ndarray) -> None:
         """One step with the measured joints and the total motor torque (gravity included) [Nm]."""
         model, data = self.model, self.data
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        pin.crba(model, data, q)
+        M = self._M
+        M[:] = data.M
+        np.copyto(M, data.M.T, where=self._strict_lower)
         p = M @ dq
         if not self._started:
             self._p0[:] = p
@@ -62,4 +66,4 @@ class MomentumObserver:
         # tau_ext = J^T F  →  F = (J J^T + λ² I)^-1 J tau_ext
         JJt = J @ J.T
         JJt.flat[::7] += WRENCH_DAMPING
-        self.O_F_ext_hat_K[:] = np.linalg.solve(JJt, J @ self.tau_ext_hat)
+        self.O_F_ext_hat_K[:] = eigenpy.LDLT(JJt).solve(J @ self.tau_ext_hat)

@@ -141,6 +141,8 @@ def build(desc: RobotDescription, timestep: float, gripper_width: float = 0.08) 
     # joint equality); one position servo drives both with the Franka Hand's force limit.
     f1 = desc.finger_joints[0]
     grip = spec.add_actuator(name="gripper", target=f1, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    grip.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+    grip.biastype = mujoco.mjtBias.mjBIAS_AFFINE
     grip.gainprm[0] = 2000.0
     grip.biasprm[:3] = [0.0, -2000.0, -40.0]
     grip.ctrllimited = True

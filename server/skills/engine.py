@@ -119,11 +119,10 @@ class Engine:
         self.stream_seq = 0
         self.stream_sent_time = 0.0
         # timings reported by the loop
-        self.period_ns = 0
+        self.period_ns = 0  # between the starts of the last two cycles (slot starts)
         self.backend_ns = 0
         self.deadline_misses = 0
         self.compute_ns = 0
-        self._last_start_ns = 0
         self.started = False
 
     # ------------------------------------------------------------------ from network threads
@@ -173,9 +172,6 @@ class Engine:
     def tick(self, state: RobotState) -> np.ndarray:
         """Compute this tick's command [Nm] (gravity excluded), shape (7,). Never raises."""
         t_start = time.perf_counter_ns()
-        if self._last_start_ns:
-            self.period_ns = t_start - self._last_start_ns
-        self._last_start_ns = t_start
         ctx = self.ctx
         ctx.state = state
         self.model.update(state.q, state.dq, self.seq)

@@ -20,7 +20,10 @@ where ``C dq - J^T Lambda Jdot dq`` is the joint-space form of the task-space Co
 ``Gamma v_e`` of (2.10). The pose error is ``dx = [p_d - p; R_e eps]`` with ``eps`` the vector part
 of the difference quaternion ``q_e^-1 ⊗ q_d`` (2.7), taken the short way. With
 ``geometric_stiffness``, ``K_P dx`` is replaced by the wrench ``h_Delta`` of (2.16)–(2.18), with
-the stiffness blocks expressed in the end-effector frame.
+the stiffness blocks expressed in the end-effector frame. Note the factor between the two: the plain
+law's rotational stiffness acts on ``eps = sin(theta/2) axis`` (as in the thesis and in Franka's own
+example controller), so a small rotation ``theta`` is resisted by ``k theta / 2``; the geometric law's
+``2 E^T eps`` gives ``k theta``.
 """
 
 from __future__ import annotations
@@ -38,7 +41,13 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 def orientation_error(R_e: np.ndarray, R_d: np.ndarray) -> tuple[float, np.ndarray]:
     """(eta, eps) of the difference quaternion q_e^-1 ⊗ q_d (2.7), eps in the EE frame, eta >= 0."""
-    x, y, z, w = pin.Quaternion(R_e.T @ R_d).coeffs()
+    R = R_e.T @ R_d
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    if trace > -0.9:  # rotation well below pi: the direct formula is well conditioned
+        eta = 0.5 * np.sqrt(1.0 + trace)
+        eps = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) * (0.25 / eta)
+        return eta, eps
+    x, y, z, w = pin.Quaternion(R).coeffs()
     if w < 0.0:
         x, y, z, w = -x, -y, -z, -w
     return w, np.array([x, y, z])
@@ -85,6 +94,7 @@ class CartesianLaw:
 
     def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
         model, state = ctx.model, ctx.state
+        model.dynamics()
         self.pose_error(model, desired)
         np.subtract(desired.twist, model.twist, out=self.dv)
         h = self._h
@@ -104,15 +114,17 @@ class CartesianLaw:
         elif self.acceleration_feedforward:
             h += model.Lambda @ desired.accel
         out.wrench[:] = h
-        if self.coriolis:
-            h = h - model.Lambda @ model.dJ_dq
-        np.dot(model.J.T, h, out=out.tau)
-        if self.coriolis:
-            out.tau += model.coriolis
-        # null-space posture: N tau_n = tau_n - J^T Lambda J M^-1 tau_n
+        # null-space posture tau_n, projected: N tau_n = tau_n - J^T Lambda (J M^-1) tau_n
         tn = self._tn
         np.subtract(self.q_null, state.q, out=tn)
         tn *= self.K_null
         tn -= self.D_null * state.dq
+        a = self._tmp6
+        np.dot(model.Minv_Jt.T, tn, out=a)  # J M^-1 tau_n
+        if self.coriolis:
+            a += model.dJ_dq  # and the task-space Coriolis term Lambda J̇ q̇
+        h -= model.Lambda @ a
+        np.dot(model.J.T, h, out=out.tau)
         out.tau += tn
-        out.tau -= model.J.T @ (model.Lambda @ (model.J @ (model.M_inv @ tn)))
+        if self.coriolis:
+            out.tau += model.coriolis

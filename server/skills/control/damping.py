@@ -28,13 +28,14 @@ class DampingRule:
 
     def prepare(self, ctx: TickContext, imp: Impedance) -> None:
         """Phase 1: explicit damping, and the (zeta, mass) per axis for the rise-rate bound."""
-        np.copyto(self._lam, np.diagonal(ctx.model.Lambda))
+        ctx.model.dynamics()
+        np.copyto(self._lam, ctx.model.Lambda.diagonal())
         if self.kind == "explicit":
             imp.derive_damping = False
             imp.D[:] = self.D
-            k = np.maximum(np.diagonal(imp.K), 1e-9)
+            k = np.maximum(imp.K.diagonal(), 1e-9)
             imp.mass[:] = self._lam
-            imp.zeta[:] = np.diagonal(self.D) / (2.0 * np.sqrt(k * self._lam))
+            imp.zeta[:] = self.D.diagonal() / (2.0 * np.sqrt(k * self._lam))
         elif self.kind == "ratio":
             imp.derive_damping = True
             imp.mass[:] = self._lam
@@ -49,7 +50,7 @@ class DampingRule:
         if not imp.derive_damping:
             return
         if imp.diagonal:
-            k = np.maximum(np.diagonal(imp.K), 0.0)
+            k = np.maximum(imp.K.diagonal(), 0.0)
             imp.D[:] = 0.0
             if self.kind == "ratio":
                 np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(k * self._lam))
@@ -58,7 +59,7 @@ class DampingRule:
             return
         if self.kind == "ratio":
             imp.D[:] = 0.0
-            np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(np.maximum(np.diagonal(imp.K), 0.0) * self._lam))
+            np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(np.maximum(imp.K.diagonal(), 0.0) * self._lam))
         else:
             w, v = np.linalg.eigh(imp.K)
             imp.D[:] = (v * (2.0 * np.sqrt(np.maximum(w, 0.0)))) @ v.T

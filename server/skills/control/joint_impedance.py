@@ -29,7 +29,7 @@ class JointImpedance(FeedbackController):
         if self.D is not None:
             out.D_q[:] = self.D
         else:
-            np.multiply(self.K, np.diagonal(ctx.model.M), out=out.D_q)
+            np.multiply(self.K, ctx.model.M.diagonal(), out=out.D_q)
             np.sqrt(out.D_q, out=out.D_q)
             out.D_q *= 2.0
         out.K[:] = 0.0

@@ -1,0 +1,111 @@
+"""The safety layer: torque clamp and rate, soft joint limits, impedance bounds, Theorem 1's rise limit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vilc.server.config import SafetyConfig
+from vilc.server.safety import RISE_FLOOR, Safety
+from vilc.server.skills.base import Impedance
+
+
+@pytest.fixture
+def safety(panda):
+    return Safety(panda, SafetyConfig(), 0.001)
+
+
+def _count(s, name):
+    from vilc.server.safety import COUNTERS
+
+    return int(s.counts[COUNTERS.index(name)])
+
+
+def test_torque_clamp_then_rate_limit(safety, panda):
+    q, dq = panda.home, np.zeros(7)
+    tau = np.array([200.0, -200, 0, 0, 50, -50, 0])
+    safety.filter_torque(tau, q, dq)
+    # from zero, each joint moves at most 1000 Nm/s * 1 ms = 1 Nm per tick
+    assert np.allclose(tau, [1, -1, 0, 0, 1, -1, 0])
+    assert _count(safety, "torque_clamp") == 1 and _count(safety, "torque_rate") == 1
+    for _ in range(200):
+        tau = np.array([200.0, -200, 0, 0, 50, -50, 0])
+        safety.filter_torque(tau, q, dq)
+    assert np.allclose(tau, [87, -87, 0, 0, 12, -12, 0])  # clamped to 87 / 12 Nm
+
+
+def test_soft_joint_position_limit_pushes_back(safety, panda):
+    q = panda.home.copy()
+    q[3] = panda.q_max[3] - 0.01  # inside the 0.05 rad soft zone of joint 4's upper limit
+    safety.reset_torque(np.zeros(7))
+    tau = np.zeros(7)
+    for _ in range(10):
+        tau = np.zeros(7)
+        safety.filter_torque(tau, q, np.zeros(7))
+    assert tau[3] < 0 and np.allclose(np.delete(tau, 3), 0)
+    assert _count(safety, "joint_position") == 10
+
+
+def test_soft_velocity_limit_damps(safety, panda):
+    dq = np.zeros(7)
+    dq[1] = panda.dq_max[1]  # above 90 % of the maximum
+    tau = np.zeros(7)
+    safety.filter_torque(tau, panda.home, dq)
+    assert tau[1] < 0 and _count(safety, "joint_velocity") == 1
+
+
+def test_stiffness_and_damping_bounds(safety):
+    imp = Impedance()
+    imp.K[:] = np.diag([5000.0, 100, 100, 500, 10, 10])
+    safety.limit_stiffness(imp)
+    assert np.allclose(np.diag(imp.K), [3000, 100, 100, 300, 10, 10])
+    imp.D[:] = np.diag([1000.0, 10, 10, 100, 1, 1])
+    safety.limit_damping(imp)
+    assert np.allclose(np.diag(imp.D), [600, 10, 10, 60, 1, 1])
+    assert _count(safety, "stiffness_bound") == 1 and _count(safety, "damping_bound") == 1
+    # full matrices: eigenvalues of each block clipped, result still symmetric
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(3, 3))
+    imp.K[:] = 0
+    imp.K[:3, :3] = A @ A.T * 4000
+    imp.K[3:, 3:] = np.eye(3) * 50
+    imp.diagonal = False
+    safety.limit_stiffness(imp)
+    assert np.linalg.eigvalsh(imp.K[:3, :3]).max() <= 3000 + 1e-6 and np.allclose(imp.K, imp.K.T)
+
+
+def test_stiffness_rise_follows_theorem_1(safety):
+    """A step from 100 to 1500 N/m rises no faster than 2 a sqrt(k)^3 / (sqrt(k) + zeta a sqrt(m)); falls freely."""
+    safety.new_skill(rise_limited=True)
+    imp = Impedance()
+    ks = []
+    for i in range(400):
+        imp.K[:] = np.diag([100.0 if i == 0 else 1500.0] * 3 + [30.0] * 3)
+        imp.zeta[:] = 1.0
+        imp.mass[:] = 2.0
+        safety.limit_stiffness(imp)
+        ks.append(imp.K[0, 0])
+    ks = np.array(ks)
+    rates = np.diff(ks) / 0.001
+    bound = safety.rise_bound(ks[:-1], np.ones_like(ks[:-1]), np.full_like(ks[:-1], 2.0))
+    assert np.all(rates <= bound + 1e-6)
+    assert ks[1] < 1500 and ks[-1] > ks[1] and _count(safety, "stiffness_rate") > 0
+    imp.K[:] = np.diag([50.0] * 3 + [30.0] * 3)
+    safety.limit_stiffness(imp)
+    assert imp.K[0, 0] == 50.0  # falling is not limited
+    # the bound itself, at k = 400, alpha = 20, zeta = 1, m = 2
+    k, a = 400.0, 20.0
+    assert safety.rise_bound(np.array([k]), np.array([1.0]), np.array([2.0]))[0] == pytest.approx(
+        2 * a * np.sqrt(k) ** 3 / (np.sqrt(k) + a * np.sqrt(2.0)))
+    assert RISE_FLOOR > 0
+
+
+def test_new_skill_is_not_rate_limited_against_the_previous(safety):
+    imp = Impedance()
+    imp.K[:] = np.diag([10.0] * 6)
+    safety.new_skill(rise_limited=True)
+    safety.limit_stiffness(imp)
+    safety.new_skill(rise_limited=True)
+    imp.K[:] = np.diag([800.0] * 3 + [30.0] * 3)
+    safety.limit_stiffness(imp)
+    assert imp.K[0, 0] == 800.0

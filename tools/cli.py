@@ -1,0 +1,25 @@
+"""The ``vilc`` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="vilc", description="vilc tools: first move, Duplo pipeline, benchmarks.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run")
+    b.add_argument("what", choices=["loop", "all"], nargs="?", default="loop")
+    b.add_argument("--seconds", type=float, default=20.0)
+    b.add_argument("--json", dest="json_path", help="also write the results to this file")
+    args = parser.parse_args(argv)
+    if args.command == "bench":
+        from vilc.tools import bench
+
+        return bench.run(args.what, args.seconds, args.json_path)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
