@@ -404,11 +404,15 @@ class Arm:
     def history_records(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0) -> np.ndarray:
         """Encoded States kept by the server (its ring buffer, default 30 s), oldest first, (N, size) uint8."""
         req = state_pb2.HistoryRequest(seconds=seconds, since_seq=since_seq, until_seq=until_seq)
-        data = self._t.query(self.keys.history, codec.encode(req), QUERY_TIMEOUT_S)
+        parts = self._t.query_all(self.keys.history, codec.encode(req), QUERY_TIMEOUT_S)
         try:
-            return codec.state_batch_records(data, what="history reply")
+            chunks = [codec.state_batch_records(p, what="history reply") for p in parts]
         except codec.CodecError as exc:
             raise ProtocolError(str(exc)) from None
+        if not chunks:
+            return np.zeros((0, codec.LAYOUT.size), dtype=np.uint8)
+        records = np.concatenate(chunks)
+        return records[np.argsort(codec.record_seqs(records), kind="stable")]
 
     def history(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0) -> dict[str, np.ndarray]:
         """The last ``seconds`` of telemetry (or ticks ``since_seq``..``until_seq``) as numpy columns,

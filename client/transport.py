@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import threading
+import weakref
 from collections.abc import Callable
 
 import zenoh
@@ -16,6 +17,21 @@ from vilc.protocol import keys as keys_mod
 
 _lock = threading.Lock()
 _sessions: dict[str, list] = {}  # endpoint → [session, users]
+_transports: "weakref.WeakSet[ClientTransport]" = weakref.WeakSet()
+
+
+def _close_all() -> None:
+    """At interpreter exit, before threads are joined: close what scripts forgot to close."""
+    for t in list(_transports):
+        t.close()
+
+
+try:  # runs before the interpreter waits for non-daemon threads (unlike atexit)
+    threading._register_atexit(_close_all)  # type: ignore[attr-defined]
+except AttributeError:  # pragma: no cover - other Python implementations
+    import atexit
+
+    atexit.register(_close_all)
 
 
 class ClientTransport:
@@ -38,12 +54,14 @@ class ClientTransport:
         self._declared: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
+        _transports.add(self)
 
     def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(sample.payload.to_bytes())
 
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        # run on Zenoh's network thread (no extra Python thread that would hold up interpreter exit)
+        self._declared.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False)))
 
     def watch_alive(self, callback: Callable[[bool], None]) -> None:
         """``callback(True/False)`` when the server's liveliness token appears / disappears."""
@@ -51,7 +69,8 @@ class ClientTransport:
         def on_token(sample: zenoh.Sample) -> None:
             callback(sample.kind == zenoh.SampleKind.PUT)
 
-        self._declared.append(self.session.liveliness().declare_subscriber(self.keys.alive, on_token, history=True))
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            self.keys.alive, zenoh.handlers.Callback(on_token, indirect=False), history=True))
 
     def server_alive(self, timeout: float = 1.0) -> bool:
         replies = self.session.liveliness().get(self.keys.alive, timeout=timeout)
@@ -80,6 +99,30 @@ class ClientTransport:
             raise Refused(refusal.reason, refusal.field)
         raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
                       f"'{self.keys.robot}' on {self.endpoint}?")
+
+    def query_all(self, key: str, payload: bytes | None, timeout: float) -> list[bytes]:
+        """Every reply's bytes (a reply split in parts), in arrival order; an error reply raises Refused."""
+        from vilc.client.errors import Refused
+
+        replies = self.session.get(key, payload=payload, timeout=timeout,
+                                   consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE))
+        out = []
+        got_final = False
+        for reply in replies:
+            got_final = True
+            if reply.ok is not None:
+                out.append(reply.ok.payload.to_bytes())
+                continue
+            err = reply.err.payload.to_bytes()
+            try:
+                refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
+            except codec.CodecError:
+                raise ProtocolError(f"{key}: an error reply that is not a vilc Refusal: {err[:200]!r}") from None
+            raise Refused(refusal.reason, refusal.field)
+        if not got_final and not self.server_alive(1.0):
+            raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
+                          f"'{self.keys.robot}' on {self.endpoint}?")
+        return out
 
     def close(self) -> None:
         if self._closed:

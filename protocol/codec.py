@@ -285,6 +285,12 @@ def states_to_records(states: list[state_pb2.State]) -> np.ndarray:
     return out
 
 
+def record_seqs(records: np.ndarray) -> np.ndarray:
+    """The ``seq`` of each encoded State in an (N, size) uint8 array, shape (N,)."""
+    slot = LAYOUT.slots["seq"]
+    return np.ascontiguousarray(records[:, slot.offset : slot.offset + 8]).view("<u8")[:, 0].astype(np.uint64)
+
+
 def state_columns(records: np.ndarray) -> dict[str, np.ndarray]:
     """Columns of an (N, size) uint8 array of encoded States (see :meth:`StateLayout.columns`)."""
     return LAYOUT.columns(records)

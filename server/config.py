@@ -75,6 +75,7 @@ class ServerConfig:
     tick_s: float = 0.001
     history_s: float = 30.0  # telemetry kept for history queries [s]
     spin_us: float = 900.0  # realtime clock: spin (yielding) this long before each slot instead of sleeping [us]
+    loop_nice: int = -10  # scheduling priority of the loop thread (negative needs CAP_SYS_NICE; skipped if denied)
     gil_switch_us: float = 200.0  # Python's GIL switch interval: how long another thread may hold up the tick [us]
     step_lease_s: float = 2.0  # lockstep: a stepping client that is silent this long is let go [s]
     joint_stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # idle hold [Nm/rad]

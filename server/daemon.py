@@ -39,6 +39,7 @@ from vilc.server.transport import Handlers, ServerTransport
 log = logging.getLogger("vilc.server")
 
 MAX_STEP_TICKS = 1_000_000
+HISTORY_CHUNK = 256  # states per history reply
 
 
 def package_version() -> str:
@@ -92,7 +93,7 @@ class Server:
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
         busy = (lambda: self.backend.wrench_active) if self.backend.simulated else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
-                         notify=self._notify, busy=busy)
+                         notify=self._notify, busy=busy, nice=config.loop_nice)
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim))
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
@@ -164,14 +165,16 @@ class Server:
             return
         self.engine.inbox.offer(sample)
 
-    def on_history(self, payload: bytes) -> bytes:
+    def on_history(self, payload: bytes):
+        """StateBatch replies of at most HISTORY_CHUNK states each, oldest first (an iterator)."""
         try:
             req = codec.decode(state_pb2.HistoryRequest, payload, what="history query")
         except codec.CodecError as exc:
             raise Refusal("payload", str(exc)) from None
         seconds = v.non_negative("seconds", req.seconds)
-        records = self.telemetry.history(seconds, req.since_seq, req.until_seq, self.config.tick_s)
-        return codec.state_batch(records)
+        chunks = self.telemetry.history_chunks(seconds, req.since_seq, req.until_seq, self.config.tick_s,
+                                               HISTORY_CHUNK)
+        return (codec.state_batch(records) for records in chunks)
 
     def on_info(self) -> bytes:
         return codec.encode(common_pb2.ServerInfo.FromString(self.info.SerializeToString()))

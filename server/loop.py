@@ -34,6 +34,21 @@ log = logging.getLogger("vilc.server.loop")
 STEP_SYNC_TIMEOUT_S = 1.0
 
 
+def raise_priority(nice: int) -> str:
+    """Give the loop thread a larger CPU share (nice < 0 needs CAP_SYS_NICE or root); returns what happened.
+
+    Without it a thread that wakes on the loop's core may keep it for a whole scheduler slice
+    (several ms on a 2-core machine), which is a deadline miss.
+    """
+    if nice >= 0:
+        return "priority left as is"
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+        return f"loop thread at nice {nice}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"could not raise the loop's priority ({exc}); deadline misses may rise under load"
+
+
 def reduce_timer_slack() -> None:
     """Ask Linux for 1 ns timer slack (default 50 µs), so sleeps end closer to their deadline."""
     try:
@@ -68,8 +83,8 @@ class RealtimeClock:
         remaining = nxt - now
         if remaining > self.spin_ns:
             time.sleep((remaining - self.spin_ns) * 1e-9)
-        # Spin to the slot, yielding the GIL and the CPU on every turn: the core stays awake (a tick
-        # after a deep sleep runs up to 3x slower on a VM) and the network threads still run.
+        # Spin to the slot: the core stays awake (a tick after a deep sleep runs up to 3x slower on a
+        # VM); each turn yields the GIL to the network threads (measured best of spin styles here).
         while time.perf_counter_ns() < nxt:
             os.sched_yield()
         self.slot_ns = nxt
@@ -148,9 +163,11 @@ class Loop:
     """Drives a backend and the engine at the configured clock."""
 
     def __init__(self, backend: Backend, engine: Engine, clock: str, period_s: float, spin_us: float,
-                 step_lease_s: float, notify: Callable[[], None], busy: Callable[[], bool] = lambda: False) -> None:
+                 step_lease_s: float, notify: Callable[[], None], busy: Callable[[], bool] = lambda: False,
+                 nice: int = 0) -> None:
         self.backend = backend
         self.engine = engine
+        self.nice = nice
         self.clock_mode = clock
         self.clock = RealtimeClock(period_s, spin_us)
         self.gate = StepGate(step_lease_s, engine.inbox.seen)
@@ -182,6 +199,7 @@ class Loop:
     # ------------------------------------------------------------------ run
     def run(self) -> None:
         reduce_timer_slack()
+        log.info(raise_priority(self.nice))
         self.state = self.backend.start()
         self.engine.start(self.state)
         # Everything built so far lives as long as the server: keep the collector from walking it.

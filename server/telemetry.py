@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from vilc.protocol.codec import LAYOUT, StateEncoder
+from vilc.protocol.codec import LAYOUT, StateEncoder, record_seqs
 from vilc.server.backends.base import RobotState
 from vilc.server.model import RobotModel
 from vilc.server.skills.base import Command, Desired, Impedance, Space
@@ -84,11 +84,12 @@ class Telemetry:
         rec = self.ring[seq % self.capacity].tobytes()
         return rec if int.from_bytes(rec[3:11], "little") == seq else None
 
-    def history(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0, tick_s: float = 0.001) -> np.ndarray:
-        """Records, oldest first, as an (N, size) uint8 copy; only complete, consistent ones."""
+    def history_range(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0,
+                      tick_s: float = 0.001) -> tuple[int, int]:
+        """The seqs [start, end] a history request covers (end < start: none)."""
         latest = self.latest
         if latest < 0:
-            return np.zeros((0, LAYOUT.size), dtype=np.uint8)
+            return 0, -1
         # keep one record of slack: the loop may be writing the slot after `latest`
         oldest = max(0, latest - self.capacity + 2)
         start = oldest
@@ -97,12 +98,27 @@ class Telemetry:
         elif seconds > 0:
             start = max(start, latest - int(round(seconds / tick_s)) + 1)
         end = latest if until_seq <= 0 else min(latest, until_seq)
+        return start, end
+
+    def history(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0, tick_s: float = 0.001) -> np.ndarray:
+        """Records, oldest first, as an (N, size) uint8 copy; only complete, consistent ones."""
+        start, end = self.history_range(seconds, since_seq, until_seq, tick_s)
+        return self.copy_range(start, end)
+
+    def copy_range(self, start: int, end: int) -> np.ndarray:
+        """Records ``start``..``end`` (inclusive) still in the ring and not overwritten while copying."""
         if end < start:
             return np.zeros((0, LAYOUT.size), dtype=np.uint8)
         idx = np.arange(start, end + 1) % self.capacity
         out = self.ring[idx]
         # a slot the loop overwrote while we copied carries a newer seq: drop it (only the oldest can be)
-        seq_slot = LAYOUT.slots["seq"]
-        seqs = out[:, seq_slot.offset:seq_slot.offset + 8].copy().view("<u8")[:, 0]
-        ok = seqs == np.arange(start, end + 1, dtype=np.uint64)
+        ok = record_seqs(out) == np.arange(start, end + 1, dtype=np.uint64)
         return out if ok.all() else out[ok]
+
+    def history_chunks(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0, tick_s: float = 0.001,
+                       chunk: int = 256):
+        """The same records in chunks of ``chunk`` (an iterator): each copy is short, so the network
+        thread that builds a large reply never holds the GIL long enough to delay a tick."""
+        start, end = self.history_range(seconds, since_seq, until_seq, tick_s)
+        for a in range(start, end + 1, chunk):
+            yield self.copy_range(a, min(end, a + chunk - 1))

@@ -16,7 +16,7 @@ import logging
 import os
 import threading
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import zenoh
@@ -39,7 +39,7 @@ class Handlers:
 
     skill: Callable[[bytes], bytes]
     stream: Callable[[bytes], None]
-    history: Callable[[bytes], bytes]
+    history: Callable[[bytes], Iterable[bytes]]  # one reply per item
     info: Callable[[], bytes]
     sim: Callable[[str, bytes, Callable[[bytes], None]], None]
 
@@ -64,12 +64,15 @@ class ServerTransport:
                                              priority=zenoh.Priority.REAL_TIME, express=True)
         self.pub_status = s.declare_publisher(keys.status, congestion_control=zenoh.CongestionControl.BLOCK,
                                               reliability=zenoh.Reliability.RELIABLE)
+        # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
+        # messages, and no extra Python threads (they only decode and hand over, never block)
+        direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         self._subs = [
-            s.declare_subscriber(keys.stream, self._on_stream),
-            s.declare_queryable(keys.skill, self._on_skill),
-            s.declare_queryable(keys.history, self._on_history),
-            s.declare_queryable(keys.info, self._on_info),
-            s.declare_queryable(keys.sim_all, self._on_sim),
+            s.declare_subscriber(keys.stream, direct(self._on_stream)),
+            s.declare_queryable(keys.skill, direct(self._on_skill)),
+            s.declare_queryable(keys.history, direct(self._on_history)),
+            s.declare_queryable(keys.info, direct(self._on_info)),
+            s.declare_queryable(keys.sim_all, direct(self._on_sim)),
         ]
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
@@ -152,7 +155,17 @@ class ServerTransport:
         self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))))
 
     def _on_history(self, query: zenoh.Query) -> None:
-        self._guard("history", lambda: self._reply_or_refuse(query, lambda: self.handlers.history(self._payload(query))))
+        def replies() -> None:
+            try:
+                parts = self.handlers.history(self._payload(query))
+                for data in parts:
+                    query.reply(query.key_expr, data)
+            except Refusal as r:
+                query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
+            finally:
+                query.drop()
+
+        self._guard("history", replies)
 
     def _on_info(self, query: zenoh.Query) -> None:
         self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info))

@@ -9,11 +9,19 @@ import sys
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="vilc", description="vilc tools: first move, Duplo pipeline, benchmarks.")
     sub = parser.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="the first move: a simulated Panda driven through the client, with a plot")
+    d.add_argument("--out", default="vilc-demo", help="folder for the plot, picture and telemetry")
+    d.add_argument("--realtime", action="store_true", help="run the simulator at wall-clock pace (default lockstep)")
+    d.add_argument("--connect", help="use a running vilc-server at this endpoint instead of starting one")
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run")
     b.add_argument("what", choices=["loop", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     args = parser.parse_args(argv)
+    if args.command == "demo":
+        from vilc.tools import demo
+
+        return demo.run(args.out, args.realtime, args.connect)
     if args.command == "bench":
         from vilc.tools import bench
 

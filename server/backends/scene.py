@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from vilc.protocol import geometry
 from vilc.server.description import RobotDescription
 
 # Colours of the visual copies of the collision meshes.
@@ -96,7 +97,9 @@ def _camera(body, name: str, eye, target, fovy: float) -> None:
     right = np.cross(fwd, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     up = np.cross(right, fwd)
-    body.add_camera(name=name, pos=eye.tolist(), fovy=fovy).alt.xyaxes = [*right, *up]
+    # camera frame: x right, y up, looking along -z
+    R = np.column_stack([right, up, -fwd])
+    body.add_camera(name=name, pos=eye.tolist(), fovy=fovy, quat=geometry.matrix_to_quat(R).tolist())
 
 
 def _style_robot(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
