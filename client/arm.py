@@ -23,7 +23,7 @@ import numpy.typing as npt
 from vilc.client import poses
 from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout
 from vilc.client.state import ArmState, SkillResult
-from vilc.client.stream import ImpedanceStream, JointStreamHandle
+from vilc.client.stream import ImpedanceStream, JointStreamHandle, TorqueStream
 from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls
 from vilc.client.transport import ClientTransport
 from vilc.protocol import codec, common_pb2, skill_pb2, state_pb2
@@ -90,6 +90,10 @@ class Arm:
         except codec.CodecError:
             self.bad_messages += 1
             return
+        self.accept_state(msg)
+
+    def accept_state(self, msg: state_pb2.State) -> None:
+        """Take a state that arrived another way (a lockstep step's reply) if it is the newest."""
         with self._cond:
             if self._latest is None or msg.seq >= self._latest.seq or msg.seq + 1000 < self._latest.seq:
                 self._latest = msg
@@ -396,6 +400,15 @@ class Arm:
                                      joint_impedance=ctrl)
         req.termination.CopyFrom(StreamTimeout(timeout_s).to_proto())
         return JointStreamHandle(self, self.submit(req))
+
+    def start_torque_stream(self, *, tau: npt.ArrayLike | None = None, timeout_s: float = 0.1,
+                            name: str = "torque_stream") -> TorqueStream:
+        """Joint torques passed through (gravity excluded; clamped and rate-limited by the server's
+        safety layer); ``send(tau=...)`` them. The arm holds where it is when the stream stops."""
+        ctrl = skill_pb2.TorquePassThrough(tau=[] if tau is None else np.ravel(np.asarray(tau, float)).tolist())
+        req = skill_pb2.SkillRequest(name=name, hold=skill_pb2.Hold(), torque=ctrl)
+        req.termination.CopyFrom(StreamTimeout(timeout_s).to_proto())
+        return TorqueStream(self, self.submit(req))
 
     def publish_stream(self, payload: bytes) -> None:
         self._t.put(self.keys.stream, payload)

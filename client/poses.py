@@ -18,6 +18,9 @@ def as_matrix(pose: PoseLike) -> np.ndarray:
         q = np.asarray(pose[1], dtype=float)
         if p.shape != (3,) or q.shape not in ((4,), (3, 3)):
             raise ValueError(f"a pose tuple is (position (3,), quaternion (4,) w-x-y-z); got shapes {p.shape}, {q.shape}")
+        if q.shape == (4,) and not abs(float(np.linalg.norm(q)) - 1.0) <= 1e-3:
+            raise ValueError(f"quaternion {q.tolist()} is not a unit quaternion (norm {np.linalg.norm(q):.6g}); "
+                             "give (w, x, y, z) with norm 1")
         R = q if q.shape == (3, 3) else geometry.quat_to_matrix(q / np.linalg.norm(q))
         T = np.eye(4)
         T[:3, :3] = R
@@ -30,6 +33,9 @@ def as_matrix(pose: PoseLike) -> np.ndarray:
 
 
 def to_proto(pose: PoseLike) -> common_pb2.Pose:
+    """The Pose message; a (position, quaternion) tuple is sent as given, so the server checks it."""
+    if isinstance(pose, tuple) and len(pose) == 2 and np.shape(pose[1]) == (4,) and np.shape(pose[0]) == (3,):
+        return common_pb2.Pose(position=np.asarray(pose[0], float).tolist(), quaternion=np.asarray(pose[1], float).tolist())
     T = as_matrix(pose)
     return common_pb2.Pose(position=T[:3, 3].tolist(), quaternion=geometry.matrix_to_quat(T[:3, :3]).tolist())
 

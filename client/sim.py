@@ -67,11 +67,16 @@ class Sim:
         """A PNG of the scene from ``camera`` ("front", "side", "closeup", or "" for the free view)."""
         return self._call("render", sim_pb2.SimRequest(render=sim_pb2.Render(width=width, height=height, camera=camera))).png
 
-    def step(self, ticks: int = 1, sync: list[tuple[int, int]] | None = None) -> ArmState | None:
+    def step(self, ticks: int = 1, sync: list[tuple[int, int]] | None = None, arms=()) -> ArmState | None:
         """Advance exactly ``ticks`` ticks (lockstep clock) once the stream messages ``sync``
-        [(sender, seq), ...] have arrived; returns the state after the last one."""
+        [(sender, seq), ...] have arrived; returns the state after the last one, which the given
+        ``arms`` also take (so ``arm.state`` is the state after the step, not a late one)."""
         req = sim_pb2.SimRequest(step=sim_pb2.Step(ticks=ticks, sync=[sim_pb2.StreamSync(sender=s, seq=q) for s, q in (sync or [])]))
-        return self._state(self._call("step", req))
+        reply = self._call("step", req)
+        if reply.HasField("state"):
+            for arm in arms:
+                arm.accept_state(reply.state)
+        return self._state(reply)
 
     def release(self) -> None:
         """Let the lockstep clock run freely again."""
@@ -81,7 +86,7 @@ class Sim:
     def lockstep(self, *arms) -> Iterator["Stepper"]:
         """Hold the simulator's clock: inside, time advances only through ``stepper.step(n)``, and the
         given arms' blocking calls (``wait_for_skill``, blocking moves) step it instead of sleeping."""
-        stepper = Stepper(self)
+        stepper = Stepper(self, arms)
         for arm in arms:
             arm.stepper = stepper
         try:
@@ -105,8 +110,9 @@ class Sim:
 class Stepper:
     """Advances a lockstep simulation, waiting each time for the streams it was told about."""
 
-    def __init__(self, sim: Sim) -> None:
+    def __init__(self, sim: Sim, arms=()) -> None:
         self.sim = sim
+        self.arms = tuple(arms)
         self.streams: list = []
         self.ticks = 0
         self.state: ArmState | None = None
@@ -117,6 +123,6 @@ class Stepper:
 
     def step(self, ticks: int = 1) -> ArmState | None:
         sync = [s.sync for s in self.streams if s.seq > 0 and not s.closed]
-        self.state = self.sim.step(ticks, sync)
+        self.state = self.sim.step(ticks, sync, self.arms)
         self.ticks += ticks
         return self.state

@@ -149,11 +149,11 @@ class Server:
         return codec.encode(skill_pb2.SkillReply(accepted=False, field="command", reason="set start or stop"))
 
     def on_stream(self, payload: bytes) -> None:
-        skill = self.engine.current
         msg = None
         try:
             msg = codec.decode(stream_pb2.StreamTarget, payload, what="stream message")
-            sample = to_sample(msg, skill, self.desc.dof)
+            self.engine.inbox.arrived(msg.sender, msg.seq)
+            sample = to_sample(msg, self.engine.stream_target(msg.skill_id), self.desc.dof)
         except (Refusal, codec.CodecError) as exc:
             self.engine.inbox.refused += 1
             field, reason = (exc.field, exc.reason) if isinstance(exc, Refusal) else ("payload", str(exc))

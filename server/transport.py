@@ -15,6 +15,7 @@ import json
 import logging
 import os
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -30,6 +31,9 @@ log = logging.getLogger("vilc.server.transport")
 
 #: the outbox publishes states one by one; further behind than this, it skips to the newest
 MAX_PUBLISH_BACKLOG = 100
+#: stream messages kept between two takes (newest wins), and the shortest interval between takes
+STREAM_RING = 16
+STREAM_MIN_INTERVAL_S = 2e-4
 
 
 @dataclass
@@ -67,8 +71,12 @@ class ServerTransport:
         # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
+        # Stream messages go into a Rust-side ring (newest kept) and are taken by one thread: no GIL
+        # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
+        # than one the server does take (newest wins) and are counted by their sequence numbers.
+        self._stream_sub = s.declare_subscriber(keys.stream, zenoh.handlers.RingChannel(STREAM_RING))
+        self._stream_thread = threading.Thread(target=self._run_streams, name="vilc-streams", daemon=True)
         self._subs = [
-            s.declare_subscriber(keys.stream, direct(self._on_stream)),
             s.declare_queryable(keys.skill, direct(self._on_skill)),
             s.declare_queryable(keys.history, direct(self._on_history)),
             s.declare_queryable(keys.info, direct(self._on_info)),
@@ -77,6 +85,7 @@ class ServerTransport:
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
+        self._stream_thread.start()
 
     # ------------------------------------------------------------------ from the loop thread
     def notify(self) -> None:
@@ -148,8 +157,25 @@ class ServerTransport:
         except Exception:  # a bug in a handler must not take the session down
             log.exception("handling %s", what)
 
-    def _on_stream(self, sample: zenoh.Sample) -> None:
-        self._guard("stream", lambda: self.handlers.stream(self._payload(sample)))
+    def _run_streams(self) -> None:
+        ring = self._stream_sub.handler
+        last = 0.0
+        while not self._stop.is_set():
+            try:
+                sample = ring.recv()  # blocks in Rust with the GIL released
+                while (newer := ring.try_recv()) is not None:
+                    sample = newer
+            except zenoh.ZError:  # the subscriber was undeclared: shutting down
+                return
+            payload = self._payload(sample)
+            self._guard("stream", lambda: self.handlers.stream(payload))
+            # at most one message per STREAM_MIN_INTERVAL_S: under a flood the ring fills meanwhile
+            # and only its newest message is taken
+            now = time.perf_counter()
+            wait = STREAM_MIN_INTERVAL_S - (now - last)
+            last = now
+            if wait > 0:
+                time.sleep(wait)
 
     def _on_skill(self, query: zenoh.Query) -> None:
         self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))))
@@ -184,6 +210,11 @@ class ServerTransport:
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=2.0)
+        try:
+            self._stream_sub.undeclare()
+        except zenoh.ZError:
+            pass
+        self._stream_thread.join(timeout=2.0)
         try:
             self._alive.undeclare()
         except Exception:

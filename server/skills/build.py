@@ -162,14 +162,14 @@ def nullspace_params(m: skill_pb2.NullSpace, ctx: BuildContext) -> tuple[np.ndar
     return q, k, d
 
 
-def damping_rule(stiffness: np.ndarray, damping_values, damping_ratio: float | None, field: str) -> DampingRule:
+def damping_rule(stiffness: np.ndarray, damping_values, damping_ratio: float | None, prefix: str = "") -> DampingRule:
     if len(damping_values):
-        D, _ = v.matrix6(f"{field}.damping", damping_values)
+        D, _ = v.matrix6(f"{prefix}damping", damping_values)
         return DampingRule("explicit", D=D)
     if damping_ratio is not None:
-        zeta = v.positive(f"{field}.damping_ratio", damping_ratio, "a positive damping ratio")
+        zeta = v.positive(f"{prefix}damping_ratio", damping_ratio, "a positive damping ratio")
         if zeta > 10:
-            raise Refusal(f"{field}.damping_ratio", f"{zeta} is above 10; typical values are 0.5 to 1.5")
+            raise Refusal(f"{prefix}damping_ratio", f"{zeta} is above 10; typical values are 0.5 to 1.5")
         return DampingRule("ratio", zeta=zeta)
     return DampingRule("sqrt")
 
@@ -184,7 +184,7 @@ def _cartesian_impedance(m: skill_pb2.CartesianImpedance, ctx: BuildContext) -> 
     if not len(m.stiffness):
         raise Refusal("stiffness", "is missing: give 6 values (k_x, k_y, k_z [N/m], k_rx, k_ry, k_rz [Nm/rad]) or a 6x6 matrix")
     K, diagonal = v.matrix6("stiffness", m.stiffness)
-    rule = damping_rule(K, m.damping, m.damping_ratio if m.HasField("damping_ratio") else None, "cartesian_impedance")
+    rule = damping_rule(K, m.damping, m.damping_ratio if m.HasField("damping_ratio") else None)
     K_M = None
     if m.inertia_shaping:
         if not len(m.inertia):

@@ -79,13 +79,19 @@ class Inbox:
         self.superseded = 0
         self.last_seq: dict[int, int] = {}  # sender → highest seq received (lockstep barriers)
 
+    def arrived(self, sender: int, seq: int) -> None:
+        """A message arrived (valid or not): messages of this sender skipped before it were superseded."""
+        last = self.last_seq.get(sender, 0)
+        if seq > last:
+            if last:
+                self.superseded += seq - last - 1
+            self.last_seq[sender] = seq
+
     def offer(self, sample: StreamSample) -> None:
         prev = self.latest
         if prev is not None and not prev.used:
             self.superseded += 1
         self.latest = sample
-        if sample.seq > self.last_seq.get(sample.sender, 0):
-            self.last_seq[sample.sender] = sample.seq
 
     def seen(self, sender: int, seq: int) -> bool:
         return self.last_seq.get(sender, 0) >= seq
@@ -142,9 +148,16 @@ class Engine:
         self._stops.append(skill_id)
         return True, ""
 
-    @property
-    def running_skill(self) -> Skill:
-        return self.current
+    def stream_target(self, skill_id: int) -> Skill:
+        """The skill a stream message for ``skill_id`` goes to: the running one, or one submitted
+        but not started yet (so a client may stream right after its skill was accepted)."""
+        current = self.current
+        if skill_id == current.id:
+            return current
+        for skill in reversed(self._pending):
+            if skill.id == skill_id:
+                return skill
+        return current
 
     # ------------------------------------------------------------------ the tick
     def start(self, state: RobotState) -> None:

@@ -4,6 +4,7 @@ written so that NaN cannot slip through (``not (x >= lo)`` rather than ``x < lo`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -39,11 +40,22 @@ def non_negative(field: str, value: float) -> float:
 def vector(field: str, values: Sequence[float], n: int | tuple[int, ...], *, lower: float | None = None,
            upper: float | None = None) -> np.ndarray:
     """A finite float vector of length ``n`` (or one of the lengths in ``n``), optionally bounded."""
-    a = np.asarray(list(values), dtype=float)
+    vals = list(values)
     sizes = (n,) if isinstance(n, int) else n
-    if a.shape[0] not in sizes:
+    if len(vals) not in sizes:
         want = " or ".join(str(s) for s in sizes)
-        raise Refusal(field, f"has {a.shape[0]} values; expected {want}")
+        raise Refusal(field, f"has {len(vals)} values; expected {want}")
+    if len(vals) <= 64:  # stream messages: plain Python is several times faster than numpy here
+        for i, x in enumerate(vals):
+            x = float(x)
+            if not math.isfinite(x):
+                raise Refusal(f"{field}[{i}]", f"{x} is not a finite number")
+            if lower is not None and not x >= lower:
+                raise Refusal(f"{field}[{i}]", f"{x} is below the minimum {lower}")
+            if upper is not None and not x <= upper:
+                raise Refusal(f"{field}[{i}]", f"{x} is above the maximum {upper}")
+        return np.array(vals, dtype=float)
+    a = np.asarray(vals, dtype=float)
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
         raise Refusal(f"{field}[{bad[0]}]", f"{a[bad[0]]} is not a finite number")
@@ -61,7 +73,7 @@ def vector(field: str, values: Sequence[float], n: int | tuple[int, ...], *, low
 def quaternion(field: str, values: Sequence[float]) -> np.ndarray:
     """A unit quaternion (w, x, y, z); refused unless its norm is 1 within 1e-3; returned normalised."""
     q = vector(field, values, 4)
-    norm = float(np.linalg.norm(q))
+    norm = math.sqrt(float(q @ q))
     if not abs(norm - 1.0) <= UNIT_QUATERNION_TOLERANCE:
         raise Refusal(field, f"is not a unit quaternion (norm {norm:.6g}); send (w, x, y, z) with norm 1")
     return q / norm
