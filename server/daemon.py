@@ -105,7 +105,7 @@ class Server:
 
     def _notify(self) -> None:
         if self.transport is not None:
-            self.transport.notify()
+            self.transport.publish_states()
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:
         if self.transport is not None:

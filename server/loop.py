@@ -211,6 +211,7 @@ class Loop:
             self.backend.stop()
 
     def _wait(self) -> None:
+        self.notify()  # publishes the last tick's state: its command is already written
         self._run_commands()
         if self.backend.paces_itself:
             pass
@@ -237,7 +238,6 @@ class Loop:
         if deadline and time.perf_counter_ns() > deadline:
             engine.deadline_misses += 1
         self.state = state
-        self.notify()
         return tau
 
 

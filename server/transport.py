@@ -2,9 +2,11 @@
 
 * Callbacks run on Zenoh's threads; they decode, validate and hand over — they never block and
   never wait for the loop (a blocked callback would hold up every other message on the link).
-* Everything the server sends goes through one *outbox* thread: each tick's state record, status
-  updates, and replies that the loop produces (sim operations). A Zenoh put costs tens of
-  microseconds, which the 1 kHz tick does not pay: it only marks a record ready.
+* Each tick's state record is published by the loop thread itself, *after* the tick's command was
+  written, in the slack before the next slot (:meth:`ServerTransport.publish_states`): a Zenoh put
+  costs tens of microseconds, which the tick does not pay, and no other thread has to take the GIL
+  from the loop a thousand times a second. Status updates and the replies the loop produces (sim
+  operations) go through one *outbox* thread.
 * The state publisher drops rather than blocks when a subscriber is slow; a client that misses
   states can fetch them from the history queryable (the ring buffer keeps every tick).
 """
@@ -88,9 +90,9 @@ class ServerTransport:
         self._stream_thread.start()
 
     # ------------------------------------------------------------------ from the loop thread
-    def notify(self) -> None:
-        """A new state record is ready (cheap: sets an event)."""
-        self._wake.set()
+    def publish_states(self) -> None:
+        """Publish the state records written since the last call (the loop calls this between ticks)."""
+        self._publish_states()
 
     def send_status(self, payload: bytes) -> None:
         self._outbox.append(lambda: self.pub_status.put(payload))
@@ -107,7 +109,6 @@ class ServerTransport:
             self._wake.wait(0.05)
             self._wake.clear()
             try:
-                self._publish_states()
                 while self._outbox:
                     self._outbox.popleft()()
             except Exception:

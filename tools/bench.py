@@ -99,10 +99,91 @@ def bench_loop(seconds: float = 20.0) -> dict:
             "period_jitter_ratio": loop["period_jitter_p99_us"] / max(base["period_jitter_p99_us"], 1e-9)}
 
 
+def _cartesian_moves(arm: Arm, stop: threading.Event) -> None:
+    T = arm.get_pose()
+    i = 0
+    while not stop.is_set():
+        target = T.copy()
+        target[1, 3] += 0.08 if i % 2 == 0 else 0.0
+        arm.goto_pose(target, 1.0, stiffness=[1500] * 3 + [100] * 3)
+        i += 1
+
+
+def _variable_stream(arm: Arm, stop: threading.Event, sent: list, rate_hz: float = 500.0) -> None:
+    """A pose and stiffness stream at ``rate_hz``; records (seq, sent UNIX time) of each message."""
+    T = arm.get_pose()
+    with arm.start_impedance_stream(stiffness=[800] * 3 + [50] * 3, timeout_s=0.5) as stream:
+        k, t0 = 0, time.perf_counter()
+        while not stop.is_set():
+            target = T.copy()
+            target[1, 3] += 0.05 * np.sin(2 * np.pi * 0.5 * k / rate_hz)
+            kz = 600.0 + 400.0 * np.sin(2 * np.pi * 0.2 * k / rate_hz)
+            seq = stream.send(target, stiffness=[800, 800, kz, 50, 50, 50])
+            sent.append((seq, time.time()))
+            k += 1
+            delay = t0 + k / rate_hz - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+
+
+def stream_latency(cols: dict[str, np.ndarray], sent: list) -> dict:
+    """Send → first tick that used the message: that tick's wall time minus the send time [us]."""
+    seqs = cols["stream_seq"].astype(np.int64)
+    first = {}
+    for i in np.flatnonzero(np.diff(seqs, prepend=-1) != 0):
+        first.setdefault(int(seqs[i]), float(cols["wall_time"][i]))
+    lat = np.array([(first[s] - t) * 1e6 for s, t in sent if s in first])
+    return {"messages": len(sent), "used": int(lat.size), "latency_us": _pct(lat)}
+
+
+def bench_skills(seconds: float = 10.0) -> dict:
+    """Cartesian and variable impedance ticks, stream latency, skill replacement, a stream flood."""
+    out: dict = {}
+    with EmbeddedServer(clock="realtime") as server:
+        arm = Arm(connect=server.endpoint)
+        time.sleep(0.5)
+        out["cartesian_impedance"] = tick_stats(collect(arm, seconds, _cartesian_moves))
+        sent: list = []
+        cols = collect(arm, seconds, lambda a, stop: _variable_stream(a, stop, sent))
+        out["variable_impedance"] = tick_stats(cols)
+        out["stream"] = stream_latency(cols, sent)
+        out["replacement"] = replacement_gap(arm)
+        arm.close()
+    return out
+
+
+def replacement_gap(arm: Arm, n: int = 30) -> dict:
+    """Submit ``n`` skills, each replacing the running one; look at the ticks around each switch."""
+    T = arm.get_pose()
+    seq0 = arm.state.seq
+    ids = []
+    for i in range(n):
+        target = T.copy()
+        target[2, 3] += 0.02 * (i % 2)
+        ids.append(arm.goto_pose(target, 2.0, block=False))
+        time.sleep(0.1)
+    arm.stop_skill()
+    time.sleep(0.2)
+    cols = arm.history(since_seq=seq0)
+    sid = cols["skill_id"]
+    switches = np.flatnonzero(np.diff(sid.astype(np.int64)) != 0) + 1
+    switches = switches[np.isin(sid[switches], ids)]
+    seq = cols["seq"].astype(np.int64)
+    return {
+        "replacements": int(switches.size),
+        "missing_ticks": int(seq[-1] - seq[0] + 1 - seq.size),
+        "switch_period_us": _pct(cols["period_ns"][switches].astype(float) / 1e3),
+        "switch_compute_us": _pct(cols["compute_ns"][switches].astype(float) / 1e3),
+        "deadline_misses_at_switches": int(np.sum(np.diff(cols["deadline_misses"].astype(np.int64))[switches - 1] > 0)),
+    }
+
+
 def run(what: str, seconds: float, json_path: str | None) -> int:
     results = {}
     if what in ("loop", "all"):
         results["loop"] = bench_loop(seconds)
+    if what in ("skills", "all"):
+        results["skills"] = bench_skills(min(seconds, 20.0))
     text = json.dumps(results, indent=2)
     print(text)
     if json_path:

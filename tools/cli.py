@@ -14,7 +14,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--realtime", action="store_true", help="run the simulator at wall-clock pace (default lockstep)")
     d.add_argument("--connect", help="use a running vilc-server at this endpoint instead of starting one")
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run")
-    b.add_argument("what", choices=["loop", "all"], nargs="?", default="loop")
+    b.add_argument("what", choices=["loop", "skills", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     args = parser.parse_args(argv)
