@@ -432,6 +432,14 @@ class Arm:
         one row per tick: ``seq``, ``time`` [s], ``q`` (N, 7), ``O_T_EE`` (N, 16, column-major), ..."""
         return codec.state_columns(self.history_records(seconds, since_seq, until_seq))
 
+    def record(self, path, **kw):
+        """Record this robot's telemetry to an MCAP file: ``with arm.record("run.mcap"): ...``.
+
+        See :class:`vilc.client.recorder.Recorder` (keyword arguments: compression, chunk_size, backfill)."""
+        from vilc.client.recorder import Recorder
+
+        return Recorder(self, path, **kw)
+
     # ------------------------------------------------------------------ lifecycle
     @property
     def transport(self) -> ClientTransport:

@@ -56,12 +56,22 @@ class ClientTransport:
         self._closed = False
         _transports.add(self)
 
-    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None:
+    def subscribe(self, key: str, callback: Callable[[bytes], None]):
         def on_sample(sample: zenoh.Sample) -> None:
             callback(sample.payload.to_bytes())
 
         # run on Zenoh's network thread (no extra Python thread that would hold up interpreter exit)
-        self._declared.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False)))
+        sub = self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+        self._declared.append(sub)
+        return sub
+
+    def unsubscribe(self, sub) -> None:
+        if sub in self._declared:
+            self._declared.remove(sub)
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
 
     def watch_alive(self, callback: Callable[[bool], None]) -> None:
         """``callback(True/False)`` when the server's liveliness token appears / disappears."""

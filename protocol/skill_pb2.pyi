@@ -342,14 +342,26 @@ class StreamNotice(_message.Message):
     refused_total: int
     def __init__(self, skill_id: _Optional[int] = ..., sender: _Optional[int] = ..., seq: _Optional[int] = ..., field: _Optional[str] = ..., reason: _Optional[str] = ..., refused_total: _Optional[int] = ...) -> None: ...
 
+class SkillAccepted(_message.Message):
+    __slots__ = ("skill_id", "request", "wall_time")
+    SKILL_ID_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_FIELD_NUMBER: _ClassVar[int]
+    WALL_TIME_FIELD_NUMBER: _ClassVar[int]
+    skill_id: int
+    request: SkillRequest
+    wall_time: float
+    def __init__(self, skill_id: _Optional[int] = ..., request: _Optional[_Union[SkillRequest, _Mapping]] = ..., wall_time: _Optional[float] = ...) -> None: ...
+
 class StatusUpdate(_message.Message):
-    __slots__ = ("protocol_version", "skill", "stream", "server_error")
+    __slots__ = ("protocol_version", "skill", "stream", "server_error", "accepted")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     SKILL_FIELD_NUMBER: _ClassVar[int]
     STREAM_FIELD_NUMBER: _ClassVar[int]
     SERVER_ERROR_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTED_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     skill: SkillStatus
     stream: StreamNotice
     server_error: str
-    def __init__(self, protocol_version: _Optional[int] = ..., skill: _Optional[_Union[SkillStatus, _Mapping]] = ..., stream: _Optional[_Union[StreamNotice, _Mapping]] = ..., server_error: _Optional[str] = ...) -> None: ...
+    accepted: SkillAccepted
+    def __init__(self, protocol_version: _Optional[int] = ..., skill: _Optional[_Union[SkillStatus, _Mapping]] = ..., stream: _Optional[_Union[StreamNotice, _Mapping]] = ..., server_error: _Optional[str] = ..., accepted: _Optional[_Union[SkillAccepted, _Mapping]] = ...) -> None: ...

@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from importlib import metadata
 from pathlib import Path
 
@@ -105,7 +106,9 @@ class Server:
 
     def _notify(self) -> None:
         if self.transport is not None:
+            t0 = time.perf_counter_ns()
             self.transport.publish_states()
+            self.telemetry.publish_ns = time.perf_counter_ns() - t0
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:
         if self.transport is not None:
@@ -141,6 +144,9 @@ class Server:
             except Refusal as r:
                 return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
             skill_id = self.engine.submit(spec)
+            if self.transport is not None:  # for recorders: what was asked, under which id
+                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(accepted=skill_pb2.SkillAccepted(
+                    skill_id=skill_id, request=cmd.start, wall_time=time.time()))))
             return codec.encode(skill_pb2.SkillReply(accepted=True, skill_id=skill_id))
         if which == "stop":
             ok, reason = self.engine.request_stop(cmd.stop.skill_id)

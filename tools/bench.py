@@ -178,12 +178,70 @@ def replacement_gap(arm: Arm, n: int = 30) -> dict:
     }
 
 
+def _hold(arm: Arm, stop: threading.Event) -> None:
+    stop.wait()
+
+
+def bench_record(seconds: float = 60.0, baseline_s: float = 20.0, out_dir: str | None = None) -> dict:
+    """A recorder in its own process for ``seconds`` at 1 kHz: loss, bytes/s, tick compute beside a
+    window without it, publishing cost per tick, and the time to fetch 10 s of history."""
+    import tempfile
+
+    from vilc.client.recording import load
+
+    folder = Path(out_dir or tempfile.mkdtemp(prefix="vilc-bench-"))
+    path = folder / "bench.mcap"
+    with EmbeddedServer(clock="realtime") as server:
+        arm = Arm(connect=server.endpoint)
+        time.sleep(1.0)
+        without = collect(arm, baseline_s, _hold)
+        rec = subprocess.Popen([sys.executable, "-m", "vilc.tools.cli", "record", "--out", str(path), "--connect",
+                                server.endpoint, "--duration", str(seconds)], stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+        rec.stdout.readline()
+        time.sleep(1.0)
+        with_rec = collect(arm, min(seconds - 2.0, 28.0), _hold)
+        out_text = rec.communicate(timeout=seconds + 120)[0]
+        t0 = time.perf_counter()
+        hist = arm.history(seconds=10.0)
+        fetch_s = time.perf_counter() - t0
+        arm.close()
+    recording = load(path)
+    summary = recording.summary or {}
+    size = path.stat().st_size
+    dur = float(recording.state["wall_time"][-1] - recording.state["wall_time"][0])
+    a, b = tick_stats(without), tick_stats(with_rec)
+    pub_a = without["publish_ns"].astype(float) / 1e3
+    pub_b = with_rec["publish_ns"].astype(float) / 1e3
+    return {
+        "recorded_ticks": recording.ticks,
+        "recorded_seconds": dur,
+        "rate_hz": (recording.ticks - 1) / dur,
+        "live_gaps": len(summary.get("gaps", [])),
+        "backfilled": summary.get("backfilled"),
+        "lost": summary.get("lost"),
+        "gaps_in_file": len(recording.gaps()),
+        "bytes_per_s": size / dur,
+        "file_mb": size / 1e6,
+        "tick_compute_us": {"without_recorder": a["compute_us"], "with_recorder": b["compute_us"],
+                            "p99_added_us": b["compute_us"]["p99"] - a["compute_us"]["p99"]},
+        "deadline_misses": {"without_recorder": a["deadline_misses"], "with_recorder": b["deadline_misses"],
+                            "windows_s": [a["seconds"], b["seconds"]]},
+        "publish_us_per_tick": {"one_subscriber": _pct(pub_a), "two_subscribers": _pct(pub_b)},
+        "history_fetch_10s_s": fetch_s,
+        "history_fetch_ticks": int(hist["seq"].size),
+        "recorder_output": out_text.strip().splitlines()[-1] if out_text.strip() else "",
+    }
+
+
 def run(what: str, seconds: float, json_path: str | None) -> int:
     results = {}
     if what in ("loop", "all"):
         results["loop"] = bench_loop(seconds)
     if what in ("skills", "all"):
         results["skills"] = bench_skills(min(seconds, 20.0))
+    if what in ("record", "all"):
+        results["record"] = bench_record(max(seconds, 60.0) if what == "all" else seconds)
     text = json.dumps(results, indent=2)
     print(text)
     if json_path:

@@ -13,8 +13,14 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--out", default="vilc-demo", help="folder for the plot, picture and telemetry")
     d.add_argument("--realtime", action="store_true", help="run the simulator at wall-clock pace (default lockstep)")
     d.add_argument("--connect", help="use a running vilc-server at this endpoint instead of starting one")
+    r = sub.add_parser("record", help="record a robot's telemetry to an MCAP file")
+    r.add_argument("--out", required=True, help="the .mcap file to write")
+    r.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
+    r.add_argument("--robot", default="panda")
+    r.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the server's endpoint")
+    r.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run")
-    b.add_argument("what", choices=["loop", "skills", "all"], nargs="?", default="loop")
+    b.add_argument("what", choices=["loop", "skills", "record", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     args = parser.parse_args(argv)
@@ -22,6 +28,10 @@ def main(argv: list[str] | None = None) -> int:
         from vilc.tools import demo
 
         return demo.run(args.out, args.realtime, args.connect)
+    if args.command == "record":
+        from vilc.tools import record
+
+        return record.run(args.out, args.duration, args.robot, args.connect, args.compression)
     if args.command == "bench":
         from vilc.tools import bench
 
