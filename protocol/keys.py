@@ -118,4 +118,11 @@ def session_config(listen: list[str] = (), connect: list[str] = (), allow_remote
         "listen": {"endpoints": [check_endpoint(e, allow_remote) for e in listen]},
         "connect": {"endpoints": [check_endpoint(e, allow_remote) for e in connect]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        # Room for bursts on the real-time priority (states, streams) when the network thread is
+        # late, and never hold a dropping publisher (the server's loop thread) for more than 50 us.
+        "transport": {"link": {"tx": {"queue": {
+            "size": {"control": 2, "real_time": 16, "interactive_high": 2, "interactive_low": 2, "data_high": 2,
+                     "data": 4, "data_low": 2, "background": 2},
+            "congestion_control": {"drop": {"wait_before_drop": 50, "max_wait_before_drop_fragments": 50000}},
+        }}}},
     }

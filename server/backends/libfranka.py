@@ -316,8 +316,10 @@ class _FrankaArm(Backend):
     #: the pip package, for messages
     package = ""
 
-    def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType) -> None:
+    def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType,
+                 gripper: bool = True) -> None:
         super().__init__(description, config.tick_s)
+        self.use_gripper = gripper
         self.cfg = config.libfranka
         if self.cfg.realtime not in REALTIME:
             raise ConfigError(f"libfranka.realtime: {self.cfg.realtime!r} is not one of {', '.join(REALTIME)}")
@@ -371,6 +373,8 @@ class _FrankaArm(Backend):
 
     def _connect_gripper(self, restart: bool = False) -> None:
         """(Re)start the gripper worker; without a hand the arm runs on (arm.gripper calls are refused)."""
+        if not self.use_gripper:
+            return
         if self._gripper is not None:
             if self._gripper.alive and not restart:
                 return
@@ -502,9 +506,10 @@ class LibfrankaBackend(_FrankaArm):
 
     package = "pylibfranka"
 
-    def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType | None = None) -> None:
+    def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType | None = None,
+                 gripper: bool = True) -> None:
         self._ctrl: Any = None
-        super().__init__(description, config, franka if franka is not None else import_pylibfranka())
+        super().__init__(description, config, franka if franka is not None else import_pylibfranka(), gripper)
 
     def _open(self) -> Any:
         pf = self._pf
@@ -518,6 +523,9 @@ class LibfrankaBackend(_FrankaArm):
                 hint = ("pylibfranka speaks the FR3's protocol (libfranka 0.21); a Panda needs --robot-model panda "
                         "(panda-python, libfranka 0.9), an FR3 on an older system version needs a system update "
                         "or the matching pylibfranka")
+            if "realtime" in msg.lower() or "real-time" in msg.lower():
+                hint = ('libfranka.realtime = "enforce" needs a PREEMPT_RT kernel; set libfranka.realtime = "ignore" '
+                        "(--set libfranka.realtime=ignore)")
             raise ConfigError(f"cannot connect to the FR3 at {self.ip}: {msg}; {hint}") from None
 
     def _load_dynamics(self, robot: Any) -> Any:
@@ -608,8 +616,9 @@ class PandaBackend(_FrankaArm):
 
     package = "panda-python"
 
-    def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType | None = None) -> None:
-        super().__init__(description, config, franka if franka is not None else import_panda_py())
+    def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType | None = None,
+                 gripper: bool = True) -> None:
+        super().__init__(description, config, franka if franka is not None else import_panda_py(), gripper)
 
     def _open(self) -> Any:
         lf = self._pf
@@ -623,6 +632,9 @@ class PandaBackend(_FrankaArm):
                 hint = ("the robot does not speak libfranka 0.9.2's protocol (a Panda on system 4.2): an FR3 needs "
                         "--robot-model fr3 (pylibfranka); a Panda on another system version needs the panda-python "
                         "build for its libfranka (panda-python's README lists them)")
+            if "realtime" in msg.lower() or "real-time" in msg.lower():
+                hint = ('libfranka.realtime = "enforce" needs a PREEMPT_RT kernel; set libfranka.realtime = "ignore" '
+                        "(--set libfranka.realtime=ignore)")
             raise ConfigError(f"cannot connect to the Panda at {self.ip}: {msg}; {hint}") from None
 
     def _load_dynamics(self, robot: Any) -> Any:
@@ -652,7 +664,8 @@ class PandaBackend(_FrankaArm):
                 cmd = lf.Torques(tick(state).tolist())
             except Exception as exc:  # never let an exception unwind through libfranka's loop
                 log.exception("the tick raised inside libfranka's callback")
-                self._report = f"the server's tick raised {type(exc).__name__}: {exc}"
+                self.fault = self._report = (f"the server's tick raised {type(exc).__name__}: {exc}; call recover() "
+                                             "to restart torque control")
                 return lf.motion_finished(lf.Torques(zero))
             if not running():
                 return lf.motion_finished(cmd)
