@@ -67,11 +67,15 @@ class Sim:
         """A PNG of the scene from ``camera`` ("front", "side", "closeup", or "" for the free view)."""
         return self._call("render", sim_pb2.SimRequest(render=sim_pb2.Render(width=width, height=height, camera=camera))).png
 
-    def step(self, ticks: int = 1, sync: list[tuple[int, int]] | None = None, arms=()) -> ArmState | None:
+    def step(self, ticks: int = 1, sync: list[tuple[int, int]] | None = None, arms=(), *,
+             wrench: npt.ArrayLike | None = None, frame: str = "ee") -> ArmState | None:
         """Advance exactly ``ticks`` ticks (lockstep clock) once the stream messages ``sync``
-        [(sender, seq), ...] have arrived; returns the state after the last one, which the given
-        ``arms`` also take (so ``arm.state`` is the state after the step, not a late one)."""
+        [(sender, seq), ...] have arrived — first setting the external ``wrench`` on ``frame`` when
+        given; returns the state after the last tick, which the given ``arms`` also take (so
+        ``arm.state`` is the state after the step, not a late one)."""
         req = sim_pb2.SimRequest(step=sim_pb2.Step(ticks=ticks, sync=[sim_pb2.StreamSync(sender=s, seq=q) for s, q in (sync or [])]))
+        if wrench is not None:
+            req.step.apply_wrench.CopyFrom(sim_pb2.ApplyWrench(wrench=np.ravel(np.asarray(wrench, float)).tolist(), frame=frame))
         reply = self._call("step", req)
         if reply.HasField("state"):
             for arm in arms:
@@ -121,8 +125,8 @@ class Stepper:
         """Make every step wait for ``stream``'s newest message."""
         self.streams.append(stream)
 
-    def step(self, ticks: int = 1) -> ArmState | None:
+    def step(self, ticks: int = 1, *, wrench: npt.ArrayLike | None = None, frame: str = "ee") -> ArmState | None:
         sync = [s.sync for s in self.streams if s.seq > 0 and not s.closed]
-        self.state = self.sim.step(ticks, sync, self.arms)
+        self.state = self.sim.step(ticks, sync, self.arms, wrench=wrench, frame=frame)
         self.ticks += ticks
         return self.state

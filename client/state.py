@@ -25,6 +25,7 @@ class ArmState:
     O_dP_EE: np.ndarray  # end-effector twist (v, w) (6,)
     tau_c: np.ndarray  # commanded torque, gravity excluded [Nm] (7,)
     O_F_c: np.ndarray  # commanded wrench h_c [N, Nm] (6,)
+    O_F_coriolis: np.ndarray  # task-space Coriolis compensation [N, Nm] (6,)
     O_T_EE_d: np.ndarray  # desired pose (4, 4); NaN when the skill is in joint space
     q_d: np.ndarray  # desired joints (7,); NaN when the skill is Cartesian
     K: np.ndarray  # Cartesian stiffness (6, 6)
@@ -55,7 +56,7 @@ class ArmState:
         return cls(
             seq=m.seq, time=m.time, wall_time=m.wall_time, q=a(m.q), dq=a(m.dq), tau_J=a(m.tau_J),
             tau_ext_hat=a(m.tau_ext_hat), O_T_EE=geometry.from_column_major(m.O_T_EE) if len(m.O_T_EE) else np.eye(4),
-            O_F_ext_hat_K=a(m.O_F_ext_hat_K), O_dP_EE=a(m.O_dP_EE), tau_c=a(m.tau_c), O_F_c=a(m.O_F_c),
+            O_F_ext_hat_K=a(m.O_F_ext_hat_K), O_dP_EE=a(m.O_dP_EE), tau_c=a(m.tau_c), O_F_c=a(m.O_F_c), O_F_coriolis=a(m.O_F_coriolis),
             O_T_EE_d=geometry.from_column_major(m.O_T_EE_d) if len(m.O_T_EE_d) else np.full((4, 4), np.nan),
             q_d=a(m.q_d), K=a(m.K).reshape(6, 6) if len(m.K) else np.zeros((6, 6)),
             D=a(m.D).reshape(6, 6) if len(m.D) else np.zeros((6, 6)), K_q=a(m.K_q), D_q=a(m.D_q),

@@ -53,12 +53,14 @@ class StreamSync(_message.Message):
     def __init__(self, sender: _Optional[int] = ..., seq: _Optional[int] = ...) -> None: ...
 
 class Step(_message.Message):
-    __slots__ = ("ticks", "sync")
+    __slots__ = ("ticks", "sync", "apply_wrench")
     TICKS_FIELD_NUMBER: _ClassVar[int]
     SYNC_FIELD_NUMBER: _ClassVar[int]
+    APPLY_WRENCH_FIELD_NUMBER: _ClassVar[int]
     ticks: int
     sync: _containers.RepeatedCompositeFieldContainer[StreamSync]
-    def __init__(self, ticks: _Optional[int] = ..., sync: _Optional[_Iterable[_Union[StreamSync, _Mapping]]] = ...) -> None: ...
+    apply_wrench: ApplyWrench
+    def __init__(self, ticks: _Optional[int] = ..., sync: _Optional[_Iterable[_Union[StreamSync, _Mapping]]] = ..., apply_wrench: _Optional[_Union[ApplyWrench, _Mapping]] = ...) -> None: ...
 
 class Release(_message.Message):
     __slots__ = ()

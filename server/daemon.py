@@ -82,6 +82,11 @@ class Server:
     """Everything of one robot's server, wired; :meth:`run` blocks in the loop."""
 
     def __init__(self, config: ServerConfig) -> None:
+        if config.backend == "mujoco" and config.mujoco.scene == "duplo":
+            from vilc.server.backends.duplo import GEOMETRY
+
+            # the hand holds the brick: model and simulator lock/drive the fingers at its width
+            config.mujoco.gripper_width = min(config.mujoco.gripper_width, GEOMETRY.grip_width)
         self.config = config
         self.keys = Keys(config.robot)
         self.desc = description_mod.load(config.robot_model)
@@ -222,7 +227,14 @@ class Server:
             if not 1 <= m.ticks <= MAX_STEP_TICKS:
                 raise Refusal("ticks", f"{m.ticks} is outside [1, {MAX_STEP_TICKS}]")
             sync = [(s.sender, s.seq) for s in m.sync]
-            self.loop.gate.request(m.ticks, sync, lambda: reply(self._state_reply()))
+            before = None
+            if m.HasField("apply_wrench"):
+                w = v.vector("apply_wrench.wrench", m.apply_wrench.wrench, 6)
+                frame = m.apply_wrench.frame or "ee"
+                backend.body_id(frame, "apply_wrench.frame")
+                duration = v.non_negative("apply_wrench.duration", m.apply_wrench.duration)
+                before = lambda: backend.apply_wrench(w, frame, duration)  # noqa: E731
+            self.loop.gate.request(m.ticks, sync, lambda: reply(self._state_reply()), before)
             return
         if op == "release":
             self.loop.gate.release()

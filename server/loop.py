@@ -102,15 +102,16 @@ class StepGate:
         self.seen = seen
         self.holding = False
         self.budget = 0
-        self._requests: deque[tuple[int, list[tuple[int, int]], Callable[[], None]]] = deque()
+        self._requests: deque[tuple[int, list[tuple[int, int]], Callable[[], None], Callable[[], None] | None]] = deque()
         self._pending_reply: Callable[[], None] | None = None
         self._event = threading.Event()
         self._last_request = 0.0
         self.sync_timeouts = 0
 
-    def request(self, ticks: int, sync: list[tuple[int, int]], reply: Callable[[], None]) -> None:
-        """From a network thread: run ``ticks`` more ticks, then call ``reply``."""
-        self._requests.append((ticks, sync, reply))
+    def request(self, ticks: int, sync: list[tuple[int, int]], reply: Callable[[], None],
+                before: Callable[[], None] | None = None) -> None:
+        """From a network thread: run ``before`` (on the loop thread), ``ticks`` more ticks, then ``reply``."""
+        self._requests.append((ticks, sync, reply, before))
         self.holding = True
         self._last_request = time.monotonic()
         self._event.set()
@@ -133,8 +134,10 @@ class StepGate:
                 reply, self._pending_reply = self._pending_reply, None
                 reply()
             if self._requests:
-                ticks, sync, reply = self._requests.popleft()
+                ticks, sync, reply, before = self._requests.popleft()
                 self._wait_for(sync, run_commands)
+                if before is not None:
+                    before()
                 self.budget = ticks
                 self._pending_reply = reply
                 continue

@@ -51,6 +51,7 @@ class Telemetry:
         e.O_dP_EE[:] = model.twist
         e.tau_c[:] = tau
         e.O_F_c[:] = cmd.wrench
+        e.O_F_coriolis[:] = cmd.coriolis_wrench
         if desired.space == Space.CARTESIAN:
             self._O_T_EE_d[:3, :3] = desired.rotation
             self._O_T_EE_d[:3, 3] = desired.position

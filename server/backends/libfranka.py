@@ -552,6 +552,8 @@ class LibfrankaBackend(_FrankaArm):
                 missed = int(round(period.to_sec() * 1000.0)) - 1
                 if missed > 0:
                     self.missed_cycles += missed
+                if self._report:
+                    self._take_report(s)
                 return s
         self._read_idle()
         self._take_report(s)

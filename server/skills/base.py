@@ -104,6 +104,7 @@ class Command:
 
     tau: np.ndarray = field(default_factory=lambda: np.zeros(7))  # [Nm], gravity excluded
     wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))  # h_c [N, Nm] (Cartesian controllers)
+    coriolis_wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))  # Jbar^T C dq - Lambda Jdot dq
 
 
 @dataclass(frozen=True)

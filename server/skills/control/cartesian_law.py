@@ -123,6 +123,10 @@ class CartesianLaw:
         np.dot(model.Minv_Jt.T, tn, out=a)  # J M^-1 tau_n
         if self.coriolis:
             a += model.dJ_dq  # and the task-space Coriolis term Lambda J̇ q̇
+            # reported: the task-space image of the Coriolis compensation, Jbar^T C dq - Lambda J̇ q̇
+            np.dot(model.Lambda, model.Minv_Jt.T @ model.coriolis - model.dJ_dq, out=out.coriolis_wrench)
+        else:
+            out.coriolis_wrench[:] = 0.0
         h -= model.Lambda @ a
         np.dot(model.J.T, h, out=out.tau)
         out.tau += tn

@@ -22,3 +22,4 @@ class GuideMode(FeedbackController):
         np.multiply(self.damping_q, ctx.state.dq, out=out.tau)
         np.negative(out.tau, out=out.tau)
         out.wrench[:] = 0.0
+        out.coriolis_wrench[:] = 0.0

@@ -48,3 +48,4 @@ class JointImpedance(FeedbackController):
         if self.acceleration_feedforward:
             out.tau += ctx.model.M @ desired.ddq
         out.wrench[:] = 0.0
+        out.coriolis_wrench[:] = 0.0

@@ -26,3 +26,4 @@ class TorquePassThrough(FeedbackController):
             self.tau[:] = sample.tau
         out.tau[:] = self.tau
         out.wrench[:] = 0.0
+        out.coriolis_wrench[:] = 0.0
