@@ -26,7 +26,7 @@ from vilc.client.state import ArmState, SkillResult
 from vilc.client.stream import ImpedanceStream, JointStreamHandle, TorqueStream
 from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls
 from vilc.client.transport import ClientTransport
-from vilc.protocol import codec, common_pb2, skill_pb2, state_pb2
+from vilc.protocol import codec, common_pb2, robot_pb2, skill_pb2, state_pb2
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: translational [N/m] and rotational [Nm/rad] stiffness of goto_pose when none is given
@@ -134,6 +134,32 @@ class Arm:
                         f"no vilc server for robot '{self.robot}' at {self._t.endpoint} (no state within {timeout:g} s); "
                         f"start one with: vilc-server --robot {self.robot} --listen {self._t.endpoint}")
                 self._cond.wait(min(left, 0.1))
+
+    # ------------------------------------------------------------------ the robot itself
+    def recover(self, timeout: float = 30.0) -> None:
+        """Clear a robot error (libfranka's automatic error recovery; a reconnection after a lost link);
+        the arm then holds where it is. Raises Refused with the robot's reason when it cannot."""
+        self._robot_op(robot_pb2.RobotRequest(recover=robot_pb2.Recover()), timeout)
+
+    @property
+    def gripper(self) -> "ArmGripper":
+        """The robot's gripper (the Franka Hand on a real arm)."""
+        return ArmGripper(self)
+
+    def _robot_op(self, request: robot_pb2.RobotRequest, timeout: float) -> robot_pb2.RobotReply:
+        if self.stepper is None:
+            data = self._t.query(self.keys.robot_ops, codec.encode(request), timeout)
+        else:  # a held lockstep clock: keep stepping while the hand moves
+            pending = self._t.query_start(self.keys.robot_ops, codec.encode(request), timeout)
+            while (data := pending.poll()) is None:
+                self.stepper.step(10)
+        try:
+            reply = codec.decode(robot_pb2.RobotReply, data, what="robot reply")
+        except codec.CodecError as exc:
+            raise ProtocolError(str(exc)) from None
+        if not reply.ok:
+            raise Refused(reply.reason, reply.field)
+        return reply
 
     # ------------------------------------------------------------------ state
     @property
@@ -453,3 +479,32 @@ class Arm:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class ArmGripper:
+    """The robot's gripper. Each call blocks until the hand is done and returns the width [m] it ended at;
+    a refused or failed command raises Refused with the reason."""
+
+    TIMEOUT_S = 60.0  # homing a Franka Hand takes seconds
+
+    def __init__(self, arm: Arm) -> None:
+        self._arm = arm
+
+    def homing(self) -> float:
+        return self._arm._robot_op(robot_pb2.RobotRequest(gripper_homing=robot_pb2.GripperHoming()),
+                                   self.TIMEOUT_S).gripper_width
+
+    def move(self, width: float, speed: float = 0.05) -> float:
+        req = robot_pb2.RobotRequest(gripper_move=robot_pb2.GripperMove(width=width, speed=speed))
+        return self._arm._robot_op(req, self.TIMEOUT_S).gripper_width
+
+    def grasp(self, width: float, force: float = 20.0, speed: float = 0.05, epsilon_inner: float = 0.005,
+              epsilon_outer: float = 0.005) -> float:
+        req = robot_pb2.RobotRequest(gripper_grasp=robot_pb2.GripperGrasp(
+            width=width, speed=speed, force=force, epsilon_inner=epsilon_inner, epsilon_outer=epsilon_outer))
+        return self._arm._robot_op(req, self.TIMEOUT_S).gripper_width
+
+    @property
+    def width(self) -> float:
+        """The width of the newest state [m] (non-blocking)."""
+        return self._arm.state.gripper_width

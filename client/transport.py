@@ -110,6 +110,11 @@ class ClientTransport:
         raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
                       f"'{self.keys.robot}' on {self.endpoint}?")
 
+    def query_start(self, key: str, payload: bytes | None, timeout: float) -> "PendingQuery":
+        """Send a query and return at once; :meth:`PendingQuery.poll` gives its reply when it is there
+        (for a client that must keep stepping a lockstep simulation while it waits)."""
+        return PendingQuery(self, key, self.session.get(key, payload=payload, timeout=timeout), timeout)
+
     def query_all(self, key: str, payload: bytes | None, timeout: float) -> list[bytes]:
         """Every reply's bytes (a reply split in parts), in arrival order; an error reply raises Refused."""
         from vilc.client.errors import Refused
@@ -155,3 +160,35 @@ class ClientTransport:
                 if entry[1] <= 0:
                     del _sessions[self.endpoint]
                     entry[0].close()
+
+
+class PendingQuery:
+    def __init__(self, transport: ClientTransport, key: str, handler, timeout: float) -> None:
+        import time
+
+        self._t, self.key, self._h = transport, key, handler
+        self._deadline = time.monotonic() + timeout
+        self._timeout = timeout
+
+    def poll(self) -> bytes | None:
+        """The reply's bytes, or None while none came; raises Refused (error reply) or Timeout."""
+        import time
+
+        from vilc.client.errors import Refused
+
+        try:
+            reply = self._h.try_recv()
+        except zenoh.ZError:
+            reply = None
+        if reply is None:
+            if time.monotonic() > self._deadline:
+                raise Timeout(f"no reply on {self.key} within {self._timeout:g} s")
+            return None
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        err = reply.err.payload.to_bytes()
+        try:
+            refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {self.key}")
+        except codec.CodecError:
+            raise ProtocolError(f"{self.key}: an error reply that is not a vilc Refusal: {err[:200]!r}") from None
+        raise Refused(refusal.reason, refusal.field)

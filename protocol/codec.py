@@ -18,7 +18,7 @@ from typing import TypeVar
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
-from vilc.protocol import common_pb2, model_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import common_pb2, model_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 
 PROTOCOL_VERSION: int = common_pb2.PROTOCOL_VERSION
 
@@ -36,6 +36,8 @@ MAX_SIZE: dict[type[Message], int] = {
     state_pb2.HistoryRequest: 1 << 10,
     sim_pb2.SimRequest: 1 << 20,
     sim_pb2.SimReply: 64 << 20,
+    robot_pb2.RobotRequest: 4 << 10,
+    robot_pb2.RobotReply: 64 << 10,
     common_pb2.ServerInfo: 1 << 20,
     common_pb2.Refusal: 64 << 10,
     model_pb2.ImpedanceModel: 64 << 20,

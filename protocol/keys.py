@@ -10,6 +10,7 @@ key                           what                                              
 ``vilc/<robot>/history``      the last seconds of telemetry (queryable)              ``HistoryRequest`` → ``StateBatch``
 ``vilc/<robot>/info``         where the server comes from (queryable)                → ``ServerInfo``
 ``vilc/<robot>/alive``        liveliness token held by the server                    —
+``vilc/<robot>/robot``        error recovery, the gripper (queryable)                ``RobotRequest`` → ``RobotReply``
 ``vilc/<robot>/sim/<op>``     simulation only: reset, wrench, body poses, stepping   ``SimRequest`` → ``SimReply``
 ============================  =====================================================  ==========================
 """
@@ -74,6 +75,10 @@ class Keys:
     @property
     def alive(self) -> str:
         return f"{self.root}/alive"
+
+    @property
+    def robot_ops(self) -> str:
+        return f"{self.root}/robot"
 
     @property
     def sim_all(self) -> str:

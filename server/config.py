@@ -17,6 +17,7 @@ BACKENDS = ("mujoco", "libfranka")
 CLOCKS = ("realtime", "lockstep")
 SCENES = ("table", "duplo")
 ROBOT_MODELS = ("panda", "fr3")
+REALTIME = ("ignore", "enforce")  # libfranka.realtime
 
 
 @dataclass
@@ -105,6 +106,13 @@ class ServerConfig:
             raise ConfigError("libfranka.robot_ip: the libfranka backend needs --robot-ip")
         if self.backend == "libfranka" and self.clock != "realtime":
             raise ConfigError("clock: a real robot runs only in realtime; lockstep is for the simulator")
+        if self.backend == "libfranka":
+            _choice("libfranka.realtime", self.libfranka.realtime, REALTIME)
+            if self.tick_s != 0.001:
+                raise ConfigError(f"tick_s: a Franka arm runs at 1 kHz; set tick_s = 0.001 (got {self.tick_s})")
+        if self.backend == "mujoco" and self.robot_model != "panda":
+            raise ConfigError(f"robot_model: the MuJoCo scene simulates the Panda only; --robot-model {self.robot_model} "
+                              "needs --backend libfranka (a simulated FR3: franky-sim, see tests/integration/test_libfranka.py)")
         for name in ("stiffness_translational", "stiffness_rotational", "damping_translational", "damping_rotational"):
             lo, hi = getattr(self.safety, name)
             if not (0 <= lo <= hi):

@@ -21,7 +21,7 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-from vilc.protocol import codec, common_pb2, geometry, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import codec, common_pb2, geometry, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
 from vilc.server import description as description_mod
@@ -91,7 +91,9 @@ class Server:
         self.keys = Keys(config.robot)
         self.desc = description_mod.load(config.robot_model)
         self.backend = make_backend(config, self.desc)
-        self.model = RobotModel(self.desc, finger_width=config.mujoco.gripper_width)
+        make_model = getattr(self.backend, "make_model", None)  # a real arm: libfranka's identified dynamics
+        self.model = (make_model(config.mujoco.gripper_width) if make_model is not None
+                      else RobotModel(self.desc, finger_width=config.mujoco.gripper_width))
         self.telemetry = Telemetry(config.history_s, config.tick_s)
         self.build_ctx = build_mod.BuildContext(self.desc, config, self._extra_controllers())
         self.notices = NoticeLimiter()
@@ -101,7 +103,8 @@ class Server:
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
-            skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim))
+            skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
+            robot=self.on_robot))
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
@@ -144,6 +147,10 @@ class Server:
             return codec.encode(skill_pb2.SkillReply(accepted=False, field="payload", reason=str(exc)))
         which = cmd.WhichOneof("command")
         if which == "start":
+            fault = getattr(self.backend, "fault", "")
+            if fault:  # not under torque control: a skill would command nothing
+                return codec.encode(skill_pb2.SkillReply(accepted=False, field="start",
+                                                         reason=f"the robot is not under control: {fault}"))
             try:
                 spec = build_mod.build(cmd.start, self.build_ctx)
             except Refusal as r:
@@ -189,6 +196,46 @@ class Server:
 
     def on_info(self) -> bytes:
         return codec.encode(common_pb2.ServerInfo.FromString(self.info.SerializeToString()))
+
+    def on_robot(self, payload: bytes, reply) -> None:
+        """vilc/<robot>/robot: error recovery runs on the loop thread between ticks (libfranka's Robot is
+        not thread-safe), gripper commands on a thread of their own (they take seconds)."""
+        def answer(ok: bool, field: str = "", reason: str = "", width: float = 0.0) -> None:
+            reply(codec.encode(robot_pb2.RobotReply(ok=ok, field=field, reason=reason, gripper_width=width)))
+
+        try:
+            req = codec.decode(robot_pb2.RobotRequest, payload, what="robot query")
+        except codec.CodecError as exc:
+            return answer(False, "payload", str(exc))
+        which = req.WhichOneof("op")
+        if which is None:
+            return answer(False, "op", "is not set; set one of recover, gripper_homing, gripper_move, gripper_grasp")
+        backend = self.backend
+        if which == "recover":
+            def do_recover() -> None:
+                faulted = bool(getattr(backend, "fault", ""))
+                reason = backend.recover()
+                if faulted and not reason:
+                    self.engine.reset(backend.state)  # hold where the arm is now, not where it was
+                answer(not reason, "" if not reason else "recover", reason)
+
+            return self.loop.call_soon(do_recover)
+        gripper = backend.gripper
+        if gripper is None:
+            return answer(False, which, f"this server has no gripper (the {self.config.backend} backend "
+                                        "found none); check that the Franka Hand is connected and configured in Desk")
+        m = getattr(req, which)
+
+        def run() -> None:
+            if which == "gripper_homing":
+                r = gripper.homing()
+            elif which == "gripper_move":
+                r = gripper.move(m.width, m.speed)
+            else:
+                r = gripper.grasp(m.width, m.speed, m.force, m.epsilon_inner, m.epsilon_outer)
+            answer(r.ok, "" if r.ok else which, r.reason, r.width)
+
+        threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()
 
     def on_sim(self, op: str, payload: bytes, reply) -> None:
         def refuse(field: str, reason: str) -> None:

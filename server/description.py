@@ -95,7 +95,12 @@ def panda() -> RobotDescription:
     )
 
 
-ROBOTS = {"panda": panda}
+def fr3() -> RobotDescription:  # the FR3, its URDF from franky-sim (vilc.server.backends.fr3_description)
+    from vilc.server.backends.fr3_description import fr3 as build  # imported here: it imports this module
+    return build()
+
+
+ROBOTS = {"panda": panda, "fr3": fr3}
 
 
 def load(robot: str) -> RobotDescription:

@@ -48,6 +48,7 @@ class Handlers:
     history: Callable[[bytes], Iterable[bytes]]  # one reply per item
     info: Callable[[], bytes]
     sim: Callable[[str, bytes, Callable[[bytes], None]], None]
+    robot: Callable[[bytes, Callable[[bytes], None]], None] | None = None  # recover, gripper (replies later)
 
 
 class ServerTransport:
@@ -84,6 +85,8 @@ class ServerTransport:
             s.declare_queryable(keys.info, direct(self._on_info)),
             s.declare_queryable(keys.sim_all, direct(self._on_sim)),
         ]
+        if handlers.robot is not None:
+            self._subs.append(s.declare_queryable(keys.robot_ops, direct(self._on_robot)))
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
@@ -206,6 +209,14 @@ class ServerTransport:
             self.later(lambda: self._reply(query, data))
 
         self._guard("sim", lambda: self.handlers.sim(op, payload, reply))
+
+    def _on_robot(self, query: zenoh.Query) -> None:
+        payload = self._payload(query)
+
+        def reply(data: bytes) -> None:
+            self.later(lambda: self._reply(query, data))
+
+        self._guard("robot", lambda: self.handlers.robot(payload, reply))
 
     def close(self) -> None:
         self._stop.set()

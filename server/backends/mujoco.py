@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from vilc.server.backends import scene as scene_mod
-from vilc.server.backends.base import Backend, RobotState
+from vilc.server.backends.base import Backend, Gripper, GripperReply, RobotState
 from vilc.server.backends.observer import MomentumObserver
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
@@ -71,7 +71,10 @@ class MujocoBackend(Backend):
         self.observer = MomentumObserver(description, cfg.observer_gain, config.tick_s, cfg.gripper_width)
         self.time = 0.0
         self.wrench: _Wrench | None = None
-        self.gripper_target = cfg.gripper_width / 2
+        self.gripper_target = cfg.gripper_width / 2  # per finger [m], what the servo is commanded now
+        self._grip_goal = self.gripper_target  # per finger [m], where the target moves to
+        self._grip_speed = 0.1  # [m/s] of the opening
+        self._gripper = SimGripper(self)
         self._tau = np.zeros(description.dof)
         self._tau_m = np.zeros(description.dof)
         self._qfrc = np.zeros(m.nv)
@@ -87,6 +90,10 @@ class MujocoBackend(Backend):
     def read(self) -> RobotState:
         m, d = self.m, self.d
         d.ctrl[self.act] = self._tau
+        if self.gripper_target != self._grip_goal:  # the hand moves its fingers at the commanded speed
+            step = self._grip_speed / 2 * self.tick_s
+            delta = self._grip_goal - self.gripper_target
+            self.gripper_target = self._grip_goal if abs(delta) <= step else self.gripper_target + np.sign(delta) * step
         d.ctrl[self.grip_act] = self.gripper_target
         for _ in range(self.substeps):
             self._apply_wrench()
@@ -100,6 +107,16 @@ class MujocoBackend(Backend):
 
     def write(self, tau: np.ndarray) -> None:
         self._tau[:] = tau
+
+    @property
+    def gripper(self) -> Gripper:
+        return self._gripper
+
+    def gripper_command(self, width: float, speed: float, force: float) -> None:
+        """Move the fingers to ``width`` [m] (total) at ``speed`` [m/s], pushing with at most ``force`` [N]."""
+        self._grip_goal = float(np.clip(width, 0.0, self.description.gripper_max_width)) / 2
+        self._grip_speed = float(np.clip(speed, 1e-3, 0.2))
+        self.m.actuator_forcerange[self.grip_act] = [-force, force]
 
     # ------------------------------------------------------------------ measurement
     def _measure(self) -> None:
@@ -215,3 +232,60 @@ class MujocoBackend(Backend):
         buf = io.BytesIO()
         mpimg.imsave(buf, image, format="png")
         return buf.getvalue()
+
+
+class SimGripper(Gripper):
+    """The simulated Franka Hand: the same calls as the real one, each blocking until the fingers
+    have arrived or stopped (on an object). Run from a worker thread, never from the loop; in a
+    stepped lockstep simulation it completes as the client steps the clock."""
+
+    MAX_FORCE = 70.0  # [N] the Franka Hand's continuous grasp force
+    TIMEOUT_S = 30.0  # wall clock
+
+    def __init__(self, backend: "MujocoBackend") -> None:
+        self.b = backend
+        self._lock = threading.Lock()
+
+    def width(self) -> float:
+        return self.b.state.gripper_width
+
+    def _wait(self, goal: float) -> float:
+        """Until the target reached the goal and the fingers stopped moving; returns the width."""
+        import time
+
+        b = self.b
+        deadline = time.monotonic() + self.TIMEOUT_S
+        last, still_since = self.width(), b.time
+        while time.monotonic() < deadline:
+            time.sleep(0.002)
+            w = self.width()
+            if abs(w - last) > 2e-5:
+                last, still_since = w, b.time
+            elif b.gripper_target == b._grip_goal and b.time - still_since > 0.05:
+                return w
+        return self.width()
+
+    def move(self, width: float, speed: float) -> GripperReply:
+        max_w = self.b.description.gripper_max_width
+        if not 0.0 <= width <= max_w:
+            return GripperReply(False, self.width(), f"width {width} m is outside [0, {max_w}] m")
+        with self._lock:
+            self.b.gripper_command(width, speed, self.MAX_FORCE)
+            w = self._wait(width)
+        if abs(w - width) > 0.002:
+            return GripperReply(False, w, f"the fingers stopped at {w:.4f} m, not {width:.4f} m: something is in the way")
+        return GripperReply(True, w)
+
+    def homing(self) -> GripperReply:
+        return self.move(self.b.description.gripper_max_width, 0.1)
+
+    def grasp(self, width: float, speed: float, force: float, epsilon_inner: float, epsilon_outer: float) -> GripperReply:
+        if not 0.0 < force <= self.MAX_FORCE:
+            return GripperReply(False, self.width(), f"force {force} N is outside (0, {self.MAX_FORCE}] N")
+        with self._lock:
+            self.b.gripper_command(0.0, speed, force)  # close until the object stops the fingers
+            w = self._wait(0.0)
+        if not width - epsilon_inner <= w <= width + epsilon_outer:
+            return GripperReply(False, w, f"grasp failed: the fingers closed to {w:.4f} m, outside "
+                                          f"[{width - epsilon_inner:.4f}, {width + epsilon_outer:.4f}] m")
+        return GripperReply(True, w)

@@ -388,3 +388,19 @@ def test_a_10_khz_stream_flood_neither_stops_nor_stalls_the_loop():
         assert misses < 0.25 * ticks, f"{misses} deadline misses in {ticks} ticks during the flood"
         assert ticks / (s1.wall_time - s0.wall_time) > 900
         stream.close()
+
+
+@pytest.mark.timeout(120)
+def test_the_simulated_hand_moves_grasps_and_homes(rig):
+    arm, sim = rig
+    assert arm.gripper.move(0.04, speed=0.1) == pytest.approx(0.04, abs=0.002)
+    with pytest.raises(Refused, match="grasp failed: the fingers closed to"):
+        arm.gripper.grasp(0.03, force=20.0)  # nothing between the fingers: they close fully
+    assert arm.gripper.width < 0.005
+    with pytest.raises(Refused, match="outside"):
+        arm.gripper.move(0.5)
+    assert arm.gripper.homing() == pytest.approx(0.08, abs=0.002)
+    with sim.lockstep(arm) as clock:  # in a held clock the call steps the simulation itself
+        t0 = arm.state.time
+        assert arm.gripper.move(0.02, speed=0.05) == pytest.approx(0.02, abs=0.002)
+        assert arm.state.time - t0 >= 0.06 / 0.05 * 0.9
