@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -247,7 +247,7 @@ class Arm:
                 if self.stepper is not None:
                     self._cond.release()
                     try:
-                        self.stepper.step(10)
+                        self.stepper.step(self.stepper.chunk)
                     finally:
                         self._cond.acquire()
                 else:
@@ -340,19 +340,30 @@ class Arm:
         return self._run(req, block, timeout if timeout is not None else duration + 10.0)
 
     def execute_pose_trajectory(self, trajectory: Sequence[poses.PoseLike] | np.ndarray, rate_hz: float, *,
-                                stiffness: npt.ArrayLike = THESIS_STIFFNESS, stiffness_profile: npt.ArrayLike | None = None,
+                                stiffness: npt.ArrayLike | Callable = THESIS_STIFFNESS,
+                                stiffness_profile: npt.ArrayLike | None = None, profile_rate_hz: float = 100.0,
                                 damping: npt.ArrayLike | None = None, damping_ratio: float | None = None,
                                 goal_offset: npt.ArrayLike = (0.0, 0.0, 0.0), extend_s: float | None = None,
                                 velocity_feedforward: bool = False, termination: Termination | None = None,
                                 walls: VirtualWalls | None = None, block: bool = True, timeout: float | None = None,
-                                variable: bool = False, name: str = "pose_playback") -> SkillResult | int:
+                                variable: bool = False, learned_model=None, stability_guard: bool = True,
+                                name: str = "pose_playback") -> SkillResult | int:
         """Play back recorded poses at ``rate_hz`` under Cartesian impedance (the thesis's execution phase).
 
         ``trajectory``: (N, 4, 4) poses or a sequence of poses; ``goal_offset`` [m] is reached ``extend_s``
         after the last sample (default 2 s when an offset is given) — the thesis presses the brick home
         with a goal 3 cm below. ``stiffness_profile``: optional (N, 3) translational stiffness per sample.
-        ``variable``: also take stiffness streamed during the playback (see :meth:`stream_stiffness`).
-        Damping defaults to the thesis's d = 2 sqrt(k)."""
+        ``stiffness`` may also be a callable ``f(t, state) -> (k_x, k_y, k_z)`` [N/m] of the playback time
+        [s] and the :class:`ArmState`: it is evaluated at ``profile_rate_hz`` and streamed into the skill
+        (in step with a held lockstep clock, else on the wall clock); rotational stiffness is then 30.
+        ``variable``: also take stiffness streamed during the playback by someone else.
+        ``learned_model``: an exported ``ImpedanceModel`` (vilc.client.learning.export.to_proto) that the
+        server evaluates every tick for the translational stiffness (in-loop VILC); ``stability_guard``
+        keeps Theorem 1's guard on it. Damping defaults to the thesis's d = 2 sqrt(k)."""
+        if callable(stiffness):
+            return self._execute_with_profile(trajectory, rate_hz, stiffness, profile_rate_hz, damping, damping_ratio,
+                                              goal_offset, extend_s, velocity_feedforward, termination, walls,
+                                              timeout, name)
         Ts = np.asarray([poses.as_matrix(p) for p in trajectory]) if not isinstance(trajectory, np.ndarray) \
             else np.asarray(trajectory, float)
         if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] < 1:
@@ -371,11 +382,58 @@ class Arm:
             if prof.shape != (Ts.shape[0], 3):
                 raise ValueError(f"stiffness_profile: expected shape ({Ts.shape[0]}, 3), got {prof.shape}")
             pb.stiffness.extend(prof.ravel().tolist())
-        ctrl = self._cartesian(stiffness, damping, damping_ratio, False, None, None, variable=variable)
-        req = skill_pb2.SkillRequest(name=name, pose_playback=pb, cartesian_impedance=ctrl)
+        if learned_model is not None:
+            learned = skill_pb2.LearnedImpedance(model=learned_model, rotational_stiffness=list(np.ravel(stiffness)[3:6])
+                                                 if np.size(stiffness) == 6 else [],
+                                                 disable_stability_guard=not stability_guard)
+            if damping_ratio is not None:
+                learned.damping_ratio = damping_ratio
+            req = skill_pb2.SkillRequest(name=name, pose_playback=pb, learned_impedance=learned)
+        else:
+            ctrl = self._cartesian(stiffness, damping, damping_ratio, False, None, None, variable=variable)
+            req = skill_pb2.SkillRequest(name=name, pose_playback=pb, cartesian_impedance=ctrl)
         req.termination.CopyFrom(self._termination(termination, TimeLimit(0.0, 0.0), walls))
         duration = (Ts.shape[0] - 1) / rate_hz + extend_s
         return self._run(req, block, timeout if timeout is not None else duration + 10.0)
+
+    def _execute_with_profile(self, trajectory, rate_hz, profile: Callable, profile_rate_hz, damping, damping_ratio,
+                              goal_offset, extend_s, velocity_feedforward, termination, walls, timeout, name):
+        rot = THESIS_STIFFNESS[3:]
+        s0 = self.state
+        k0 = np.asarray(profile(0.0, s0), dtype=float).ravel()
+        if k0.shape != (3,):
+            raise ValueError(f"the stiffness profile must return 3 values (k_x, k_y, k_z), got shape {k0.shape}")
+        skill_id = self.execute_pose_trajectory(
+            trajectory, rate_hz, stiffness=[*k0, *rot], damping=damping, damping_ratio=damping_ratio,
+            goal_offset=goal_offset, extend_s=extend_s, velocity_feedforward=velocity_feedforward,
+            termination=termination, walls=walls, block=False, variable=True, name=name)
+        stream = ImpedanceStream(self, skill_id)
+        ticks = max(1, int(round(1.0 / (profile_rate_hz * self.info.tick_s))))
+        period = 1.0 / profile_rate_hz
+        deadline = None if timeout is None else time.monotonic() + timeout
+        t_start = None
+        if self.stepper is not None:
+            self.stepper.follow(stream)
+        try:
+            while not self.is_skill_done(skill_id):
+                state = self.state
+                if state.skill_id == skill_id:
+                    t_start = state.time if t_start is None else t_start
+                    k = np.asarray(profile(state.time - t_start, state), dtype=float).ravel()
+                    stream.send(stiffness=[*k, *rot])
+                if self.stepper is not None:
+                    self.stepper.step(ticks)
+                else:
+                    time.sleep(period)
+                if deadline is not None and time.monotonic() > deadline:
+                    raise Timeout(f"playback with a stiffness profile still running after {timeout:g} s")
+        finally:
+            if self.stepper is not None and stream in self.stepper.streams:
+                self.stepper.streams.remove(stream)
+        result = self.wait_for_skill(10.0, skill_id)
+        if result.state == "failed":
+            raise SkillFailed(result)
+        return result
 
     def run_guide_mode(self, duration: float, *, block: bool = True, damping: npt.ArrayLike | None = None,
                        termination: Termination | None = None, name: str = "guide_mode") -> SkillResult | int:

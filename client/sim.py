@@ -87,10 +87,10 @@ class Sim:
         self._call("release", sim_pb2.SimRequest(release=sim_pb2.Release()))
 
     @contextlib.contextmanager
-    def lockstep(self, *arms) -> Iterator["Stepper"]:
+    def lockstep(self, *arms, chunk: int = 10) -> Iterator["Stepper"]:
         """Hold the simulator's clock: inside, time advances only through ``stepper.step(n)``, and the
         given arms' blocking calls (``wait_for_skill``, blocking moves) step it instead of sleeping."""
-        stepper = Stepper(self, arms)
+        stepper = Stepper(self, arms, chunk)
         for arm in arms:
             arm.stepper = stepper
         try:
@@ -114,9 +114,10 @@ class Sim:
 class Stepper:
     """Advances a lockstep simulation, waiting each time for the streams it was told about."""
 
-    def __init__(self, sim: Sim, arms=()) -> None:
+    def __init__(self, sim: Sim, arms=(), chunk: int = 10) -> None:
         self.sim = sim
         self.arms = tuple(arms)
+        self.chunk = chunk  # ticks per step while an arm waits for a skill
         self.streams: list = []
         self.ticks = 0
         self.state: ArmState | None = None

@@ -82,6 +82,18 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = ""
     return msg
 
 
+def model_hash(model: model_pb2.ImpedanceModel) -> str:
+    """sha256 of an ImpedanceModel's content (every field but ``content_hash`` and the version),
+    serialized deterministically: the exporter writes it, the server checks it."""
+    import hashlib
+
+    m = model_pb2.ImpedanceModel()
+    m.CopyFrom(model)
+    m.content_hash = ""
+    m.protocol_version = 0
+    return hashlib.sha256(m.SerializeToString(deterministic=True)).hexdigest()
+
+
 # --------------------------------------------------------------------------- fixed-layout State
 
 #: Length of every repeated field of State. Shapes are fixed so the layout is fixed.

@@ -120,6 +120,14 @@ def rotation_log(rot: npt.ArrayLike) -> np.ndarray:
     return quat_log(matrix_to_quat(rot))
 
 
+def rotation_log_one(rot: np.ndarray) -> np.ndarray:
+    """:func:`rotation_log` of one matrix, in Python floats (for a 1 kHz loop). (3, 3) → (3,)."""
+    w, x, y, z = _matrix_to_quat_one(rot).tolist()
+    s = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0
+    return np.array([x * scale, y * scale, z * scale])
+
+
 def quat_log(quat: npt.ArrayLike) -> np.ndarray:
     """Rotation vector of a unit quaternion, taking the short way. (..., 4) → (..., 3)."""
     q = np.asarray(quat, dtype=float)

@@ -39,7 +39,7 @@ class DenseLayer(_message.Message):
     def __init__(self, in_features: _Optional[int] = ..., out_features: _Optional[int] = ..., weight: _Optional[_Iterable[float]] = ..., bias: _Optional[_Iterable[float]] = ..., activation: _Optional[_Union[Activation, str]] = ...) -> None: ...
 
 class ImpedanceModel(_message.Message):
-    __slots__ = ("protocol_version", "name", "input_names", "input_mean", "input_std", "orientation_reference", "layers", "k_min", "k_max", "content_hash")
+    __slots__ = ("protocol_version", "name", "input_names", "input_mean", "input_std", "orientation_reference", "layers", "k_min", "k_max", "content_hash", "input_clip")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     INPUT_NAMES_FIELD_NUMBER: _ClassVar[int]
@@ -50,6 +50,7 @@ class ImpedanceModel(_message.Message):
     K_MIN_FIELD_NUMBER: _ClassVar[int]
     K_MAX_FIELD_NUMBER: _ClassVar[int]
     CONTENT_HASH_FIELD_NUMBER: _ClassVar[int]
+    INPUT_CLIP_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     name: str
     input_names: _containers.RepeatedScalarFieldContainer[str]
@@ -60,4 +61,5 @@ class ImpedanceModel(_message.Message):
     k_min: float
     k_max: float
     content_hash: str
-    def __init__(self, protocol_version: _Optional[int] = ..., name: _Optional[str] = ..., input_names: _Optional[_Iterable[str]] = ..., input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., orientation_reference: _Optional[_Iterable[float]] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., k_min: _Optional[float] = ..., k_max: _Optional[float] = ..., content_hash: _Optional[str] = ...) -> None: ...
+    input_clip: float
+    def __init__(self, protocol_version: _Optional[int] = ..., name: _Optional[str] = ..., input_names: _Optional[_Iterable[str]] = ..., input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., orientation_reference: _Optional[_Iterable[float]] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., k_min: _Optional[float] = ..., k_max: _Optional[float] = ..., content_hash: _Optional[str] = ..., input_clip: _Optional[float] = ...) -> None: ...

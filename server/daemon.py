@@ -110,7 +110,9 @@ class Server:
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
 
     def _extra_controllers(self) -> dict:
-        return {}
+        from vilc.server.skills.control.learned import build_learned
+
+        return {"learned_impedance": build_learned}
 
     def _notify(self) -> None:
         if self.transport is not None:

@@ -173,6 +173,8 @@ class Loop:
         self.nice = nice
         self.clock_mode = clock
         self.clock = RealtimeClock(period_s, spin_us)
+        # lockstep while idle: paced for the state stream, by sleeping (no spin: nothing is waiting on it)
+        self.idle_clock = RealtimeClock(period_s, 0.0)
         self.gate = StepGate(step_lease_s, engine.inbox.seen)
         self.notify = notify
         self.busy = busy
@@ -220,12 +222,12 @@ class Loop:
             pass
         elif self.clock_mode == "lockstep":
             if self.gate.before_tick(self._run_commands):
-                self.clock.reset()
+                self.idle_clock.reset()
             elif self.busy() or self.engine.current.id != IDLE_ID:
-                self.clock.reset()
+                self.idle_clock.reset()
                 time.sleep(0)  # let the network threads have the GIL between free-running ticks
             else:
-                self.clock.wait()
+                self.idle_clock.wait()
         else:
             self.clock.wait()
         now = time.perf_counter_ns()

@@ -6,7 +6,8 @@ Impedance (before the controller turns it into torque):
   matrices), each clip counted;
 * the rise of a *varying* stiffness limited by Theorem 1's diagonal condition (Kronander 2015,
   SPEC §2): ``dk/dt < 2 alpha sqrt(k)^3 / (sqrt(k) + zeta alpha sqrt(m))``. Stiffness may fall freely.
-  The limit acts within a skill; a new skill starts from its own stiffness.
+  The limit acts within a skill; a new skill starts from its own stiffness. For a learned
+  impedance the guard also keeps each stiffness above condition 1's floor, ``k >= alpha² m / (4 zeta²)``.
 
 Torque (after the controller), in this order:
 
@@ -54,6 +55,7 @@ class Safety:
         self.alpha = cfg.stiffness_rate_alpha
         self.K_prev = np.zeros((6, 6))
         self.rise_limited = False  # set per skill by the engine: True for varying stiffness
+        self.floor = False  # and the learned-impedance guard's condition-1 floor
         self._has_prev = False
         self._tmp = np.zeros(desc.dof)
         self._tmp2 = np.zeros(desc.dof)
@@ -62,9 +64,11 @@ class Safety:
         self.counts[_I[name]] += n
 
     # ------------------------------------------------------------------ impedance
-    def new_skill(self, rise_limited: bool) -> None:
-        """A new skill starts: its stiffness is not rate-limited against the previous skill's."""
+    def new_skill(self, rise_limited: bool, floor: bool = False) -> None:
+        """A new skill starts: its stiffness is not rate-limited against the previous skill's.
+        ``floor``: also keep each stiffness above Theorem 1's condition 1 (the learned-impedance guard)."""
         self.rise_limited = rise_limited
+        self.floor = floor and rise_limited
         self._has_prev = False
 
     @staticmethod
@@ -88,10 +92,25 @@ class Safety:
             hit |= self._clip_block(K[3:, 3:], self.k_lo[3], self.k_hi[3])
             if hit:
                 self.count("stiffness_bound")
+        if self.floor and self.alpha > 0:
+            self._limit_floor(imp)
         if self.rise_limited and self.alpha > 0 and self._has_prev:
             self._limit_rise(imp)
         self.K_prev[:] = K
         self._has_prev = True
+
+    def stiffness_floor(self, zeta: np.ndarray, mass: np.ndarray) -> np.ndarray:
+        """Theorem 1's condition 1, alpha K_M <= K_D with d = 2 zeta sqrt(m k): k >= alpha² m / (4 zeta²)."""
+        return self.alpha**2 * mass / (4.0 * zeta**2)
+
+    def _limit_floor(self, imp: Impedance) -> None:
+        """On the translational axes (the learned ones); rotational stiffness is the skill's constant."""
+        k = imp.K.diagonal()[:3]
+        floor = self.stiffness_floor(imp.zeta[:3], imp.mass[:3])
+        if (k < floor).any():
+            self.count("stiffness_rate")
+            for i in range(3):
+                imp.K[i, i] = max(imp.K[i, i], floor[i])
 
     def rise_bound(self, k: np.ndarray, zeta: np.ndarray, mass: np.ndarray) -> np.ndarray:
         """Theorem 1's largest allowed dk/dt per axis [stiffness unit / s]."""

@@ -24,6 +24,7 @@ class Telemetry:
         self.ring = np.zeros((self.capacity, LAYOUT.size), dtype=np.uint8)
         self.latest = -1  # seq of the newest complete record
         self.publish_ns = 0  # how long publishing the previous record took (set by the loop)
+        self.model_ns = 0  # how long the learned model took this tick (set by the engine)
         e = self.enc = StateEncoder()
         self._O_T_EE = e.O_T_EE.reshape(4, 4).T  # column-major views: [i, j] ↔ slot 4 j + i
         self._O_T_EE_d = e.O_T_EE_d.reshape(4, 4).T
@@ -77,6 +78,7 @@ class Telemetry:
         e.safety_stream_superseded[0] = stream_superseded
         e.gripper_width[0] = state.gripper_width
         e.publish_ns[0] = min(self.publish_ns, 0xFFFFFFFF)
+        e.model_ns[0] = min(self.model_ns, 0xFFFFFFFF)
         self.ring[seq % self.capacity] = e.u8
         self.latest = seq
 

@@ -23,6 +23,14 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("what", choices=["loop", "skills", "record", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
+    sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
+                   add_help=False)
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv and argv[0] == "duplo":
+        from vilc.tools.duplo import experiment
+
+        return experiment.main(argv[1:])
     args = parser.parse_args(argv)
     if args.command == "demo":
         from vilc.tools import demo

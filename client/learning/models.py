@@ -10,10 +10,13 @@ Variants (selectable by name):
 * ``faithful`` — the thesis (Table 5.2): raw inputs, force model without the Coriolis term against
   the torque command's total task-space force, unweighted MSE + L1, Adam lr 1e-4, batch 64.
 * ``improved`` — attacks the thesis's limitations (§6.3): inputs normalised with the training set's
-  mean/std; the Coriolis compensation modelled (it is known from the state), so the target is the
-  impedance force itself; each axis's error weighted by dp² / (dp² + eps²), so samples whose stiffness
-  is unobservable (dp ≈ 0) stop dragging the estimate; a tiny L1; batch 1024 with a one-cycle
-  learning-rate schedule (max 1e-2), which trains the same 100 epochs over an order of magnitude faster.
+  mean/std (with a physical floor on each spread, and clipped at 4 spreads, so one demonstration does
+  not make the network extrapolate wildly elsewhere); the Coriolis compensation modelled (it is known from the state), so the target is the
+  impedance force itself; each axis's error weighted by w = dp² / (dp² + eps²), so samples whose
+  stiffness is unobservable (dp ≈ 0) stop dragging the estimate, and there — where the data say
+  nothing — a weak prior, weighted by 1 - w, pulls the estimate to the stiffness the observable
+  samples of the batch show; no L1; batch 1024 with a one-cycle learning-rate schedule (max 1e-2),
+  which trains the same 100 epochs several times faster.
 """
 
 from __future__ import annotations
@@ -26,6 +29,12 @@ from torch import nn
 
 K_MIN, K_MAX = 0.1, 1500.0  # Table 5.2
 ARCHITECTURES = {"32x16": (32, 16), "256x128x64": (256, 128, 64)}
+#: the smallest spread the input normalisation assumes per feature (position [m], orientation [rad],
+#: velocity [m/s], angular velocity [rad/s], force [N], moment [Nm]): a feature that barely varies in
+#: the training data (one demonstration) is not blown up into huge values elsewhere
+STD_FLOOR = np.array([0.05] * 3 + [0.05] * 3 + [0.05] * 3 + [0.2] * 3 + [2.0] * 3 + [0.2] * 3)
+#: normalised inputs are clipped to this many spreads: beyond the data the network does not extrapolate
+Z_CLIP = 4.0
 THESIS_L1 = {"32x16": 5e-4, "256x128x64": 5e-5}  # Table 5.2
 
 
@@ -39,11 +48,15 @@ class Variant:
     lr: float  # Adam's learning rate (the peak, with the one-cycle schedule)
     one_cycle: bool
     l1_scale: float  # multiplies the thesis's L1 gain of the architecture
+    prior: float = 0.0  # weight of the prior where the stiffness is unobservable (see train.py)
+    prior_all: float = 0.0  # a weaker prior on every sample (a constant stiffness unless the data say otherwise)
+    weight_decay: float = 0.0  # AdamW's decoupled weight decay
 
 
 VARIANTS = {
     "faithful": Variant("faithful", False, False, 0.0, 64, 1e-4, False, 1.0),
-    "improved": Variant("improved", True, True, 1e-3, 1024, 1e-2, True, 0.0),
+    "improved": Variant("improved", True, True, 1e-3, 1024, 1e-2, True, 0.0, prior=0.05, prior_all=0.05,
+                        weight_decay=1e-3),
 }
 
 
@@ -65,8 +78,9 @@ class StiffnessNet(nn.Module):
     """features (N, 18) → translational stiffness (N, 3) [N/m]."""
 
     def __init__(self, hidden: tuple[int, ...], mean: np.ndarray | None = None, std: np.ndarray | None = None,
-                 k_min: float = K_MIN, k_max: float = K_MAX, n_in: int = 18) -> None:
+                 k_min: float = K_MIN, k_max: float = K_MAX, n_in: int = 18, z_clip: float = 0.0) -> None:
         super().__init__()
+        self.z_clip = float(z_clip)
         layers: list[nn.Module] = []
         width = n_in
         for h in hidden:
@@ -81,6 +95,8 @@ class StiffnessNet(nn.Module):
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         z = (features - self.mean) / self.std
+        if self.z_clip > 0:
+            z = torch.clamp(z, -self.z_clip, self.z_clip)
         return self.k_min + (self.k_max - self.k_min) * torch.sigmoid(self.mlp(z))
 
     def linear_layers(self) -> list[nn.Linear]:

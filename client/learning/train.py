@@ -10,9 +10,11 @@ import numpy as np
 import torch
 
 from vilc.client.learning.dataset import ImpedanceDataset
-from vilc.client.learning.models import THESIS_L1, StiffnessNet, Variant, architecture, force_model, l1_penalty
+from vilc.client.learning.models import (STD_FLOOR, THESIS_L1, Z_CLIP, StiffnessNet, Variant, architecture, force_model,
+                                         l1_penalty)
 
 EPOCHS = 100  # Table 5.2
+PRIOR_SCALE = 100.0  # [N/m]: a deviation of this much from the observable stiffness costs `prior` (in N²)
 
 
 class TrainingError(RuntimeError):
@@ -68,19 +70,21 @@ def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str
     mean = std = None
     if v.normalize_inputs:
         mean = train_ds.features.mean(axis=0)
-        std = np.maximum(train_ds.features.std(axis=0), 1e-6)
-    net = StiffnessNet(hidden, mean, std)
+        std = np.maximum(train_ds.features.std(axis=0), STD_FLOOR)
+    net = StiffnessNet(hidden, mean, std, z_clip=Z_CLIP if v.normalize_inputs else 0.0)
     l1 = THESIS_L1[arch] * v.l1_scale
     t = _tensors(train_ds, v)
     n = t["features"].shape[0]
     steps_per_epoch = max(1, math.ceil(n / v.batch_size))
-    opt = torch.optim.Adam(net.parameters(), lr=v.lr)
+    opt = torch.optim.AdamW(net.parameters(), lr=v.lr, weight_decay=v.weight_decay) if v.weight_decay > 0 else \
+        torch.optim.Adam(net.parameters(), lr=v.lr)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=v.lr, epochs=epochs, steps_per_epoch=steps_per_epoch) \
         if v.one_cycle else None
     gen = torch.Generator().manual_seed(seed)
     val_t = _tensors(val_ds, v) if val_ds is not None else None
     result = TrainResult(net, arch, v)
     t0 = time.perf_counter()
+    eval_s = 0.0  # the per-epoch validation is not training time
     for epoch in range(epochs):
         net.train()
         order = torch.randperm(n, generator=gen)
@@ -89,24 +93,31 @@ def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str
             idx = order[s * v.batch_size:(s + 1) * v.batch_size]
             k = net(t["features"][idx])
             err = t["target"][idx] - force_model(k, t["dp"][idx], t["dv"][idx])
-            mse = (t["weight"][idx] * err**2).sum(dim=1).mean()
+            w = t["weight"][idx]
+            mse = (w * err**2).sum(dim=1).mean()
             loss = mse + l1 * l1_penalty(net) if l1 > 0 else mse
+            if v.prior > 0:  # where unobservable (w ≈ 0): towards what the observable samples show
+                k_obs = ((k * w).sum(dim=0) / w.sum(dim=0).clamp_min(1e-6)).detach()
+                gain = v.prior * (1 - w) + v.prior_all
+                loss = loss + (gain * ((k - k_obs) / PRIOR_SCALE) ** 2).sum(dim=1).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             if sched is not None:
                 sched.step()
-            total += float(mse) * idx.numel()
+            total += mse.detach().item() * idx.numel()
         if not math.isfinite(total) or any(not torch.isfinite(p).all() for p in net.parameters()):
             raise TrainingError(f"{arch}/{v.name}: a weight or the loss became NaN/inf in epoch {epoch + 1}; "
                                 "lower the learning rate or check the dataset for extreme values")
         entry = {"epoch": epoch + 1, "train_loss": total / n}
         if val_t is not None:
+            te = time.perf_counter()
             entry["val_force_mse"] = force_mse(net, val_ds, v, val_t)
+            eval_s += time.perf_counter() - te
         result.history.append(entry)
         if progress is not None:
             progress(epoch + 1, epochs)
-    result.train_time_s = time.perf_counter() - t0
+    result.train_time_s = time.perf_counter() - t0 - eval_s
     net.eval()
     result.history[-1]["train_force_mse"] = force_mse(net, train_ds, v, t)
     return result

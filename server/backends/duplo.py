@@ -29,7 +29,7 @@ class DuploGeometry:
     stud_radius: float = 0.0047
     stud_height: float = 0.0045
     pitch: float = 0.016  # stud spacing
-    interference: float = 5.0e-5  # [m] how much wider the studs are than their sockets (the press fit)
+    interference: float = 3.0e-5  # [m] how much wider the studs are than their sockets (the press fit)
     lead_in: float = 0.0012  # [m] height of the chamfer at the top of each stud (the lead-in that centres the brick)
     chamfer: float = 0.0010  # [m] how much narrower the stud's top face is than its side
     top_plate: float = 0.002  # [m] thickness of the held brick's top
@@ -58,8 +58,10 @@ BLUE = (0.10, 0.35, 0.85, 1.0)
 # stiff, well-damped contacts where bricks rest on each other (timeconst >= 2 physics steps of 0.5 ms)
 SOLREF = (0.002, 1.0)
 SOLIMP = (0.95, 0.99, 0.0005, 0.5, 2.0)
-# the studs' press fit is softer: it decides the seating force (friction of the studs in their sockets)
-STUD_SOLREF = (0.04, 1.0)
+# the studs' press fit is softer: it decides the seating force (friction of the studs in their sockets);
+# with these numbers a slow push needs about 12 N to start the insertion and 16 N to seat the brick
+# (measured), so the thesis's 800 N/m against a goal 3 cm below (24 N) presses it home with margin
+STUD_SOLREF = (0.06, 1.0)
 
 
 def _geom(body, name, gtype, size, pos, rgba, world: bool, g: DuploGeometry, margin: float = 0.0,

@@ -87,6 +87,7 @@ def _add_cell(spec: mujoco.MjSpec) -> None:
     _camera(wb, "front", eye=(1.55, -0.85, 0.75), target=(0.35, 0.0, 0.25), fovy=45)
     _camera(wb, "side", eye=(0.45, -1.55, 0.55), target=(0.45, 0.0, 0.25), fovy=45)
     _camera(wb, "closeup", eye=(0.85, -0.35, 0.25), target=(0.5, 0.0, 0.05), fovy=40)
+    _camera(wb, "duplo", eye=(0.64, -0.17, 0.12), target=(0.5, 0.0, 0.035), fovy=40)
 
 
 def _camera(body, name: str, eye, target, fovy: float) -> None:

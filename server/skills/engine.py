@@ -200,6 +200,7 @@ class Engine:
             if self._step(self.current, state) is not None:  # the hold failed too: command nothing
                 self.cmd.tau[:] = 0.0
         tau = self.cmd.tau
+        self.telemetry.model_ns = getattr(self.current.controller, "model_ns", 0)
         self.safety.filter_torque(tau, state.q, state.dq)
         self.tau[:] = tau
         self.compute_ns = time.perf_counter_ns() - t_start
@@ -290,7 +291,7 @@ class Engine:
         skill.generator.start(self.ctx)
         skill.controller.start(self.ctx)
         skill.termination.start(self.ctx, skill.generator)
-        self.safety.new_skill(skill.spec.rise_limited)
+        self.safety.new_skill(skill.spec.rise_limited, floor=bool(getattr(skill.controller, "guard", False)))
 
     def _end(self, ending: Ending, state: RobotState) -> None:
         """The running skill ends now; the idle hold takes over in this very tick."""

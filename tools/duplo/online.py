@@ -1,0 +1,144 @@
+"""Closing the loop (VILC): the learned impedance running the insertion, in the server's 1 kHz loop
+and — the thesis's way — in the client, streamed; beside the constant 800 N/m of the thesis.
+
+From ``online_runs`` seeded random start poses a planned path (start → above the seat → down onto the
+studs) is executed three times: (a) constant stiffness, (b) the exported model evaluated by the
+server every tick, (c) the PyTorch model evaluated here and its stiffness streamed at 200 Hz.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from tqdm import tqdm
+
+from vilc.client.arm import THESIS_STIFFNESS
+from vilc.protocol import geometry
+from vilc.tools.duplo import pipeline as P
+
+MODES = ("constant", "server", "client")
+PATH_S = 8.0
+RATE_HZ = 100.0
+CLIENT_RATE_HZ = 200.0
+
+
+def planned_path(start: np.ndarray, goal: np.ndarray, seconds: float = PATH_S, rate_hz: float = RATE_HZ) -> np.ndarray:
+    """(N, 4, 4): min-jerk to 3.5 cm above the seat, a pause, min-jerk down onto it, then hold."""
+    n = int(round(seconds * rate_hz))
+    t = np.arange(n) / rate_hz
+    above = goal.copy()
+    above[2, 3] += 0.035
+    omega = pin.log3(start[:3, :3].T @ goal[:3, :3])
+    out = np.repeat(goal[None], n, axis=0)
+
+    def mj(s):
+        s = np.clip(s, 0, 1)
+        return s**3 * (10 - 15 * s + 6 * s * s)
+
+    s1 = mj(t / (0.5 * seconds))
+    s2 = mj((t - 0.6 * seconds) / (0.2 * seconds))
+    for i in range(n):
+        if t[i] < 0.6 * seconds:
+            out[i, :3, 3] = start[:3, 3] + s1[i] * (above[:3, 3] - start[:3, 3])
+            out[i, :3, :3] = start[:3, :3] @ pin.exp3(omega * s1[i])
+        else:
+            out[i, :3, 3] = above[:3, 3] + s2[i] * (goal[:3, 3] - above[:3, 3])
+    return out
+
+
+def _metrics(cols: dict, goal: np.ndarray, clips0: int, model_ns: bool) -> dict:
+    t = cols["time"] - cols["time"][0]
+    p = cols["O_T_EE"][:, 12:15]
+    pd = cols["O_T_EE_d"][:, 12:15]
+    force = np.linalg.norm(cols["O_F_ext_hat_K"][:, :3], axis=1)
+    contact = force > 2.0
+    at_goal = (np.abs(p[:, 2] - goal[2, 3]) <= P.SEATED_DEPTH_M) & \
+              (np.linalg.norm(p[:, :2] - goal[:2, 3], axis=1) < P.LATERAL_M)
+    first = int(np.argmax(at_goal)) if at_goal.any() else None
+    out = {
+        "peak_force_n": float(force.max()),
+        "mean_force_n": float(force[contact].mean()) if contact.any() else 0.0,
+        "insertion_time_s": float(t[first]) if first is not None else float("nan"),
+        "tracking_rmse_m": float(np.sqrt(np.mean(np.sum((p - pd) ** 2, axis=1)))),
+        "guard_clips": int(cols["safety.stiffness_rate"][-1] - clips0),
+        "tick_p99_us": float(np.percentile(cols["compute_ns"], 99) / 1e3),
+        "k_mean": cols["K"][:, [0, 7, 14]].mean(axis=0).tolist(),
+    }
+    if model_ns:
+        out["model_p99_us"] = float(np.percentile(cols["model_ns"], 99) / 1e3)
+    return out
+
+
+def evaluate(cfg, arm, sim, clock, task, demos, models) -> list[dict]:
+    from vilc.client.learning import export, train
+
+    n = max(cfg.subsets)
+    key = next(((n, m, v) for v in ("improved", "faithful") for m in ("32x16", "256x128x64") if (n, m, v) in models), None)
+    if key is None:
+        return []
+    net = models[key].net
+    proto = export.to_proto(net, name=f"{key[1]}/{key[2]}/{n}demos")
+    r_ref = np.diag([1.0, -1.0, -1.0])
+
+    def client_profile(t, state):
+        f = geometry.impedance_features(state.O_T_EE, state.O_dP_EE, state.O_F_ext_hat_K, r_ref)
+        return train.predict(net, f[None])[0]
+
+    per_mode: dict[str, list[dict]] = {m: [] for m in MODES}
+    rng = np.random.default_rng(cfg.seed + 7919)
+    for run in tqdm(range(cfg.online_runs), desc="online ", disable=cfg.quiet, unit="start"):
+        start = P.random_start(np.random.default_rng(rng.integers(1 << 31)), task)
+        q_start = P.move_to_start(arm, sim, start)
+        path = planned_path(arm.get_pose(), task.goal)
+        for mode in MODES:
+            sim.reset(q_start)
+            clips0 = arm.state.safety["stiffness_rate"]
+            kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=P.EXTEND_S, name=f"online_{mode}_{run}")
+            if mode == "constant":
+                r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=THESIS_STIFFNESS, **kw)
+            elif mode == "server":
+                r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=THESIS_STIFFNESS, learned_model=proto, **kw)
+            else:
+                r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=client_profile, profile_rate_hz=CLIENT_RATE_HZ,
+                                                **kw)
+            arm.wait_for_state(r.end_seq + 5)
+            depth, lateral = P.insertion(sim)
+            cols = arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)  # end_seq: the hold took over
+            m = _metrics(cols, task.goal, clips0, mode == "server")
+            m.update(run=run, success=P.seated(depth, lateral), depth_mm=depth * 1e3, lateral_mm=lateral * 1e3)
+            per_mode[mode].append(m)
+    summary = []
+    for mode, runs in per_mode.items():
+        row = {"mode": mode, "runs": len(runs), "success_rate": float(np.mean([r["success"] for r in runs])),
+               "peak_force_n": float(np.mean([r["peak_force_n"] for r in runs])),
+               "peak_force_max_n": float(np.max([r["peak_force_n"] for r in runs])),
+               "mean_force_n": float(np.mean([r["mean_force_n"] for r in runs])),
+               "insertion_time_s": float(np.nanmean([r["insertion_time_s"] for r in runs])),
+               "tracking_rmse_m": float(np.mean([r["tracking_rmse_m"] for r in runs])),
+               "guard_clips": int(np.sum([r["guard_clips"] for r in runs])),
+               "tick_p99_us": float(np.percentile([r["tick_p99_us"] for r in runs], 50)),
+               "model": proto.name if mode != "constant" else "",
+               "detail": runs}
+        if mode == "server":
+            row["model_p99_us"] = float(np.max([r["model_p99_us"] for r in runs]))
+        summary.append(row)
+    return summary
+
+
+def markdown(online: list[dict]) -> str:
+    if not online:
+        return "## Online (VILC)\n\nNo model to run."
+    lines = ["## Online: the learned impedance in the loop (VILC)", "",
+             f"Model: {online[1]['model']}; {online[0]['runs']} seeded random start poses, a planned path onto the "
+             "studs, the goal 3 cm below the seat.", "",
+             "| mode | success | peak force [N] (mean / max) | mean contact force [N] | insertion time [s] | "
+             "tracking RMSE [mm] | guard clips | tick p99 [µs] |", "|---|---|---|---|---|---|---|---|"]
+    for r in online:
+        lines.append(f"| {r['mode']} | {r['success_rate'] * 100:.0f} % | {r['peak_force_n']:.1f} / {r['peak_force_max_n']:.1f} | "
+                     f"{r['mean_force_n']:.1f} | {r['insertion_time_s']:.2f} | {r['tracking_rmse_m'] * 1e3:.1f} | "
+                     f"{r['guard_clips']} | {r['tick_p99_us']:.0f} |")
+    srv = next((r for r in online if r["mode"] == "server"), None)
+    if srv is not None:
+        lines += ["", f"Model evaluation in the server's tick: p99 at most {srv['model_p99_us']:.1f} µs over all runs "
+                      "(the thesis: over 100 ms per inference)."]
+    return "\n".join(lines)

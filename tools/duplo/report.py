@@ -1,0 +1,205 @@
+"""Plots like the thesis's Figures 5.3–5.13, and the report: Tables 5.3–5.5 beside the thesis's numbers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vilc.protocol import geometry
+
+# the thesis's results (SPEC §4): {(demos, model): (train, val)}
+THESIS_FORCE_MSE = {(1, "32x16"): (0.57, 0.62), (1, "256x128x64"): (0.34, 0.47), (3, "32x16"): (0.57, 0.36),
+                    (3, "256x128x64"): (0.44, 0.39), (9, "32x16"): (0.57, 0.31), (9, "256x128x64"): (0.52, 0.43)}
+THESIS_STIFFNESS_MSE = {(1, "32x16"): (8.4e4, 6.6e4), (1, "256x128x64"): (1.1e5, 8.5e4),
+                        (3, "32x16"): (4.0e3, 3.5e3), (3, "256x128x64"): (4.8e3, 5.0e3),
+                        (9, "32x16"): (3.4e3, 3.4e3), (9, "256x128x64"): (3.5e3, 4.0e3)}
+THESIS_TRAIN_TIME_CPU = {(1, "32x16"): 1.8, (1, "256x128x64"): 2.8, (3, "32x16"): 5.2, (3, "256x128x64"): 7.7,
+                         (9, "32x16"): 14.3, (9, "256x128x64"): 22.3}  # i7-7820HK; GPU was slower (Table 5.5)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_pose(recordings: list, title: str, path: Path) -> Path:
+    """Desired and actual end-effector position over time (Figures 5.3–5.5), executions stacked."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    offset = 0.0
+    for rec in recordings:
+        st = rec.state
+        rows = np.flatnonzero(np.isin(st["skill_id"], [i for i, r in rec.skills.items()
+                                                        if r.WhichOneof("trajectory") == "pose_playback"]))
+        t = st["time"][rows] - st["time"][rows[0]] + offset
+        T = geometry.from_column_major(st["O_T_EE"][rows])
+        Td = geometry.from_column_major(st["O_T_EE_d"][rows])
+        for i, ax in enumerate(axes):
+            ax.plot(t, Td[:, i, 3], color="C1", lw=1.0, label="desired" if offset == 0 else None)
+            ax.plot(t, T[:, i, 3], color="C0", lw=1.2, label="actual" if offset == 0 else None)
+        offset = t[-1]
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"{'xyz'[i]} [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s] (executions stacked)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_impedance(ds, k_hat: dict[str, np.ndarray], title: str, path: Path) -> Path:
+    """Estimated against true translational stiffness over time (Figures 5.6–5.9)."""
+    plt = _plt()
+    t = np.arange(len(ds)) / ds.rate_hz
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    ident = ds.identifiable()
+    for i, ax in enumerate(axes):
+        ax.plot(t, ds.k_true[:, i], color="k", lw=1.5, label="true")
+        for j, (name, k) in enumerate(k_hat.items()):
+            ax.plot(t, k[:, i], color=f"C{j}", lw=1.0, label=name)
+        shade = np.where(ident[:, i], 0, 1)
+        ax.fill_between(t, 0, 1, where=shade > 0, transform=ax.get_xaxis_transform(), color="0.85", alpha=0.6,
+                        label="|dp| < 1 mm (unobservable)" if i == 0 else None)
+        ax.set_ylabel(f"k_{'xyz'[i]} [N/m]")
+        ax.set_ylim(0, 1550)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=7, ncol=4)
+    axes[-1].set_xlabel("time [s] (samples at 100 Hz, demonstrations stacked)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_force(ds, f_hat: dict[str, np.ndarray], target: np.ndarray, title: str, path: Path) -> Path:
+    """Recorded against estimated control force (Figures 5.10, 5.11)."""
+    plt = _plt()
+    t = np.arange(len(ds)) / ds.rate_hz
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(t, target[:, i], color="k", lw=1.5, label="recorded")
+        for j, (name, f) in enumerate(f_hat.items()):
+            ax.plot(t, f[:, i], color=f"C{j}", lw=1.0, label=name)
+        ax.set_ylabel(f"f_{'xyz'[i]} [N]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_training(histories: dict[str, list[dict]], title: str, path: Path) -> Path:
+    """Loss per epoch, training and validation (Figures 5.12, 5.13)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for j, (name, hist) in enumerate(histories.items()):
+        ep = [h["epoch"] for h in hist]
+        ax.semilogy(ep, [h["train_loss"] for h in hist], color=f"C{j}", label=f"{name} train")
+        if "val_force_mse" in hist[0]:
+            ax.semilogy(ep, [h["val_force_mse"] for h in hist], "--", color=f"C{j}", label=f"{name} validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("force MSE [N²]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_demonstrations(demos: list, goal: np.ndarray, path: Path) -> Path:
+    """The taught paths: top view and height over time."""
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for d in demos:
+        p = d.poses[:, :3, 3]
+        t = np.arange(len(p)) / d.rate_hz
+        a.plot(p[:, 0], p[:, 1], lw=1.0, label=f"demo {d.index}")
+        a.plot(p[0, 0], p[0, 1], "o", ms=3, color=a.lines[-1].get_color())
+        b.plot(t, p[:, 2], lw=1.0)
+    a.plot(goal[0, 3], goal[1, 3], "k*", ms=12, label="seat")
+    a.set_xlabel("x [m]")
+    a.set_ylabel("y [m]")
+    a.set_aspect("equal")
+    a.grid(alpha=0.3)
+    a.legend(fontsize=6, ncol=2)
+    b.axhline(goal[2, 3], color="k", lw=0.8, ls=":")
+    b.set_xlabel("time [s]")
+    b.set_ylabel("z [m]")
+    b.grid(alpha=0.3)
+    fig.suptitle("kinaesthetic teaching by the virtual operator (guide mode)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fmt(x: float) -> str:
+    if x is None or not np.isfinite(x):
+        return "—"
+    if abs(x) >= 1e3:
+        return f"{x:.2g}" if abs(x) < 1e4 else f"{x:.1e}"
+    return f"{x:.3g}"
+
+
+def markdown_tables(offline: list[dict]) -> str:
+    """Tables 5.3, 5.4, 5.5 beside the thesis's values."""
+    lines = []
+    variants = sorted({r["variant"] for r in offline}, key=lambda v: (v != "faithful", v))
+    models = ["32x16", "256x128x64"]
+    lines += ["### Table 5.3 — force MSE [N²], train / validation", "",
+              "| demos | model | thesis | " + " | ".join(variants) + " |", "|---|---|---|" + "---|" * len(variants)]
+    for r_demos in sorted({r["demos"] for r in offline}):
+        for m in models:
+            rows = {r["variant"]: r for r in offline if r["demos"] == r_demos and r["model"] == m}
+            if not rows:
+                continue
+            th = THESIS_FORCE_MSE.get((r_demos, m))
+            cells = [f"{_fmt(rows[v]['force_mse']['train'])} / {_fmt(rows[v]['force_mse']['val'])}" if v in rows else "—"
+                     for v in variants]
+            lines.append(f"| {r_demos} | {m} | {th[0]} / {th[1]} | " + " | ".join(cells) + " |")
+    lines += ["", "### Table 5.4 — stiffness MSE [(N/m)²] against the true stiffness, train / validation "
+              "(identifiable samples, |dp| > 1 mm, in brackets)", "",
+              "| demos | model | thesis | " + " | ".join(variants) + " |", "|---|---|---|" + "---|" * len(variants)]
+    for r_demos in sorted({r["demos"] for r in offline}):
+        for m in models:
+            rows = {r["variant"]: r for r in offline if r["demos"] == r_demos and r["model"] == m}
+            if not rows:
+                continue
+            th = THESIS_STIFFNESS_MSE.get((r_demos, m))
+            cells = []
+            for v in variants:
+                if v not in rows:
+                    cells.append("—")
+                    continue
+                s, si = rows[v]["stiffness_mse"], rows[v]["stiffness_mse_identifiable"]
+                cells.append(f"{_fmt(s['train'])} / {_fmt(s['val'])} ({_fmt(si['train'])} / {_fmt(si['val'])})")
+            lines.append(f"| {r_demos} | {m} | {_fmt(th[0])} / {_fmt(th[1])} | " + " | ".join(cells) + " |")
+    lines += ["", "### Table 5.5 — training time for 100 epochs [s] (thesis: CPU, i7-7820HK)", "",
+              "| demos | model | thesis CPU | " + " | ".join(variants) + " | speed-up |",
+              "|---|---|---|" + "---|" * len(variants) + "---|"]
+    for r_demos in sorted({r["demos"] for r in offline}):
+        for m in models:
+            rows = {r["variant"]: r for r in offline if r["demos"] == r_demos and r["model"] == m}
+            if not rows:
+                continue
+            cells = [_fmt(rows[v]["train_time_s"]) if v in rows else "—" for v in variants]
+            speed = ""
+            if "faithful" in rows and "improved" in rows:
+                speed = f"{rows['faithful']['train_time_s'] / rows['improved']['train_time_s']:.1f}x"
+            lines.append(f"| {r_demos} | {m} | {THESIS_TRAIN_TIME_CPU.get((r_demos, m), '—')} | " + " | ".join(cells)
+                         + f" | {speed} |")
+    return "\n".join(lines)
