@@ -95,7 +95,7 @@ class Server:
         self.model = (make_model(config.mujoco.gripper_width) if make_model is not None
                       else RobotModel(self.desc, finger_width=config.mujoco.gripper_width))
         self.telemetry = Telemetry(config.history_s, config.tick_s)
-        self.build_ctx = build_mod.BuildContext(self.desc, config, self._extra_controllers())
+        self.build_ctx = build_mod.BuildContext(self.desc, config)
         self.notices = NoticeLimiter()
         self.transport: ServerTransport | None = None
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
@@ -108,11 +108,6 @@ class Server:
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
-
-    def _extra_controllers(self) -> dict:
-        from vilc.server.skills.control.learned import build_learned
-
-        return {"learned_impedance": build_learned}
 
     def _notify(self) -> None:
         if self.transport is not None:

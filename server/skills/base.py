@@ -96,6 +96,8 @@ class Impedance:
     #: for Theorem 1's rise-rate bound: damping ratio and mass per axis
     zeta: np.ndarray = field(default_factory=lambda: np.ones(6))
     mass: np.ndarray = field(default_factory=lambda: np.ones(6))
+    #: set by a learned-impedance controller on a tick whose model output was unusable (counted)
+    model_fault: bool = False
 
 
 @dataclass

@@ -7,7 +7,7 @@ builder is refused with the list of valid ones, so an unknown or unset type neve
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,7 +45,6 @@ MAX_PLAYBACK_SAMPLES = 1_000_000
 class BuildContext:
     desc: RobotDescription
     config: ServerConfig
-    extra_controllers: dict[str, Callable] = field(default_factory=dict)
 
 
 @dataclass
@@ -214,11 +213,18 @@ def _torque(m: skill_pb2.TorquePassThrough, ctx: BuildContext) -> FeedbackContro
     return TorquePassThrough(tau)
 
 
+def _learned_impedance(m: skill_pb2.LearnedImpedance, ctx: BuildContext) -> FeedbackController:
+    from vilc.server.skills.control.learned import build_learned  # it uses this module's helpers
+
+    return build_learned(m, ctx)
+
+
 CONTROLLERS: dict[str, Callable] = {
     "joint_impedance": _joint_impedance,
     "cartesian_impedance": _cartesian_impedance,
     "guide_mode": _guide_mode,
     "torque": _torque,
+    "learned_impedance": _learned_impedance,
 }
 
 # ---------------------------------------------------------------------------- termination
@@ -285,10 +291,8 @@ def build(request: skill_pb2.SkillRequest, ctx: BuildContext) -> SkillSpec:
         raise Refusal("start.trajectory", f"is not set; set one of: {', '.join(GENERATORS)}")
     ctrl_kind = request.WhichOneof("controller")
     if ctrl_kind is None:
-        raise Refusal("start.controller", f"is not set; set one of: {', '.join(CONTROLLERS)}, learned_impedance")
-    controllers = {**CONTROLLERS, **ctx.extra_controllers}
-    if ctrl_kind not in controllers:
-        raise Refusal(f"start.{ctrl_kind}", f"this server has no {ctrl_kind} controller; it has: {', '.join(controllers)}")
+        raise Refusal("start.controller", f"is not set; set one of: {', '.join(CONTROLLERS)}")
+    controllers = CONTROLLERS
     try:
         gen = GENERATORS[gen_kind](getattr(request, gen_kind), ctx)
     except Refusal as r:

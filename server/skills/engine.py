@@ -220,7 +220,10 @@ class Engine:
         try:
             skill.generator.step(ctx, des)
             ctrl = skill.controller
+            imp.model_fault = False
             ctrl.impedance(ctx, des, imp)
+            if imp.model_fault:
+                self.safety.count("model_output")
             if ctrl.cartesian:
                 self.safety.limit_stiffness(imp)
             ctrl.damping(ctx, imp)

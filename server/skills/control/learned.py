@@ -171,10 +171,11 @@ class LearnedImpedance(FeedbackController):
         t0 = time.perf_counter_ns()
         s = ctx.state
         k = self.mlp(self.mlp.features_of(s.O_T_EE, ctx.model.twist, s.O_F_ext_hat_K))
-        if np.isfinite(k).all():
-            self.k[:] = k
-        else:
+        out.model_fault = not np.isfinite(k).all()
+        if out.model_fault:  # keep the previous stiffness; the engine counts it (model_output)
             self.non_finite += 1
+        else:
+            self.k[:] = k
         self.model_ns = time.perf_counter_ns() - t0
         out.K[:] = 0.0
         out.K[0, 0], out.K[1, 1], out.K[2, 2] = self.k
