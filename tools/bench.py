@@ -234,12 +234,51 @@ def bench_record(seconds: float = 60.0, baseline_s: float = 20.0, out_dir: str |
     }
 
 
+def bench_model(seconds: float = 20.0) -> dict:
+    """The learned impedance (both thesis networks) in the realtime loop: model evaluation per tick,
+    tick compute, deadline misses — beside the plain loop and the empty loop of the same run."""
+    import torch
+
+    from vilc.client.learning import export
+    from vilc.client.learning import models as M
+
+    torch.manual_seed(0)
+    out: dict = {}
+    with EmbeddedServer(clock="realtime") as server:
+        arm = Arm(connect=server.endpoint)
+        time.sleep(1.0)
+        T = arm.get_pose()
+        n = int(seconds * 100)
+        path = np.repeat(T[None], n, axis=0)
+        path[:, 1, 3] += 0.04 * np.sin(np.linspace(0, 4 * np.pi, n))
+        for name in ("constant", "32x16", "256x128x64"):
+            kw = {}
+            if name != "constant":
+                net = M.StiffnessNet(M.architecture(name), np.zeros(18), np.ones(18), z_clip=4.0)
+                kw["learned_model"] = export.to_proto(net)
+            r = arm.execute_pose_trajectory(path, 100.0, **kw)
+            cols = arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1) if seconds <= 28 else None
+            if cols is None:
+                raise ValueError("bench model: keep --seconds at most 28 (the history ring holds 30 s)")
+            row = tick_stats(cols)
+            if name != "constant":
+                row["model_us"] = _pct(cols["model_ns"].astype(float) / 1e3)
+            out[name] = row
+        arm.close()
+    out["empty_loop"] = empty_loop(seconds)
+    base = max(out["empty_loop"]["deadline_misses"], 1)
+    out["deadline_miss_ratio"] = {k: out[k]["deadline_misses"] / base for k in ("constant", "32x16", "256x128x64")}
+    return out
+
+
 def run(what: str, seconds: float, json_path: str | None) -> int:
     results = {}
     if what in ("loop", "all"):
         results["loop"] = bench_loop(seconds)
     if what in ("skills", "all"):
         results["skills"] = bench_skills(min(seconds, 20.0))
+    if what in ("model", "all"):
+        results["model"] = bench_model(min(seconds, 20.0))
     if what in ("record", "all"):
         results["record"] = bench_record(max(seconds, 60.0) if what == "all" else seconds)
     text = json.dumps(results, indent=2)

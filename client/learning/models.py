@@ -15,8 +15,8 @@ Variants (selectable by name):
   impedance force itself; each axis's error weighted by w = dp² / (dp² + eps²), so samples whose
   stiffness is unobservable (dp ≈ 0) stop dragging the estimate, and there — where the data say
   nothing — a weak prior, weighted by 1 - w, pulls the estimate to the stiffness the observable
-  samples of the batch show; no L1; batch 1024 with a one-cycle learning-rate schedule (max 1e-2),
-  which trains the same 100 epochs several times faster.
+  samples of the batch show; weight decay instead of L1; batch 512 with a one-cycle learning-rate
+  schedule (max 1e-2), which trains the same 100 epochs several times faster.
 """
 
 from __future__ import annotations
@@ -49,14 +49,12 @@ class Variant:
     one_cycle: bool
     l1_scale: float  # multiplies the thesis's L1 gain of the architecture
     prior: float = 0.0  # weight of the prior where the stiffness is unobservable (see train.py)
-    prior_all: float = 0.0  # a weaker prior on every sample (a constant stiffness unless the data say otherwise)
     weight_decay: float = 0.0  # AdamW's decoupled weight decay
 
 
 VARIANTS = {
     "faithful": Variant("faithful", False, False, 0.0, 64, 1e-4, False, 1.0),
-    "improved": Variant("improved", True, True, 1e-3, 1024, 1e-2, True, 0.0, prior=0.05, prior_all=0.05,
-                        weight_decay=1e-3),
+    "improved": Variant("improved", True, True, 1e-3, 512, 1e-2, True, 0.0, prior=0.05, weight_decay=1e-3),
 }
 
 

@@ -98,8 +98,7 @@ def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str
             loss = mse + l1 * l1_penalty(net) if l1 > 0 else mse
             if v.prior > 0:  # where unobservable (w ≈ 0): towards what the observable samples show
                 k_obs = ((k * w).sum(dim=0) / w.sum(dim=0).clamp_min(1e-6)).detach()
-                gain = v.prior * (1 - w) + v.prior_all
-                loss = loss + (gain * ((k - k_obs) / PRIOR_SCALE) ** 2).sum(dim=1).mean()
+                loss = loss + (v.prior * (1 - w) * ((k - k_obs) / PRIOR_SCALE) ** 2).sum(dim=1).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
