@@ -15,8 +15,9 @@ Variants (selectable by name):
   impedance force itself; each axis's error weighted by w = dp² / (dp² + eps²), so samples whose
   stiffness is unobservable (dp ≈ 0) stop dragging the estimate, and there — where the data say
   nothing — a weak prior, weighted by 1 - w, pulls the estimate to the stiffness the observable
-  samples of the batch show; weight decay instead of L1; batch 512 with a one-cycle learning-rate
-  schedule (max 1e-2), which trains the same 100 epochs several times faster.
+  samples of the batch show; weight decay instead of L1; large batches (about six steps per epoch,
+  512 to 2048 samples, the learning rate scaled with the square root of the batch) under a one-cycle
+  schedule — the same 100 epochs in a fraction of the faithful variant's time.
 """
 
 from __future__ import annotations
@@ -50,11 +51,13 @@ class Variant:
     l1_scale: float  # multiplies the thesis's L1 gain of the architecture
     prior: float = 0.0  # weight of the prior where the stiffness is unobservable (see train.py)
     weight_decay: float = 0.0  # AdamW's decoupled weight decay
+    steps_per_epoch: int = 0  # > 0: the batch grows with the data to about this many steps per epoch
 
 
 VARIANTS = {
     "faithful": Variant("faithful", False, False, 0.0, 64, 1e-4, False, 1.0),
-    "improved": Variant("improved", True, True, 1e-3, 512, 1e-2, True, 0.0, prior=0.05, weight_decay=1e-3),
+    "improved": Variant("improved", True, True, 1e-3, 512, 1e-2, True, 0.0, prior=0.05, weight_decay=1e-3,
+                        steps_per_epoch=6),
 }
 
 

@@ -60,6 +60,18 @@ def predict(net: StiffnessNet, features: np.ndarray) -> np.ndarray:
         return net(torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))).double().numpy()
 
 
+MAX_BATCH = 2048
+MAX_LR = 2e-2
+
+
+def batch_and_lr(v: Variant, n: int) -> tuple[int, float]:
+    """The batch size and learning rate for ``n`` samples: fixed, or growing with the data."""
+    if v.steps_per_epoch <= 0:
+        return v.batch_size, v.lr
+    batch = int(min(MAX_BATCH, max(v.batch_size, math.ceil(n / v.steps_per_epoch))))
+    return batch, min(MAX_LR, v.lr * math.sqrt(batch / v.batch_size))
+
+
 def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str, v: Variant, *,
           epochs: int = EPOCHS, seed: int = 0, threads: int | None = None, progress=None) -> TrainResult:
     """Train one network; raise TrainingError as soon as a weight or the loss is not finite."""
@@ -75,10 +87,11 @@ def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str
     l1 = THESIS_L1[arch] * v.l1_scale
     t = _tensors(train_ds, v)
     n = t["features"].shape[0]
-    steps_per_epoch = max(1, math.ceil(n / v.batch_size))
-    opt = torch.optim.AdamW(net.parameters(), lr=v.lr, weight_decay=v.weight_decay) if v.weight_decay > 0 else \
-        torch.optim.Adam(net.parameters(), lr=v.lr)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=v.lr, epochs=epochs, steps_per_epoch=steps_per_epoch) \
+    batch, lr = batch_and_lr(v, n)
+    steps_per_epoch = max(1, math.ceil(n / batch))
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=v.weight_decay) if v.weight_decay > 0 else \
+        torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, epochs=epochs, steps_per_epoch=steps_per_epoch) \
         if v.one_cycle else None
     gen = torch.Generator().manual_seed(seed)
     val_t = _tensors(val_ds, v) if val_ds is not None else None
@@ -90,7 +103,7 @@ def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str
         order = torch.randperm(n, generator=gen)
         total = 0.0
         for s in range(steps_per_epoch):
-            idx = order[s * v.batch_size:(s + 1) * v.batch_size]
+            idx = order[s * batch:(s + 1) * batch]
             k = net(t["features"][idx])
             err = t["target"][idx] - force_model(k, t["dp"][idx], t["dv"][idx])
             w = t["weight"][idx]

@@ -81,8 +81,9 @@ def run(cfg: ExperimentConfig) -> dict:
     endpoint = cfg.connect
     if endpoint is None:
         _log(cfg, f"starting a simulated Panda with the Duplo scene ({'realtime' if cfg.realtime else 'lockstep'})")
+        # a long step lease: the simulator stays held (and idle, at no CPU) while this process trains
         server = EmbeddedServer(clock="realtime" if cfg.realtime else "lockstep", scene="duplo", seed=cfg.seed,
-                                log_path=cfg.out / "server.log")
+                                log_path=cfg.out / "server.log", extra=["--set", "step_lease_s=3600"])
         endpoint = server.endpoint
     try:
         with Arm("panda", connect=endpoint) as arm, Sim("panda", connect=endpoint) as sim:
@@ -142,22 +143,16 @@ def _run(cfg: ExperimentConfig, arm: Arm, sim: Sim) -> dict:
                                 "runs_detail": [asdict(e) for e in executions]}
         _log(cfg, f"teaching: {sum(d.success for d in demos)}/{len(demos)} inserted; execution: "
                   f"{sum(e.success for e in executions)}/{len(executions)} seated")
-    finally:
-        if ctx is not None:  # let the simulator go while we train (it idles at 1 kHz, sleeping)
-            ctx.__exit__(None, None, None)
-    learn = _learn(cfg, [e.recording for e in executions], task)
-    results.update(learn["results"])
-    if cfg.online:
-        from vilc.tools.duplo import online
+        # training runs while the clock stays held: the simulator waits for the next step, idle
+        learn = _learn(cfg, [e.recording for e in executions], task)
+        results.update(learn["results"])
+        if cfg.online:
+            from vilc.tools.duplo import online
 
-        if stepped:
-            ctx = sim.lockstep(arm, chunk=25)
-            clock = ctx.__enter__()
-        try:
             results["online"] = online.evaluate(cfg, arm, sim, clock, task, demos, learn["models"])
-        finally:
-            if stepped:
-                ctx.__exit__(None, None, None)
+    finally:
+        if ctx is not None:
+            ctx.__exit__(None, None, None)
     R.plot_demonstrations(demos, task.goal, cfg.out / "plots" / "demonstrations.png")
     return results
 
