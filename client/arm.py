@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
+import weakref
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -35,6 +36,14 @@ DEFAULT_CARTESIAN_STIFFNESS = (2000.0, 2000.0, 2000.0, 150.0, 150.0, 150.0)
 THESIS_STIFFNESS = (800.0, 800.0, 800.0, 30.0, 30.0, 30.0)
 QUERY_TIMEOUT_S = 10.0
 STATE_SILENCE_S = 3.0  # no state for this long while waiting → the server is gone
+
+_OPEN_ARMS: "weakref.WeakSet[Arm]" = weakref.WeakSet()
+
+
+def open_arms(connect: str, robot: str) -> list["Arm"]:
+    """The open ``Arm``s of this process on ``robot`` at ``connect`` (a ``Sim`` hands them the state its
+    reset or step produced, so ``arm.state`` is never older than what the simulator just did)."""
+    return [a for a in list(_OPEN_ARMS) if a.connect == connect and a.robot == robot and a._alive]
 
 
 def _impedance_fields(stiffness, damping, damping_ratio) -> dict:
@@ -63,6 +72,7 @@ class Arm:
 
     def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, timeout: float = 10.0) -> None:
         self.robot = robot
+        self.connect = connect
         self._t = ClientTransport(connect, robot)
         self.keys = self._t.keys
         self._cond = threading.Condition()
@@ -82,6 +92,7 @@ class Arm:
         self._wait_first_state(timeout)
         self.info = codec.decode(common_pb2.ServerInfo, self._t.query(self.keys.info, None, QUERY_TIMEOUT_S),
                                  what="server info")
+        _OPEN_ARMS.add(self)
 
     # ------------------------------------------------------------------ subscriptions
     def _on_state(self, payload: bytes) -> None:
@@ -530,6 +541,7 @@ class Arm:
         return self._t
 
     def close(self) -> None:
+        _OPEN_ARMS.discard(self)
         self._t.close()
 
     def __enter__(self) -> "Arm":

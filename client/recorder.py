@@ -35,7 +35,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from vilc.protocol import codec, common_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import codec, skill_pb2, state_pb2, stream_pb2
 
 #: free space a recording needs at start [bytes] (60 s at 1 kHz is ~25 MB compressed)
 MIN_FREE_BYTES = 64 << 20

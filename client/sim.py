@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vilc.client import poses
+from vilc.client.arm import open_arms
 from vilc.client.errors import ProtocolError, Refused
 from vilc.client.state import ArmState
 from vilc.client.transport import ClientTransport
@@ -22,6 +23,7 @@ SIM_TIMEOUT_S = 30.0
 class Sim:
     def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT) -> None:
         self.robot = robot
+        self.connect = connect
         self._t = ClientTransport(connect, robot)
         self.keys = self._t.keys
 
@@ -35,13 +37,18 @@ class Sim:
             raise Refused(reply.reason, reply.field)
         return reply
 
-    @staticmethod
-    def _state(reply: sim_pb2.SimReply) -> ArmState | None:
-        return ArmState.from_message(reply.state) if reply.HasField("state") else None
+    def _state(self, reply: sim_pb2.SimReply, arms=()) -> ArmState | None:
+        """The state a reply carries, handed first to this process's open arms on the same server."""
+        if not reply.HasField("state"):
+            return None
+        for arm in {*arms, *open_arms(self.connect, self.robot)}:
+            arm.accept_state(reply.state)
+        return ArmState.from_message(reply.state)
 
     def reset(self, joints: npt.ArrayLike | None = None, *, keep_objects: bool = False) -> ArmState | None:
         """Teleport the arm to ``joints`` [rad] (default: home) at rest; objects back to their start unless kept.
-        A running skill is stopped; the arm holds the new posture."""
+        A running skill is stopped; the arm holds the new posture. Returns the state after the reset, which
+        this process's ``Arm``s on the server take too (``arm.get_pose()`` right after is the new pose)."""
         q = [] if joints is None else np.ravel(np.asarray(joints, float)).tolist()
         return self._state(self._call("reset", sim_pb2.SimRequest(reset=sim_pb2.SimReset(q=q, keep_objects=keep_objects))))
 
@@ -71,16 +78,12 @@ class Sim:
              wrench: npt.ArrayLike | None = None, frame: str = "ee") -> ArmState | None:
         """Advance exactly ``ticks`` ticks (lockstep clock) once the stream messages ``sync``
         [(sender, seq), ...] have arrived — first setting the external ``wrench`` on ``frame`` when
-        given; returns the state after the last tick, which the given ``arms`` also take (so
-        ``arm.state`` is the state after the step, not a late one)."""
+        given; returns the state after the last tick, which this process's ``Arm``s on the server (and
+        the given ``arms``) also take (so ``arm.state`` is the state after the step, not a late one)."""
         req = sim_pb2.SimRequest(step=sim_pb2.Step(ticks=ticks, sync=[sim_pb2.StreamSync(sender=s, seq=q) for s, q in (sync or [])]))
         if wrench is not None:
             req.step.apply_wrench.CopyFrom(sim_pb2.ApplyWrench(wrench=np.ravel(np.asarray(wrench, float)).tolist(), frame=frame))
-        reply = self._call("step", req)
-        if reply.HasField("state"):
-            for arm in arms:
-                arm.accept_state(reply.state)
-        return self._state(reply)
+        return self._state(self._call("step", req), arms)
 
     def release(self) -> None:
         """Let the lockstep clock run freely again."""

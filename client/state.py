@@ -39,6 +39,7 @@ class ArmState:
     deadline_misses: int
     gripper_width: float  # [m]
     safety: dict[str, int]
+    Lambda_diag: np.ndarray  # apparent mass per axis [kg, kg m²] (6,), 0 unless a Cartesian controller ran
 
     @property
     def position(self) -> np.ndarray:
@@ -63,6 +64,7 @@ class ArmState:
             skill_id=m.skill_id, skill_state=skill_state_name(m.skill_state), compute_ns=m.compute_ns,
             period_ns=m.period_ns, deadline_misses=m.deadline_misses, gripper_width=m.gripper_width,
             safety={f.name: getattr(m.safety, f.name) for f in m.safety.DESCRIPTOR.fields},
+            Lambda_diag=a(m.Lambda_diag) if len(m.Lambda_diag) else np.zeros(6),
         )
 
 

@@ -100,6 +100,7 @@ def model_hash(model: model_pb2.ImpedanceModel) -> str:
 STATE_ARRAYS: dict[str, int] = {
     "q": 7, "dq": 7, "tau_J": 7, "tau_ext_hat": 7, "O_T_EE": 16, "O_F_ext_hat_K": 6, "O_dP_EE": 6,
     "tau_c": 7, "O_F_c": 6, "O_T_EE_d": 16, "q_d": 7, "K": 36, "D": 36, "K_q": 7, "D_q": 7, "O_F_coriolis": 6,
+    "Lambda_diag": 6,
 }
 
 _WIRE_DTYPE = {1: "<f8", 5: "<u4"}  # wire type → numpy dtype (fixed64 fields get "<u8" below)

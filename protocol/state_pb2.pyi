@@ -34,7 +34,7 @@ class SafetyCounters(_message.Message):
     def __init__(self, torque_clamp: _Optional[int] = ..., torque_rate: _Optional[int] = ..., joint_position: _Optional[int] = ..., joint_velocity: _Optional[int] = ..., non_finite: _Optional[int] = ..., stiffness_bound: _Optional[int] = ..., damping_bound: _Optional[int] = ..., stiffness_rate: _Optional[int] = ..., stream_refused: _Optional[int] = ..., stream_superseded: _Optional[int] = ..., model_output: _Optional[int] = ...) -> None: ...
 
 class State(_message.Message):
-    __slots__ = ("protocol_version", "seq", "time", "wall_time", "q", "dq", "tau_J", "tau_ext_hat", "O_T_EE", "O_F_ext_hat_K", "O_dP_EE", "tau_c", "O_F_c", "O_T_EE_d", "q_d", "K", "D", "K_q", "D_q", "skill_id", "skill_state", "compute_ns", "period_ns", "backend_ns", "deadline_misses", "stream_seq", "stream_sent_time", "safety", "gripper_width", "publish_ns", "O_F_coriolis", "model_ns")
+    __slots__ = ("protocol_version", "seq", "time", "wall_time", "q", "dq", "tau_J", "tau_ext_hat", "O_T_EE", "O_F_ext_hat_K", "O_dP_EE", "tau_c", "O_F_c", "O_T_EE_d", "q_d", "K", "D", "K_q", "D_q", "skill_id", "skill_state", "compute_ns", "period_ns", "backend_ns", "deadline_misses", "stream_seq", "stream_sent_time", "safety", "gripper_width", "publish_ns", "O_F_coriolis", "model_ns", "Lambda_diag")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     TIME_FIELD_NUMBER: _ClassVar[int]
@@ -67,6 +67,7 @@ class State(_message.Message):
     PUBLISH_NS_FIELD_NUMBER: _ClassVar[int]
     O_F_CORIOLIS_FIELD_NUMBER: _ClassVar[int]
     MODEL_NS_FIELD_NUMBER: _ClassVar[int]
+    LAMBDA_DIAG_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     seq: int
     time: float
@@ -99,7 +100,8 @@ class State(_message.Message):
     publish_ns: int
     O_F_coriolis: _containers.RepeatedScalarFieldContainer[float]
     model_ns: int
-    def __init__(self, protocol_version: _Optional[int] = ..., seq: _Optional[int] = ..., time: _Optional[float] = ..., wall_time: _Optional[float] = ..., q: _Optional[_Iterable[float]] = ..., dq: _Optional[_Iterable[float]] = ..., tau_J: _Optional[_Iterable[float]] = ..., tau_ext_hat: _Optional[_Iterable[float]] = ..., O_T_EE: _Optional[_Iterable[float]] = ..., O_F_ext_hat_K: _Optional[_Iterable[float]] = ..., O_dP_EE: _Optional[_Iterable[float]] = ..., tau_c: _Optional[_Iterable[float]] = ..., O_F_c: _Optional[_Iterable[float]] = ..., O_T_EE_d: _Optional[_Iterable[float]] = ..., q_d: _Optional[_Iterable[float]] = ..., K: _Optional[_Iterable[float]] = ..., D: _Optional[_Iterable[float]] = ..., K_q: _Optional[_Iterable[float]] = ..., D_q: _Optional[_Iterable[float]] = ..., skill_id: _Optional[int] = ..., skill_state: _Optional[_Union[_common_pb2.SkillState, str]] = ..., compute_ns: _Optional[int] = ..., period_ns: _Optional[int] = ..., backend_ns: _Optional[int] = ..., deadline_misses: _Optional[int] = ..., stream_seq: _Optional[int] = ..., stream_sent_time: _Optional[float] = ..., safety: _Optional[_Union[SafetyCounters, _Mapping]] = ..., gripper_width: _Optional[float] = ..., publish_ns: _Optional[int] = ..., O_F_coriolis: _Optional[_Iterable[float]] = ..., model_ns: _Optional[int] = ...) -> None: ...
+    Lambda_diag: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, protocol_version: _Optional[int] = ..., seq: _Optional[int] = ..., time: _Optional[float] = ..., wall_time: _Optional[float] = ..., q: _Optional[_Iterable[float]] = ..., dq: _Optional[_Iterable[float]] = ..., tau_J: _Optional[_Iterable[float]] = ..., tau_ext_hat: _Optional[_Iterable[float]] = ..., O_T_EE: _Optional[_Iterable[float]] = ..., O_F_ext_hat_K: _Optional[_Iterable[float]] = ..., O_dP_EE: _Optional[_Iterable[float]] = ..., tau_c: _Optional[_Iterable[float]] = ..., O_F_c: _Optional[_Iterable[float]] = ..., O_T_EE_d: _Optional[_Iterable[float]] = ..., q_d: _Optional[_Iterable[float]] = ..., K: _Optional[_Iterable[float]] = ..., D: _Optional[_Iterable[float]] = ..., K_q: _Optional[_Iterable[float]] = ..., D_q: _Optional[_Iterable[float]] = ..., skill_id: _Optional[int] = ..., skill_state: _Optional[_Union[_common_pb2.SkillState, str]] = ..., compute_ns: _Optional[int] = ..., period_ns: _Optional[int] = ..., backend_ns: _Optional[int] = ..., deadline_misses: _Optional[int] = ..., stream_seq: _Optional[int] = ..., stream_sent_time: _Optional[float] = ..., safety: _Optional[_Union[SafetyCounters, _Mapping]] = ..., gripper_width: _Optional[float] = ..., publish_ns: _Optional[int] = ..., O_F_coriolis: _Optional[_Iterable[float]] = ..., model_ns: _Optional[int] = ..., Lambda_diag: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class StateBatch(_message.Message):
     __slots__ = ("protocol_version", "states")

@@ -32,7 +32,7 @@ from vilc.server.loop import Loop
 from vilc.server.model import RobotModel
 from vilc.server.skills import build as build_mod
 from vilc.server.skills import validate as v
-from vilc.server.skills.engine import IDLE_ID, Engine
+from vilc.server.skills.engine import Engine
 from vilc.server.streams import NoticeLimiter, to_sample
 from vilc.server.telemetry import Telemetry
 from vilc.server.transport import Handlers, ServerTransport
@@ -289,7 +289,7 @@ class Server:
             def do_reset() -> None:
                 backend.reset(q, keep_objects=m.keep_objects)
                 self.engine.reset(backend.state)
-                reply(self._state_reply())
+                self.loop.after_next_tick(lambda: reply(self._state_reply()))  # the first state after it
 
             return self.loop.call_soon(do_reset)
         if op == "apply_wrench":

@@ -123,12 +123,15 @@ class StepGate:
     def wake(self) -> None:
         self._event.set()
 
-    def before_tick(self, run_commands: Callable[[], None]) -> bool:
-        """Block until a tick may run. Returns False when the gate is not holding (free run)."""
+    def before_tick(self, run_commands: Callable[[], None], tick_wanted: Callable[[], bool] = lambda: False) -> bool:
+        """Block until a tick may run. Returns False when the gate is not holding (free run).
+        ``tick_wanted``: a loop command waits for a tick's state (a reset's reply) — one tick runs for it."""
         while True:
             run_commands()
             if self.budget > 0:
                 self.budget -= 1
+                return True
+            if self.holding and tick_wanted():
                 return True
             if self._pending_reply is not None:
                 reply, self._pending_reply = self._pending_reply, None
@@ -179,6 +182,7 @@ class Loop:
         self.notify = notify
         self.busy = busy
         self._commands: deque[Callable[[], None]] = deque()
+        self._after_tick: deque[Callable[[], None]] = deque()
         self._running = True
         self._wait_end = 0
         self.state: RobotState | None = None
@@ -188,6 +192,19 @@ class Loop:
         """Run ``fn`` on the loop thread before the next tick (sim operations, from network threads)."""
         self._commands.append(fn)
         self.gate.wake()
+
+    def after_next_tick(self, fn: Callable[[], None]) -> None:
+        """From the loop thread (a command): run ``fn`` once the next tick's state is recorded — a reply
+        that must show what the command did. A held lockstep clock runs that one tick for it."""
+        self._after_tick.append(fn)
+
+    def _run_after_tick(self) -> None:
+        while self._after_tick:
+            fn = self._after_tick.popleft()
+            try:
+                fn()
+            except Exception:
+                log.exception("after-tick reply failed")
 
     def _run_commands(self) -> None:
         while self._commands:
@@ -217,11 +234,12 @@ class Loop:
 
     def _wait(self) -> None:
         self.notify()  # publishes the last tick's state: its command is already written
+        self._run_after_tick()
         self._run_commands()
         if self.backend.paces_itself:
             pass
         elif self.clock_mode == "lockstep":
-            if self.gate.before_tick(self._run_commands):
+            if self.gate.before_tick(self._run_commands, lambda: bool(self._after_tick)):
                 self.idle_clock.reset()
             elif self.busy() or self.engine.current.id != IDLE_ID:
                 self.idle_clock.reset()

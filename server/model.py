@@ -111,6 +111,11 @@ class RobotModel:
         self._dyn_seq = self.seq
 
     @property
+    def dynamics_ready(self) -> bool:
+        """Whether :meth:`dynamics` ran this tick."""
+        return self._dyn_seq == self.seq
+
+    @property
     def M_inv(self) -> np.ndarray:
         """M^-1 (7, 7) of this tick (a new array; the tick's own code uses ``Minv_Jt``)."""
         self.dynamics()

@@ -50,6 +50,10 @@ class Telemetry:
         self._O_T_EE[:] = state.O_T_EE
         e.O_F_ext_hat_K[:] = state.O_F_ext_hat_K
         e.O_dP_EE[:] = model.twist
+        if model.dynamics_ready:
+            e.Lambda_diag[:] = model.Lambda.diagonal()
+        else:
+            e.Lambda_diag[:] = 0.0
         e.tau_c[:] = tau
         e.O_F_c[:] = cmd.wrench
         e.O_F_coriolis[:] = cmd.coriolis_wrench

@@ -19,8 +19,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--robot", default="panda")
     r.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the server's endpoint")
     r.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
-    b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run")
-    b.add_argument("what", choices=["loop", "skills", "record", "model", "all"], nargs="?", default="loop")
+    b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run "
+                       "(libfranka: the FR3 backend against franky-sim, in a private network namespace; inertia: when "
+                       "inertia shaping stays stable)")
+    b.add_argument("what", choices=["loop", "skills", "record", "model", "libfranka", "inertia", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",

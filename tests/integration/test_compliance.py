@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from vilc.client import Arm, Contact, Refused, Sim, StreamTimeout, TimeLimit, VirtualWalls
+from vilc.client import Arm, Contact, Refused, Sim, TimeLimit, VirtualWalls
 from vilc.protocol import codec, stream_pb2
 from vilc.server import description
 from vilc.server.model import RobotModel
@@ -400,7 +400,7 @@ def test_the_simulated_hand_moves_grasps_and_homes(rig):
     with pytest.raises(Refused, match="outside"):
         arm.gripper.move(0.5)
     assert arm.gripper.homing() == pytest.approx(0.08, abs=0.002)
-    with sim.lockstep(arm) as clock:  # in a held clock the call steps the simulation itself
+    with sim.lockstep(arm):  # in a held clock the call steps the simulation itself
         t0 = arm.state.time
         assert arm.gripper.move(0.02, speed=0.05) == pytest.approx(0.02, abs=0.002)
         assert arm.state.time - t0 >= 0.06 / 0.05 * 0.9

@@ -4,7 +4,6 @@ improved variant recovers, and the learning's error cases."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,6 +36,8 @@ def test_the_pipeline_at_a_small_size(tmp_path):
     modes = {r["mode"]: r for r in saved["online"]}
     assert set(modes) == {"constant", "server", "client"}
     assert modes["server"]["model_p99_us"] > 0
+    assert modes["server"]["success_rate"] == 1.0 and modes["constant"]["success_rate"] == 1.0
+    assert (tmp_path / "run" / "plots" / modes["server"]["plot"]).stat().st_size > 10_000
     report = (tmp_path / "run" / "report.md").read_text()
     assert "Table 5.4" in report and "8.4e+04" in report  # the thesis's numbers beside ours
     for name in results["plots"]:

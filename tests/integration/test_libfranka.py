@@ -10,25 +10,19 @@
 * ``test_fake_*``: the error, recovery and callback paths with fakes of pylibfranka and panda-python
   (no robot library needed; always run).
 
-This file is also the franky-sim launcher the sim tests use::
+The sim tests start franky-sim with :class:`vilc.tools.franky_launcher.FrankySim`, that is::
 
-    python tests/integration/test_libfranka.py franky-sim 127.0.0.2
+    python -m vilc.tools.franky_launcher 127.0.0.2
 
-It binds every socket of the simulator to that loopback address (franky-sim binds its UDP socket to
-0.0.0.0), and it can fake a reflex: SIGUSR1 aborts the running motion as the robot does
-(MoveStatus kReflexAborted, robot mode Reflex, error "joint_reflex") until automatic error recovery.
+which binds every socket of the simulator to that loopback address (franky-sim binds its UDP socket to
+0.0.0.0) and can fake a reflex: SIGUSR1 aborts the running motion as the robot does (MoveStatus
+kReflexAborted, robot mode Reflex, error "joint_reflex") until automatic error recovery.
 """
 
 from __future__ import annotations
 
-import fcntl
-import importlib.util
 import os
 import re
-import shutil
-import signal
-import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -40,14 +34,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vilc.tools.franky_launcher import START_Q, FrankySim, loopback_up, missing_packages, unshare_cmd
+
 ROOT = Path(__file__).resolve().parents[2]
-HAVE_SIM = importlib.util.find_spec("pylibfranka") is not None and importlib.util.find_spec("franky_sim") is not None
+HAVE_SIM = not missing_packages()
 IN_NETNS = os.environ.get("VILC_LIBFRANKA_NETNS") == "1"
 HOST_NET = os.environ.get("VILC_LIBFRANKA_HOST_NET") == "1"
 SIM_HOST = "127.0.0.2"  # libfranka's command port is fixed (1337): one loopback address per simulator
 SIM_HOST_2 = "127.0.0.3"
 #: franky-sim's start posture (franky_sim.DEFAULT_INITIAL_JOINT_POS)
-SIM_START_Q = np.array([0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785])
+SIM_START_Q = np.array(START_Q)
 HOLD_K = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
 
 NEEDS_SIM = "needs pylibfranka and franky-sim: pip install pylibfranka franky-sim"
@@ -62,129 +58,8 @@ else:
     sim_test = pytest.mark.realtime  # franky-sim runs on the wall clock
 
 
-def _loopback_up() -> None:
-    """Bring ``lo`` up (a new network namespace has it down): SIOCGIFFLAGS / SIOCSIFFLAGS with IFF_UP."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        ifr = struct.pack("16sh14s", b"lo", 0, b"")
-        flags = struct.unpack("16sh14s", fcntl.ioctl(s, 0x8913, ifr))[1]
-        fcntl.ioctl(s, 0x8914, struct.pack("16sh14s", b"lo", flags | 1, b""))
-
-
-if IN_NETNS and __name__ != "__main__":
-    _loopback_up()
-
-
-# =========================================================================== the franky-sim launcher
-def serve_franky_sim(host: str) -> None:
-    """franky-sim's MuJoCo FR3 on ``host`` only, with a fake reflex on SIGUSR1; runs until SIGTERM."""
-    bind = socket.socket.bind
-
-    def loopback_bind(self, address):
-        if isinstance(address, tuple) and address and address[0] in ("", "0.0.0.0"):
-            address = (host, *address[1:])
-        return bind(self, address)
-
-    socket.socket.bind = loopback_bind  # franky-sim binds its UDP socket to 0.0.0.0
-    import franky_sim
-    from franky_sim.franka_robot_protocol import (AutomaticErrorRecoveryCommand, MoveCommand, MoveStatus,
-                                                  RobotCommand, RobotMode)
-    from franky_sim.franka_server import BaseCommand
-    from franky_sim.mujoco_simulator import MujocoSimulator
-
-    reflex = {"pending": False, "active": False}
-    running = [True]
-    signal.signal(signal.SIGUSR1, lambda *_: reflex.__setitem__("pending", True))
-    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
-    recover, move = AutomaticErrorRecoveryCommand.handle, MoveCommand.handle
-
-    def on_recover(cmd, server):
-        reflex["active"] = False
-        recover(cmd, server)
-
-    def on_move(cmd, server):  # a robot in reflex refuses motions until it is recovered
-        if reflex["active"]:
-            cmd.reply(MoveStatus.kCommandRejectedDueToActivatedSafetyFunctions)
-            return
-        move(cmd, server)
-
-    AutomaticErrorRecoveryCommand.handle, MoveCommand.handle = on_recover, on_move
-    joint_reflex = tuple(i == 6 for i in range(41))  # libfranka's Errors: index 6 is joint_reflex
-    with MujocoSimulator(enable_visualization=False) as sim:
-        sim.add_robot()
-        with franky_sim.SimulationServer(sim, hostname_candidates=[host]) as server:
-            rs = server.robot_servers[0]
-
-            def state_bytes() -> bytes:
-                st = rs.robot_state
-                if reflex["active"]:
-                    st = st.replace(robot_mode=RobotMode.kReflex, errors=joint_reflex, reflex_reason=joint_reflex)
-                return st.pack_state()
-
-            rs._get_state_bytes = state_bytes
-            print(f"franky-sim serving on {rs.hostname}", flush=True)
-            while running[0]:
-                if reflex["pending"]:
-                    reflex["pending"] = False
-                    motion = rs.current_motion_id
-                    if motion:
-                        reflex["active"] = True
-                        rs.stop_motion(send_preemption_signal=False)
-                        BaseCommand.send_response(rs._tcp_socket, RobotCommand.kMove, motion, MoveStatus.kReflexAborted)
-                server.run_once()
-
-
-class FrankySim:
-    """A franky-sim process on one loopback address, stopped by its own PID."""
-
-    def __init__(self, host: str, log_dir: Path) -> None:
-        self.host = host
-        self.log_path = log_dir / f"franky-sim-{host}.log"
-        self.start()
-
-    def start(self) -> None:
-        self._log = open(self.log_path, "a")
-        self.proc = subprocess.Popen([sys.executable, __file__, "franky-sim", self.host], stdout=self._log,
-                                     stderr=subprocess.STDOUT, cwd=ROOT)
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:
-            if f"serving on {self.host}" in self.log_path.read_text(errors="replace"):
-                return
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.1)
-        self.stop()
-        raise RuntimeError(f"franky-sim did not come up on {self.host}; its log:\n{self.log()[-3000:]}")
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")
-
-    def reflex(self) -> None:
-        os.kill(self.proc.pid, signal.SIGUSR1)
-
-    def kill(self) -> None:
-        self.proc.kill()
-        self.proc.wait(10)
-        self._log.close()
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._log.close()
-
-
-def _unshare_cmd() -> list[str] | None:
-    exe = shutil.which("unshare")
-    if exe is None:
-        return None
-    for cmd in ([exe, "--net"], [exe, "--net", "--map-root-user"]):
-        if subprocess.run([*cmd, "true"], capture_output=True).returncode == 0:
-            return cmd
-    return None
+if IN_NETNS:
+    loopback_up()
 
 
 # =========================================================================== franky-sim tests
@@ -195,7 +70,7 @@ def _unshare_cmd() -> list[str] | None:
 def test_franky_sim_suite_in_private_network_namespace():
     if IN_NETNS or HOST_NET:
         pytest.skip("the franky-sim tests run directly in this process")
-    cmd = _unshare_cmd()
+    cmd = unshare_cmd()
     if cmd is None:
         pytest.skip("unshare --net is not permitted here (needs root or unprivileged user namespaces); "
                     "VILC_LIBFRANKA_HOST_NET=1 runs the franky-sim tests on the host's loopback")
@@ -912,10 +787,3 @@ def test_fake_make_backend_refuses_what_it_cannot_drive(panda_desc):
         except ConfigError as exc:
             assert f"pip install {package}" in str(exc)
 
-
-if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "franky-sim":
-        serve_franky_sim(sys.argv[2])
-    else:
-        print("usage: python tests/integration/test_libfranka.py franky-sim 127.0.0.X", file=sys.stderr)
-        sys.exit(2)

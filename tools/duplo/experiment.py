@@ -149,7 +149,8 @@ def _run(cfg: ExperimentConfig, arm: Arm, sim: Sim) -> dict:
         if cfg.online:
             from vilc.tools.duplo import online
 
-            results["online"] = online.evaluate(cfg, arm, sim, clock, task, demos, learn["models"])
+            results["online"] = online.evaluate(cfg, arm, sim, clock, task, demos, learn["models"],
+                                                 plot_path=cfg.out / "plots" / "online.png")
     finally:
         if ctx is not None:
             ctx.__exit__(None, None, None)

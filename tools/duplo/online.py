@@ -69,7 +69,16 @@ def _metrics(cols: dict, goal: np.ndarray, clips0: int, model_ns: bool) -> dict:
     return out
 
 
-def evaluate(cfg, arm, sim, clock, task, demos, models) -> list[dict]:
+def _trace(cols: dict, goal: np.ndarray, every: int = 10) -> dict:
+    """A 100 Hz excerpt of one run for the plot: time, contact force, stiffness, depth to the goal."""
+    return {"t": cols["time"][::every] - cols["time"][0],
+            "force": np.linalg.norm(cols["O_F_ext_hat_K"][::every, :3], axis=1),
+            "K": cols["K"][::every][:, [0, 7, 14]],
+            "depth": cols["O_T_EE"][::every, 14] - goal[2, 3]}
+
+
+def evaluate(cfg, arm, sim, clock, task, demos, models, plot_path=None) -> list[dict]:
+    """The three modes from ``cfg.online_runs`` start poses; a figure of the first at ``plot_path``."""
     from vilc.client.learning import export, train
 
     n = max(cfg.subsets)
@@ -85,6 +94,7 @@ def evaluate(cfg, arm, sim, clock, task, demos, models) -> list[dict]:
         return train.predict(net, f[None])[0]
 
     per_mode: dict[str, list[dict]] = {m: [] for m in MODES}
+    traces: dict[str, dict] = {}
     rng = np.random.default_rng(cfg.seed + 7919)
     for run in tqdm(range(cfg.online_runs), desc="online ", disable=cfg.quiet, unit="start"):
         start = P.random_start(np.random.default_rng(rng.integers(1 << 31)), task)
@@ -105,6 +115,8 @@ def evaluate(cfg, arm, sim, clock, task, demos, models) -> list[dict]:
             depth, lateral = P.insertion(sim)
             cols = arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)  # end_seq: the hold took over
             m = _metrics(cols, task.goal, clips0, mode == "server")
+            if run == 0:
+                traces[mode] = _trace(cols, task.goal)
             m.update(run=run, success=P.seated(depth, lateral), depth_mm=depth * 1e3, lateral_mm=lateral * 1e3)
             per_mode[mode].append(m)
     summary = []
@@ -122,6 +134,12 @@ def evaluate(cfg, arm, sim, clock, task, demos, models) -> list[dict]:
         if mode == "server":
             row["model_p99_us"] = float(np.max([r["model_p99_us"] for r in runs]))
         summary.append(row)
+    if plot_path is not None and traces:
+        from vilc.tools.duplo import report
+
+        report.plot_online(traces, {m: [r["peak_force_n"] for r in runs] for m, runs in per_mode.items()}, plot_path)
+        for row in summary:
+            row["plot"] = plot_path.name
     return summary
 
 
@@ -141,4 +159,6 @@ def markdown(online: list[dict]) -> str:
     if srv is not None:
         lines += ["", f"Model evaluation in the server's tick: p99 at most {srv['model_p99_us']:.1f} µs over all runs "
                       "(the thesis: over 100 ms per inference)."]
+    if "plot" in online[0]:
+        lines += ["", f"![online](plots/{online[0]['plot']})"]
     return "\n".join(lines)

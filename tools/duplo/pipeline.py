@@ -16,7 +16,6 @@ import numpy as np
 import pinocchio as pin
 
 from vilc.client import Arm, Sim
-from vilc.client.arm import THESIS_STIFFNESS
 from vilc.tools.duplo.operator import HumanPath, OperatorConfig, VirtualOperator
 
 HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])

@@ -27,6 +27,17 @@ def _plt():
     return plt
 
 
+def _save(fig, title: str | None, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_pose(recordings: list, title: str, path: Path) -> Path:
     """Desired and actual end-effector position over time (Figures 5.3–5.5), executions stacked."""
     plt = _plt()
@@ -48,11 +59,7 @@ def plot_pose(recordings: list, title: str, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s] (executions stacked)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def plot_impedance(ds, k_hat: dict[str, np.ndarray], title: str, path: Path) -> Path:
@@ -73,11 +80,7 @@ def plot_impedance(ds, k_hat: dict[str, np.ndarray], title: str, path: Path) -> 
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=7, ncol=4)
     axes[-1].set_xlabel("time [s] (samples at 100 Hz, demonstrations stacked)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def plot_force(ds, f_hat: dict[str, np.ndarray], target: np.ndarray, title: str, path: Path) -> Path:
@@ -93,11 +96,7 @@ def plot_force(ds, f_hat: dict[str, np.ndarray], target: np.ndarray, title: str,
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def plot_training(histories: dict[str, list[dict]], title: str, path: Path) -> Path:
@@ -114,10 +113,7 @@ def plot_training(histories: dict[str, list[dict]], title: str, path: Path) -> P
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, None, path)
 
 
 def plot_demonstrations(demos: list, goal: np.ndarray, path: Path) -> Path:
@@ -140,11 +136,36 @@ def plot_demonstrations(demos: list, goal: np.ndarray, path: Path) -> Path:
     b.set_xlabel("time [s]")
     b.set_ylabel("z [m]")
     b.grid(alpha=0.3)
-    fig.suptitle("kinaesthetic teaching by the virtual operator (guide mode)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, "kinaesthetic teaching by the virtual operator (guide mode)", path)
+
+
+def plot_online(traces: dict[str, dict], peaks: dict[str, list[float]], path: Path) -> Path:
+    """The first online start in the three modes (contact force, stiffness, depth), and every run's peak force."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    (fa, ka), (da, pa) = axes
+    styles = {"constant": dict(color="k", ls="-"), "server": dict(color="C0", ls="--"), "client": dict(color="C1", ls=":")}
+    for mode, tr in traces.items():
+        st = styles.get(mode, {})
+        fa.plot(tr["t"], tr["force"], lw=1.2, label=mode, **st)
+        ka.plot(tr["t"], tr["K"][:, 2], lw=1.2, label=f"{mode} k_z", **st)
+        da.plot(tr["t"], tr["depth"] * 1e3, lw=1.2, label=mode, **st)
+    fa.set_ylabel("|f_ext| [N]")
+    ka.set_ylabel("k_z [N/m]")
+    da.set_ylabel("z - z_seat [mm]")
+    da.axhline(0.0, color="0.5", lw=0.8)
+    for ax in (fa, ka, da):
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for i, (mode, p) in enumerate(peaks.items()):
+        pa.plot(np.arange(len(p)) + (i - 1) * 0.2, p, "o", ms=4, label=mode, color=styles.get(mode, {}).get("color"))
+    pa.xaxis.get_major_locator().set_params(integer=True)
+    pa.set_xlabel("start pose")
+    pa.set_ylabel("peak contact force [N]")
+    pa.grid(alpha=0.3)
+    pa.legend(fontsize=8)
+    return _save(fig, "online: constant stiffness, the learned model in the server loop, and streamed from the client", path)
 
 
 def _fmt(x: float) -> str:
