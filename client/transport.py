@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from vilc.client.errors import ProtocolError, ServerGone, Timeout
+from vilc.client.errors import ProtocolError, Refused, ServerGone, Timeout
 from vilc.protocol import codec, common_pb2
 from vilc.protocol import keys as keys_mod
 
@@ -32,6 +32,15 @@ except AttributeError:  # pragma: no cover - other Python implementations
     import atexit
 
     atexit.register(_close_all)
+
+
+def raise_refusal(key: str, err: bytes) -> None:
+    """An error reply on ``key``: raise the Refused it carries (ProtocolError when it is not a Refusal)."""
+    try:
+        refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
+    except codec.CodecError:
+        raise ProtocolError(f"{key}: the server answered with an error that is not a vilc Refusal: {err[:200]!r}") from None
+    raise Refused(refusal.reason, refusal.field)
 
 
 class ClientTransport:
@@ -95,18 +104,11 @@ class ClientTransport:
 
     def query(self, key: str, payload: bytes | None, timeout: float) -> bytes:
         """One reply's bytes. An error reply raises the Refused it carries; no reply raises Timeout."""
-        from vilc.client.errors import Refused
-
         replies = self.session.get(key, payload=payload, timeout=timeout)
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
-            err = reply.err.payload.to_bytes()
-            try:
-                refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
-            except codec.CodecError:
-                raise ProtocolError(f"{key}: the server answered with an error that is not a vilc Refusal: {err[:200]!r}") from None
-            raise Refused(refusal.reason, refusal.field)
+            raise_refusal(key, reply.err.payload.to_bytes())
         raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
                       f"'{self.keys.robot}' on {self.endpoint}?")
 
@@ -117,8 +119,6 @@ class ClientTransport:
 
     def query_all(self, key: str, payload: bytes | None, timeout: float) -> list[bytes]:
         """Every reply's bytes (a reply split in parts), in arrival order; an error reply raises Refused."""
-        from vilc.client.errors import Refused
-
         replies = self.session.get(key, payload=payload, timeout=timeout,
                                    consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE))
         out = []
@@ -128,12 +128,7 @@ class ClientTransport:
             if reply.ok is not None:
                 out.append(reply.ok.payload.to_bytes())
                 continue
-            err = reply.err.payload.to_bytes()
-            try:
-                refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
-            except codec.CodecError:
-                raise ProtocolError(f"{key}: an error reply that is not a vilc Refusal: {err[:200]!r}") from None
-            raise Refused(refusal.reason, refusal.field)
+            raise_refusal(key, reply.err.payload.to_bytes())
         if not got_final and not self.server_alive(1.0):
             raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
                           f"'{self.keys.robot}' on {self.endpoint}?")
@@ -174,8 +169,6 @@ class PendingQuery:
         """The reply's bytes, or None while none came; raises Refused (error reply) or Timeout."""
         import time
 
-        from vilc.client.errors import Refused
-
         try:
             reply = self._h.try_recv()
         except zenoh.ZError:
@@ -186,9 +179,4 @@ class PendingQuery:
             return None
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
-        err = reply.err.payload.to_bytes()
-        try:
-            refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {self.key}")
-        except codec.CodecError:
-            raise ProtocolError(f"{self.key}: an error reply that is not a vilc Refusal: {err[:200]!r}") from None
-        raise Refused(refusal.reason, refusal.field)
+        raise_refusal(self.key, reply.err.payload.to_bytes())

@@ -172,7 +172,7 @@ class ServerTransport:
             except zenoh.ZError:  # the subscriber was undeclared: shutting down
                 return
             payload = self._payload(sample)
-            self._guard("stream", lambda: self.handlers.stream(payload))
+            self._guard("stream", lambda p=payload: self.handlers.stream(p))
             # at most one message per STREAM_MIN_INTERVAL_S: under a flood the ring fills meanwhile
             # and only its newest message is taken
             now = time.perf_counter()

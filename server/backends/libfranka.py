@@ -344,9 +344,26 @@ class _FrankaArm(Backend):
         self.connect()
 
     # ------------------------------------------------------------------ connection
+    #: the arm's name, the words of libfranka's protocol-mismatch errors, and what to do then (for messages)
+    arm = ""
+    version_words: tuple[str, ...] = ()
+    version_hint = ""
+
     def _open(self) -> Any:
         """libfranka's Robot at ``self.ip`` (raises ConfigError saying why not)."""
-        raise NotImplementedError
+        pf = self._pf
+        rt = pf.RealtimeConfig.kEnforce if self.cfg.realtime == "enforce" else pf.RealtimeConfig.kIgnore
+        try:
+            return pf.Robot(self.ip, rt)
+        except Exception as exc:
+            msg = _message(exc)
+            hint = "check --robot-ip, the cable, and that FCI is enabled in Desk (activate FCI, unlock the joints)"
+            if any(w in msg for w in self.version_words):
+                hint = self.version_hint
+            if "realtime" in msg.lower() or "real-time" in msg.lower():
+                hint = ('libfranka.realtime = "enforce" needs a PREEMPT_RT kernel; set libfranka.realtime = "ignore" '
+                        "(--set libfranka.realtime=ignore)")
+            raise ConfigError(f"cannot connect to the {self.arm} at {self.ip}: {msg}; {hint}") from None
 
     def _load_dynamics(self, robot: Any) -> Any:
         raise NotImplementedError
@@ -505,28 +522,16 @@ class LibfrankaBackend(_FrankaArm):
     """The FR3 through pylibfranka's active torque control (pull style)."""
 
     package = "pylibfranka"
+    arm = "FR3"
+    version_words = ("ncompatible", "version")
+    version_hint = ("pylibfranka speaks the FR3's protocol (libfranka 0.21); a Panda needs --robot-model panda "
+                    "(panda-python, libfranka 0.9), an FR3 on an older system version needs a system update "
+                    "or the matching pylibfranka")
 
     def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType | None = None,
                  gripper: bool = True) -> None:
         self._ctrl: Any = None
         super().__init__(description, config, franka if franka is not None else import_pylibfranka(), gripper)
-
-    def _open(self) -> Any:
-        pf = self._pf
-        rt = pf.RealtimeConfig.kEnforce if self.cfg.realtime == "enforce" else pf.RealtimeConfig.kIgnore
-        try:
-            return pf.Robot(self.ip, rt)
-        except Exception as exc:
-            msg = _message(exc)
-            hint = "check --robot-ip, the cable, and that FCI is enabled in Desk (activate FCI, unlock the joints)"
-            if "ncompatible" in msg or "version" in msg:
-                hint = ("pylibfranka speaks the FR3's protocol (libfranka 0.21); a Panda needs --robot-model panda "
-                        "(panda-python, libfranka 0.9), an FR3 on an older system version needs a system update "
-                        "or the matching pylibfranka")
-            if "realtime" in msg.lower() or "real-time" in msg.lower():
-                hint = ('libfranka.realtime = "enforce" needs a PREEMPT_RT kernel; set libfranka.realtime = "ignore" '
-                        "(--set libfranka.realtime=ignore)")
-            raise ConfigError(f"cannot connect to the FR3 at {self.ip}: {msg}; {hint}") from None
 
     def _load_dynamics(self, robot: Any) -> Any:
         return _PylibfrankaDynamics(robot.load_model())
@@ -617,27 +622,15 @@ class PandaBackend(_FrankaArm):
     """
 
     package = "panda-python"
+    arm = "Panda"
+    version_words = ("incorrect object size", "ncompatible", "version")
+    version_hint = ("the robot does not speak libfranka 0.9.2's protocol (a Panda on system 4.2): an FR3 needs "
+                    "--robot-model fr3 (pylibfranka); a Panda on another system version needs the panda-python "
+                    "build for its libfranka (panda-python's README lists them)")
 
     def __init__(self, description: RobotDescription, config: ServerConfig, franka: ModuleType | None = None,
                  gripper: bool = True) -> None:
         super().__init__(description, config, franka if franka is not None else import_panda_py(), gripper)
-
-    def _open(self) -> Any:
-        lf = self._pf
-        rt = lf.RealtimeConfig.kEnforce if self.cfg.realtime == "enforce" else lf.RealtimeConfig.kIgnore
-        try:
-            return lf.Robot(self.ip, rt)
-        except Exception as exc:
-            msg = _message(exc)
-            hint = "check --robot-ip, the cable, and that FCI is enabled in Desk (activate FCI, unlock the joints)"
-            if "incorrect object size" in msg or "ncompatible" in msg or "version" in msg:
-                hint = ("the robot does not speak libfranka 0.9.2's protocol (a Panda on system 4.2): an FR3 needs "
-                        "--robot-model fr3 (pylibfranka); a Panda on another system version needs the panda-python "
-                        "build for its libfranka (panda-python's README lists them)")
-            if "realtime" in msg.lower() or "real-time" in msg.lower():
-                hint = ('libfranka.realtime = "enforce" needs a PREEMPT_RT kernel; set libfranka.realtime = "ignore" '
-                        "(--set libfranka.realtime=ignore)")
-            raise ConfigError(f"cannot connect to the Panda at {self.ip}: {msg}; {hint}") from None
 
     def _load_dynamics(self, robot: Any) -> Any:
         return _PandaDynamics(robot.load_model(), self._pf.Frame.kEndEffector)

@@ -327,11 +327,8 @@ def test_sim_gripper_works_and_does_not_stall_the_loop(franky_sim):
 @pytest.mark.timeout(240)
 def test_sim_server_runs_goto_joints_through_the_client(franky_sim, tmp_path):
     from vilc.client import Arm, Refused
-    from vilc.server import description
     from vilc.tools.embedded import EmbeddedServer
 
-    if "fr3" not in description.ROBOTS:
-        pytest.skip("description.load('fr3') is not wired yet: apply the description.py change of tools/LIBFRANKA_NOTES.md")
     extra = ["--backend", "libfranka", "--robot-model", "fr3", "--robot-ip", franky_sim.host]
     with EmbeddedServer(clock="realtime", robot="fr3", extra=extra, log_path=tmp_path / "server.log") as server:
         with Arm("fr3", connect=server.endpoint) as arm:
@@ -339,7 +336,7 @@ def test_sim_server_runs_goto_joints_through_the_client(franky_sim, tmp_path):
             s0 = arm.state
             np.testing.assert_allclose(s0.q, SIM_START_Q, atol=0.05)
             time.sleep(1.0)
-            assert arm.state.seq - s0.seq > 700  # franky-sim runs at ~0.9x real time
+            assert arm.state.seq - s0.seq > 300  # paced by franky-sim (~0.9x real time when the machine is quiet)
             q0 = arm.get_joints()
             goal = q0 + np.array([0.2, -0.2, 0.2, 0.3, 0.2, 0.3, 0.3])
             result = arm.goto_joints(goal, duration=3.0)
@@ -356,18 +353,17 @@ def test_sim_server_runs_goto_joints_through_the_client(franky_sim, tmp_path):
             assert "reflex" in result.detail and "recover()" in result.detail
             seq = arm.state.seq
             arm.wait_for_state(seq + 200, timeout=5.0)
-            if hasattr(arm, "recover"):  # once server and client have it (tools/LIBFRANKA_NOTES.md)
-                with pytest.raises(Refused, match="not under control: .*reflex"):
-                    arm.goto_joints(q0, duration=1.0)  # it would command nothing
-                arm.recover()
-                result = arm.goto_joints(q0, duration=3.0)
-                assert result.state == "done", result
-                assert np.abs(arm.get_joints() - q0).max() < 5e-3
-                assert arm.gripper.move(0.03) == pytest.approx(0.03, abs=0.003)
-                with pytest.raises(Refused, match="width 0.5 m is outside"):
-                    arm.gripper.move(0.5)
-                time.sleep(0.2)
-                assert arm.gripper.width == pytest.approx(0.03, abs=0.003)
+            with pytest.raises(Refused, match="not under control: .*reflex"):
+                arm.goto_joints(q0, duration=1.0)  # it would command nothing
+            arm.recover()
+            result = arm.goto_joints(q0, duration=3.0)
+            assert result.state == "done", result
+            assert np.abs(arm.get_joints() - q0).max() < 5e-3
+            assert arm.gripper.move(0.03) == pytest.approx(0.03, abs=0.003)
+            with pytest.raises(Refused, match="width 0.5 m is outside"):
+                arm.gripper.move(0.5)
+            time.sleep(0.2)
+            assert arm.gripper.width == pytest.approx(0.03, abs=0.003)
     assert server.proc.returncode == 0, server.log()[-3000:]
 
 

@@ -132,7 +132,9 @@ def evaluate(cfg, arm, sim, clock, task, demos, models, plot_path=None) -> list[
                "model": proto.name if mode != "constant" else "",
                "detail": runs}
         if mode == "server":
-            row["model_p99_us"] = float(np.max([r["model_p99_us"] for r in runs]))
+            p99s = [r["model_p99_us"] for r in runs]
+            row["model_p99_us"] = float(np.median(p99s))
+            row["model_p99_max_us"] = float(np.max(p99s))
         summary.append(row)
     if plot_path is not None and traces:
         from vilc.tools.duplo import report
@@ -157,8 +159,9 @@ def markdown(online: list[dict]) -> str:
                      f"{r['guard_clips']} | {r['tick_p99_us']:.0f} |")
     srv = next((r for r in online if r["mode"] == "server"), None)
     if srv is not None:
-        lines += ["", f"Model evaluation in the server's tick: p99 at most {srv['model_p99_us']:.1f} µs over all runs "
-                      "(the thesis: over 100 ms per inference)."]
+        lines += ["", f"Model evaluation in the server's tick (lockstep, the machine busy with the experiment): p99 "
+                      f"{srv['model_p99_us']:.1f} µs (median over the runs), at most {srv['model_p99_max_us']:.1f} µs "
+                      "(the thesis: over 100 ms per inference). `vilc bench model` measures it on the realtime clock."]
     if "plot" in online[0]:
         lines += ["", f"![online](plots/{online[0]['plot']})"]
     return "\n".join(lines)

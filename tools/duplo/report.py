@@ -178,49 +178,42 @@ def _fmt(x: float) -> str:
 
 def markdown_tables(offline: list[dict]) -> str:
     """Tables 5.3, 5.4, 5.5 beside the thesis's values."""
-    lines = []
     variants = sorted({r["variant"] for r in offline}, key=lambda v: (v != "faithful", v))
-    models = ["32x16", "256x128x64"]
-    lines += ["### Table 5.3 — force MSE [N²], train / validation", "",
-              "| demos | model | thesis | " + " | ".join(variants) + " |", "|---|---|---|" + "---|" * len(variants)]
-    for r_demos in sorted({r["demos"] for r in offline}):
-        for m in models:
-            rows = {r["variant"]: r for r in offline if r["demos"] == r_demos and r["model"] == m}
-            if not rows:
-                continue
-            th = THESIS_FORCE_MSE.get((r_demos, m))
-            cells = [f"{_fmt(rows[v]['force_mse']['train'])} / {_fmt(rows[v]['force_mse']['val'])}" if v in rows else "—"
-                     for v in variants]
-            lines.append(f"| {r_demos} | {m} | {th[0]} / {th[1]} | " + " | ".join(cells) + " |")
-    lines += ["", "### Table 5.4 — stiffness MSE [(N/m)²] against the true stiffness, train / validation "
-              "(identifiable samples, |dp| > 1 mm, in brackets)", "",
-              "| demos | model | thesis | " + " | ".join(variants) + " |", "|---|---|---|" + "---|" * len(variants)]
-    for r_demos in sorted({r["demos"] for r in offline}):
-        for m in models:
-            rows = {r["variant"]: r for r in offline if r["demos"] == r_demos and r["model"] == m}
-            if not rows:
-                continue
-            th = THESIS_STIFFNESS_MSE.get((r_demos, m))
-            cells = []
-            for v in variants:
-                if v not in rows:
-                    cells.append("—")
+
+    def table(title: str, thesis_head: str, thesis, cell, extra_head: str = "", extra=None) -> list[str]:
+        """One row per (demos, model): the thesis's value, one cell per variant, an optional last column."""
+        head = f"| demos | model | {thesis_head} | " + " | ".join(variants) + " |" + (f" {extra_head} |" if extra else "")
+        lines = ["", title, "", head, "|---|---|---|" + "---|" * (len(variants) + bool(extra))]
+        for demos in sorted({r["demos"] for r in offline}):
+            for m in ("32x16", "256x128x64"):
+                rows = {r["variant"]: r for r in offline if r["demos"] == demos and r["model"] == m}
+                if not rows:
                     continue
-                s, si = rows[v]["stiffness_mse"], rows[v]["stiffness_mse_identifiable"]
-                cells.append(f"{_fmt(s['train'])} / {_fmt(s['val'])} ({_fmt(si['train'])} / {_fmt(si['val'])})")
-            lines.append(f"| {r_demos} | {m} | {_fmt(th[0])} / {_fmt(th[1])} | " + " | ".join(cells) + " |")
-    lines += ["", "### Table 5.5 — training time for 100 epochs [s] (thesis: CPU, i7-7820HK)", "",
-              "| demos | model | thesis CPU | " + " | ".join(variants) + " | speed-up |",
-              "|---|---|---|" + "---|" * len(variants) + "---|"]
-    for r_demos in sorted({r["demos"] for r in offline}):
-        for m in models:
-            rows = {r["variant"]: r for r in offline if r["demos"] == r_demos and r["model"] == m}
-            if not rows:
-                continue
-            cells = [_fmt(rows[v]["train_time_s"]) if v in rows else "—" for v in variants]
-            speed = ""
-            if "faithful" in rows and "improved" in rows:
-                speed = f"{rows['faithful']['train_time_s'] / rows['improved']['train_time_s']:.1f}x"
-            lines.append(f"| {r_demos} | {m} | {THESIS_TRAIN_TIME_CPU.get((r_demos, m), '—')} | " + " | ".join(cells)
-                         + f" | {speed} |")
-    return "\n".join(lines)
+                cells = [cell(rows[v]) if v in rows else "—" for v in variants]
+                tail = f" {extra(rows)} |" if extra else ""
+                lines.append(f"| {demos} | {m} | {thesis(demos, m)} | " + " | ".join(cells) + " |" + tail)
+        return lines
+
+    def pair(d: dict) -> str:
+        return f"{_fmt(d['train'])} / {_fmt(d['val'])}"
+
+    def thesis_pair(values: dict):
+        return lambda demos, m: (lambda th: f"{_fmt(th[0])} / {_fmt(th[1])}" if th else "—")(values.get((demos, m)))
+
+    def speed_up(rows: dict) -> str:
+        if "faithful" in rows and "improved" in rows:
+            return f"{rows['faithful']['train_time_s'] / rows['improved']['train_time_s']:.1f}x"
+        return ""
+
+    lines = table("### Table 5.3 — force MSE [N²], train / validation", "thesis", thesis_pair(THESIS_FORCE_MSE),
+                  lambda r: pair(r["force_mse"]))
+    lines += table("### Table 5.4 — stiffness MSE [(N/m)²] against the true stiffness, train / validation "
+                   "(identifiable samples, |dp| > 1 mm, in brackets)", "thesis", thesis_pair(THESIS_STIFFNESS_MSE),
+                   lambda r: f"{pair(r['stiffness_mse'])} ({pair(r['stiffness_mse_identifiable'])})")
+    lines += table("### Relative stiffness RMSE on identifiable samples, train / validation (target ≤ 2 %)", "thesis",
+                   lambda demos, m: "—", lambda r: " / ".join(f"{100 * r['relative_rmse_identifiable'][k]:.1f} %"
+                                                              for k in ("train", "val")))
+    lines += table("### Table 5.5 — training time for 100 epochs [s] (thesis: CPU, i7-7820HK)", "thesis CPU",
+                   lambda demos, m: THESIS_TRAIN_TIME_CPU.get((demos, m), "—"), lambda r: _fmt(r["train_time_s"]),
+                   "speed-up", speed_up)
+    return "\n".join(lines[1:])

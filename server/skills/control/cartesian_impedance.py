@@ -14,10 +14,25 @@ from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
 
 
-class CartesianImpedance(FeedbackController):
+class CartesianLawController(FeedbackController):
+    """A controller whose impedance drives :class:`.CartesianLaw`; subclasses give ``impedance``."""
+
     spaces = frozenset({Space.CARTESIAN})
     cartesian = True
+    rule: DampingRule
+    law: CartesianLaw
 
+    def start(self, ctx: TickContext) -> None:
+        self.law.start(ctx)
+
+    def damping(self, ctx: TickContext, out: Impedance) -> None:
+        self.rule.derive(out)
+
+    def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
+        self.law.torque(ctx, desired, imp, out)
+
+
+class CartesianImpedance(CartesianLawController):
     def __init__(self, K: np.ndarray, diagonal: bool, rule: DampingRule, law: CartesianLaw,
                  variable: bool = False) -> None:
         self.K0 = np.asarray(K, float).copy()
@@ -29,9 +44,6 @@ class CartesianImpedance(FeedbackController):
         self.K = self.K0.copy()
         self.diagonal = diagonal
         self.D_stream: np.ndarray | None = None
-
-    def start(self, ctx: TickContext) -> None:
-        self.law.start(ctx)
 
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         sample = ctx.stream
@@ -50,9 +62,3 @@ class CartesianImpedance(FeedbackController):
             out.D[:] = self.D_stream
         out.K_q[:] = 0.0
         out.D_q[:] = 0.0
-
-    def damping(self, ctx: TickContext, out: Impedance) -> None:
-        self.rule.derive(out)
-
-    def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
-        self.law.torque(ctx, desired, imp, out)

@@ -28,6 +28,8 @@ example controller), so a small rotation ``theta`` is resisted by ``k theta / 2`
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -42,11 +44,12 @@ def skew(v: np.ndarray) -> np.ndarray:
 def orientation_error(R_e: np.ndarray, R_d: np.ndarray) -> tuple[float, np.ndarray]:
     """(eta, eps) of the difference quaternion q_e^-1 ⊗ q_d (2.7), eps in the EE frame, eta >= 0."""
     R = R_e.T @ R_d
-    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()  # scalar maths: once per tick, no ufuncs
+    trace = r00 + r11 + r22
     if trace > -0.9:  # rotation well below pi: the direct formula is well conditioned
-        eta = 0.5 * np.sqrt(1.0 + trace)
-        eps = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) * (0.25 / eta)
-        return eta, eps
+        eta = 0.5 * math.sqrt(1.0 + trace)
+        s = 0.25 / eta
+        return eta, np.array([(r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s])
     x, y, z, w = pin.Quaternion(R).coeffs()
     if w < 0.0:
         x, y, z, w = -x, -y, -z, -w

@@ -19,7 +19,8 @@ import numpy as np
 from vilc.protocol import codec, geometry, model_pb2
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
-from vilc.server.skills.base import Command, Desired, FeedbackController, Impedance, Space, TickContext
+from vilc.server.skills.base import Desired, FeedbackController, Impedance, TickContext
+from vilc.server.skills.control.cartesian_impedance import CartesianLawController
 from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
 
@@ -149,9 +150,7 @@ class MLP:
         return f
 
 
-class LearnedImpedance(FeedbackController):
-    spaces = frozenset({Space.CARTESIAN})
-    cartesian = True
+class LearnedImpedance(CartesianLawController):
     varying = True  # its stiffness varies while it runs: the safety layer's stability guard applies
 
     def __init__(self, mlp: MLP, rotational: np.ndarray, rule: DampingRule, law: CartesianLaw, guard: bool) -> None:
@@ -163,9 +162,6 @@ class LearnedImpedance(FeedbackController):
         self.k = np.full(3, 0.5 * (mlp.k_min + mlp.k_max))
         self.model_ns = 0
         self.non_finite = 0
-
-    def start(self, ctx: TickContext) -> None:
-        self.law.start(ctx)
 
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         t0 = time.perf_counter_ns()
@@ -184,12 +180,6 @@ class LearnedImpedance(FeedbackController):
         self.rule.prepare(ctx, out)
         out.K_q[:] = 0.0
         out.D_q[:] = 0.0
-
-    def damping(self, ctx: TickContext, out: Impedance) -> None:
-        self.rule.derive(out)
-
-    def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
-        self.law.torque(ctx, desired, imp, out)
 
 
 def build_learned(m, ctx) -> FeedbackController:
