@@ -116,8 +116,9 @@ class Server:
             self.telemetry.publish_ns = time.perf_counter_ns() - t0
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:
+        """From the loop thread, inside a tick: encoded and sent by the outbox thread after the tick."""
         if self.transport is not None:
-            self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(skill=status)))
+            self.transport.send_status(lambda: codec.encode(skill_pb2.StatusUpdate(skill=status)), wake=False)
 
     def run(self) -> None:
         sys.setswitchinterval(self.config.gil_switch_us * 1e-6)
@@ -152,11 +153,16 @@ class Server:
                 spec = build_mod.build(cmd.start, self.build_ctx)
             except Refusal as r:
                 return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
-            skill_id = self.engine.submit(spec)
-            if self.transport is not None:  # for recorders: what was asked, under which id
-                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(accepted=skill_pb2.SkillAccepted(
-                    skill_id=skill_id, request=cmd.start, wall_time=time.time()))))
-            return codec.encode(skill_pb2.SkillReply(accepted=True, skill_id=skill_id))
+            reply: list[bytes] = []
+
+            def before_start(skill_id: int) -> None:  # this thread's work, done before the tick that starts it
+                if self.transport is not None:  # for recorders: what was asked, under which id
+                    self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(accepted=skill_pb2.SkillAccepted(
+                        skill_id=skill_id, request=cmd.start, wall_time=time.time()))), wake=False)
+                reply.append(codec.encode(skill_pb2.SkillReply(accepted=True, skill_id=skill_id)))
+
+            self.engine.submit(spec, before_start)
+            return reply[0]
         if which == "stop":
             ok, reason = self.engine.request_stop(cmd.stop.skill_id)
             return codec.encode(skill_pb2.SkillReply(accepted=ok, skill_id=cmd.stop.skill_id,

@@ -94,12 +94,20 @@ class ServerTransport:
 
     # ------------------------------------------------------------------ from the loop thread
     def publish_states(self) -> None:
-        """Publish the state records written since the last call (the loop calls this between ticks)."""
+        """Publish the state records written since the last call (the loop calls this between ticks),
+        and wake the outbox for what the tick queued."""
         self._publish_states()
+        if self._outbox:
+            self._wake.set()
 
-    def send_status(self, payload: bytes) -> None:
-        self._outbox.append(lambda: self.pub_status.put(payload))
-        self._wake.set()
+    def send_status(self, payload: bytes | Callable[[], bytes], wake: bool = True) -> None:
+        """Publish on the status key from the outbox thread. ``payload`` may be a function that makes the
+        bytes there. The loop passes ``wake=False``: waking the outbox thread mid-tick would hand it the
+        GIL inside the tick; :meth:`publish_states` wakes it between ticks."""
+        make = payload if callable(payload) else (lambda: payload)
+        self._outbox.append(lambda: self.pub_status.put(make()))
+        if wake:
+            self._wake.set()
 
     def later(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on the outbox thread (replies produced by the loop)."""

@@ -11,6 +11,7 @@ raises into the loop: a part that fails or commands NaN is replaced by a hold an
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -119,6 +120,7 @@ class Engine:
         self._pending: deque[Skill] = deque()
         self._stops: deque[int] = deque()
         self._next_id = 1
+        self._id_lock = threading.Lock()  # skills arrive on several network threads
         self.current: Skill = self._idle_hold(None, None)
         self.seq = 0
         self.last_stream_time = -np.inf
@@ -132,10 +134,17 @@ class Engine:
         self.started = False
 
     # ------------------------------------------------------------------ from network threads
-    def submit(self, spec: SkillSpec) -> int:
-        """Queue a validated skill; it starts at the next tick. Returns its id."""
-        skill_id = self._next_id
-        self._next_id += 1
+    def submit(self, spec: SkillSpec, before: Callable[[int], None] | None = None) -> int:
+        """Queue a validated skill; it starts at the next tick. Returns its id.
+
+        ``before(skill_id)`` runs before the skill is queued: a network thread does its own work
+        there (encoding the reply) rather than while the next tick, which starts the skill, runs.
+        """
+        with self._id_lock:
+            skill_id = self._next_id
+            self._next_id += 1
+        if before is not None:
+            before(skill_id)
         self._pending.append(Skill(skill_id, spec))
         return skill_id
 
