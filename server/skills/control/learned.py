@@ -12,9 +12,11 @@ keeps it above the floor its condition 1 sets, unless the skill turns the guard 
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
+import pinocchio as pin
 
 from vilc.protocol import codec, geometry, model_pb2
 from vilc.server.errors import Refusal
@@ -56,6 +58,8 @@ class MLP:
         self.clip = v.non_negative("model.input_clip", model.input_clip)
         q = v.quaternion("model.orientation_reference", model.orientation_reference)
         self.R_ref = geometry.quat_to_matrix(q)
+        self._R_ref_T = np.ascontiguousarray(self.R_ref.T)
+        self._R_rel = np.zeros((3, 3))
         self.k_min = v.finite_number("model.k_min", model.k_min)
         self.k_max = v.finite_number("model.k_max", model.k_max)
         if not 0 <= self.k_min < self.k_max:
@@ -102,15 +106,23 @@ class MLP:
         self._h = [np.ones(W.shape[0] + 1) for W in self.W]
         self._steps = [(Wb, act, hb, hb[:-1]) for Wb, act, hb in zip(self.Wb, self.act, self._h)]
         self._last = self._steps.pop()
+        # standardisation as one multiply-add, z = f * (1 / std) - mean / std
+        self._shift = -self.mean * self.inv_std
+        # the last layer negated: the sigmoid's exp(-h) becomes exp(h') without a negation per call
+        self._last_negated = -self._last[0]
         self.features = np.zeros(N_FEATURES)
         self.k = np.zeros(3)
         self._scale = self.k_max - self.k_min
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
-        """Stiffness (3,) [N/m] for features (18,). The returned array is reused by the next call."""
+        """Stiffness (3,) [N/m] for features (18,). The returned array is reused by the next call.
+
+        Written for a 1 kHz tick: the cost of a small network is the number of numpy calls, not the
+        arithmetic, so every step is one in-place call on a preallocated buffer.
+        """
         z = self._zv
-        np.subtract(features, self.mean, out=z)
-        z *= self.inv_std
+        np.multiply(features, self.inv_std, out=z)
+        z += self._shift
         if self.clip > 0:
             np.minimum(z, self.clip, out=z)
             np.maximum(z, -self.clip, out=z)
@@ -131,20 +143,21 @@ class MLP:
             elif act == "softplus":
                 np.copyto(h, np.logaddexp(0.0, h))
             x = hb
-        Wb, _, _, h = self._last  # the sigmoid, scaled into [k_min, k_max]: k = k_min + s / (1 + exp(-h))
-        np.dot(Wb, x, out=h)
-        np.negative(h, out=h)
+        h = self._last[3]  # the sigmoid, scaled into [k_min, k_max]: k = k_min + s / (1 + exp(-h))
+        np.dot(self._last_negated, x, out=h)
         np.exp(h, out=h)
         h += 1.0
-        np.divide(self._scale, h, out=self.k)
-        self.k += self.k_min
-        return self.k
+        k = self.k
+        np.divide(self._scale, h, out=k)
+        k += self.k_min
+        return k
 
     def features_of(self, O_T_EE: np.ndarray, twist: np.ndarray, wrench: np.ndarray) -> np.ndarray:
         """The 18 inputs (model.proto), the same definition as vilc.protocol.geometry.impedance_features."""
         f = self.features
         f[:3] = O_T_EE[:3, 3]
-        f[3:6] = geometry.rotation_log_one(self.R_ref.T @ O_T_EE[:3, :3])
+        np.dot(self._R_ref_T, O_T_EE[:3, :3], out=self._R_rel)
+        f[3:6] = pin.log3(self._R_rel)  # = geometry.rotation_log_one, in C++
         f[6:12] = twist
         f[12:18] = wrench
         return f
@@ -167,7 +180,7 @@ class LearnedImpedance(CartesianLawController):
         t0 = time.perf_counter_ns()
         s = ctx.state
         k = self.mlp(self.mlp.features_of(s.O_T_EE, ctx.model.twist, s.O_F_ext_hat_K))
-        out.model_fault = not np.isfinite(k).all()
+        out.model_fault = not math.isfinite(k[0] + k[1] + k[2])  # NaN or inf anywhere makes the sum so
         if out.model_fault:  # keep the previous stiffness; the engine counts it (model_output)
             self.non_finite += 1
         else:
