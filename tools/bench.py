@@ -441,7 +441,81 @@ def bench_libfranka(seconds: float = 15.0) -> dict:
     return _bench_libfranka_in_netns(cmd, seconds)
 
 
-def run(what: str, seconds: float, json_path: str | None) -> int:
+def _row(what: str, measured: str, target: str, met: bool | None) -> str:
+    verdict = "—" if met is None else ("met" if met else "**gap**")
+    return f"| {what} | {measured} | {target} | {verdict} |"
+
+
+def markdown(results: dict) -> str:
+    """The issues' targets beside what ``results`` (this module's JSON) measured, as a Markdown table."""
+    rows = ["| what | measured | target | |", "|---|---|---|---|"]
+    if "loop" in results:
+        r = results["loop"]
+        lp, base = r["loop"], r["empty_loop"]
+        rows.append(_row("tick compute, joint impedance + model (p50 / p99)",
+                         f"{lp['compute_us']['p50']:.0f} / {lp['compute_us']['p99']:.0f} µs", "p99 ≤ 150 µs",
+                         lp["compute_us"]["p99"] <= 150))
+        rows.append(_row("tick period (p50 / p99)", f"{lp['period_us']['p50']:.0f} / {lp['period_us']['p99']:.0f} µs",
+                         "p99 ≤ 1050 µs", lp["period_us"]["p99"] <= 1050))
+        rows.append(_row("deadline misses, loop vs empty loop", f"{lp['deadline_misses']} vs {base['deadline_misses']} "
+                         f"({r['deadline_miss_ratio']:.2f}×) in {lp['seconds']:.0f} s each", "≤ 1.5×",
+                         r["deadline_miss_ratio"] <= 1.5))
+    if "skills" in results:
+        r = results["skills"]
+        for name, label in (("cartesian_impedance", "Cartesian impedance"), ("variable_impedance", "variable impedance (streamed)")):
+            c = r[name]["compute_us"]
+            rows.append(_row(f"tick compute, {label} (p50 / p99)", f"{c['p50']:.0f} / {c['p99']:.0f} µs",
+                             "p99 ≤ 200 µs", c["p99"] <= 200))
+        lat = r["stream"]["latency_us"]
+        rows.append(_row("stream latency, send → first tick that uses it (p50 / p99)",
+                         f"{lat['p50'] / 1e3:.2f} / {lat['p99'] / 1e3:.2f} ms", "p99 ≤ 1.5 ms", lat["p99"] <= 1500))
+        rp = r["replacement"]
+        rows.append(_row("skill replacement", f"{rp['replacements']} switches, {rp['missing_ticks']} ticks missing, "
+                         f"{rp['deadline_misses_at_switches']} deadline misses, switch tick {rp['switch_compute_us']['p50']:.0f} µs "
+                         "(p50)", "no missed tick", rp["missing_ticks"] == 0))
+    if "model" in results:
+        r = results["model"]
+        for name, bound in (("32x16", 20.0), ("256x128x64", 60.0)):
+            m = r[name]["model_us"]
+            rows.append(_row(f"model evaluation in the tick, {name} (p50 / p99)", f"{m['p50']:.1f} / {m['p99']:.1f} µs",
+                             f"p99 ≤ {bound:.0f} µs", m["p99"] <= bound))
+            ratio = r["deadline_miss_ratio"][name]
+            rows.append(_row(f"deadline misses with {name} vs empty loop",
+                             f"{r[name]['deadline_misses']} vs {r['empty_loop']['deadline_misses']} ({ratio:.2f}×)", "≤ 1.5×",
+                             ratio <= 1.5))
+    if "record" in results:
+        r = results["record"]
+        rows.append(_row("recording at 1 kHz", f"{r['recorded_ticks']} ticks in {r['recorded_seconds']:.0f} s, "
+                         f"{r['lost']} lost, {r['live_gaps']} live gaps, {r['bytes_per_s'] / 1e3:.0f} kB/s",
+                         "0 lost in 60 s", r["lost"] == 0 and r["recorded_seconds"] >= 59.5))
+        t = r["tick_compute_us"]
+        rows.append(_row("recorder's cost on tick p99", f"{t['without_recorder']['p99']:.0f} → {t['with_recorder']['p99']:.0f} µs "
+                         f"({t['p99_added_us']:+.1f})", "≤ +10 µs", t["p99_added_us"] <= 10))
+        rows.append(_row("history fetch, 10 s (10 000 states)", f"{r['history_fetch_10s_s'] * 1e3:.0f} ms", "", None))
+    if "libfranka" in results:
+        r = results["libfranka"]
+        if "skipped" in r:
+            rows.append(_row("libfranka backend against franky-sim", "skipped: " + r["skipped"], "", None))
+        else:
+            lp, base = r["loop"], r["baseline_raw_pylibfranka"]
+            rows.append(_row("libfranka backend against franky-sim: missed robot cycles",
+                             f"{lp['robot']['missed_cycles']} in {lp['robot']['robot_cycles']} "
+                             f"({lp['robot']['missed_fraction'] * 100:.2f} %) vs raw pylibfranka "
+                             f"{base['robot']['missed_cycles']} in {base['robot']['robot_cycles']} "
+                             f"({base['robot']['missed_fraction'] * 100:.2f} %); compute p50 / p99 "
+                             f"{lp['compute_us']['p50']:.0f} / {lp['compute_us']['p99']:.0f} µs", "", None))
+    return "\n".join(rows)
+
+
+def run(what: str, seconds: float, json_path: str | None, markdown_from: str | None = None) -> int:
+    if markdown_from:  # no measuring: the table of an earlier run's JSON
+        results = json.loads(Path(markdown_from).read_text())
+        print(markdown(results))
+        if "inertia" in results:
+            from vilc.tools import inertia_study
+
+            print("\n" + inertia_study.markdown(results["inertia"]))
+        return 0
     results = {}
     if what in ("loop", "all"):
         results["loop"] = bench_loop(seconds)
@@ -460,6 +534,7 @@ def run(what: str, seconds: float, json_path: str | None) -> int:
         print(inertia_study.markdown(results["inertia"]), file=sys.stderr)
     text = json.dumps(results, indent=2)
     print(text)
+    print(markdown(results), file=sys.stderr)
     if json_path:
         Path(json_path).write_text(text)
     return 0

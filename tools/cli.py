@@ -25,6 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("what", choices=["loop", "skills", "record", "model", "libfranka", "inertia", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
+    b.add_argument("--markdown-from", metavar="JSON", help="measure nothing: print the targets table of an earlier "
+                   "run's --json file")
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
                    add_help=False)
     if argv is None:
@@ -45,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "bench":
         from vilc.tools import bench
 
-        return bench.run(args.what, args.seconds, args.json_path)
+        return bench.run(args.what, args.seconds, args.json_path, args.markdown_from)
     return 2
 
 

@@ -1,0 +1,42 @@
+"""The benchmark's targets table: each verdict follows the figure it is about."""
+
+from vilc.tools import bench
+
+
+def _pct(p50, p99):
+    return {"p50": p50, "p99": p99, "max": p99 * 2}
+
+
+def _results(loop_p99: float, model_p99: float, lost: int) -> dict:
+    return {
+        "loop": {"loop": {"compute_us": _pct(40, loop_p99), "period_us": _pct(1000, 1010), "deadline_misses": 3,
+                          "seconds": 20.0},
+                 "empty_loop": {"deadline_misses": 4}, "deadline_miss_ratio": 0.75},
+        "model": {"32x16": {"model_us": _pct(10, model_p99), "deadline_misses": 1},
+                  "256x128x64": {"model_us": _pct(30, 59.0), "deadline_misses": 9},
+                  "empty_loop": {"deadline_misses": 4},
+                  "deadline_miss_ratio": {"32x16": 0.25, "256x128x64": 2.25}},
+        "record": {"recorded_ticks": 60000, "recorded_seconds": 60.0, "lost": lost, "live_gaps": 0,
+                   "bytes_per_s": 3e5, "history_fetch_10s_s": 0.1,
+                   "tick_compute_us": {"without_recorder": _pct(40, 130), "with_recorder": _pct(40, 135),
+                                       "p99_added_us": 5.0}},
+        "libfranka": {"skipped": "no franky-sim here"},
+    }
+
+
+def _verdict(table: str, what: str) -> str:
+    row = next(line for line in table.splitlines() if line.startswith(f"| {what}"))
+    return row.rstrip(" |").rsplit("|", 1)[-1].strip()
+
+
+def test_verdicts_follow_the_figures():
+    good = bench.markdown(_results(loop_p99=120.0, model_p99=19.0, lost=0))
+    assert _verdict(good, "tick compute, joint impedance") == "met"
+    assert _verdict(good, "model evaluation in the tick, 32x16") == "met"
+    assert _verdict(good, "deadline misses with 256x128x64") == "**gap**"  # 2.25x the empty loop's
+    assert _verdict(good, "recording at 1 kHz") == "met"
+    assert "120 µs" in good and "skipped: no franky-sim here" in good
+    bad = bench.markdown(_results(loop_p99=151.0, model_p99=21.0, lost=1))
+    assert _verdict(bad, "tick compute, joint impedance") == "**gap**"
+    assert _verdict(bad, "model evaluation in the tick, 32x16") == "**gap**"
+    assert _verdict(bad, "recording at 1 kHz") == "**gap**"

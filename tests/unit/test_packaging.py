@@ -1,0 +1,19 @@
+"""pyproject.toml lists every package of the four folders: a `pip install .` (not editable) ships them all."""
+
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_every_python_folder_is_a_listed_package():
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(conf["packages"])
+    found = set()
+    for name, folder in conf["package-dir"].items():
+        for py in (ROOT / folder).rglob("*.py"):
+            rel = py.parent.relative_to(ROOT / folder)
+            if "__pycache__" not in rel.parts:
+                found.add(".".join([name, *rel.parts]))
+    assert found - listed == set(), f"add these to [tool.setuptools] packages: {sorted(found - listed)}"
+    assert listed - found == set(), f"listed but without Python files: {sorted(listed - found)}"
