@@ -332,6 +332,7 @@ def test_bad_stream_messages_are_refused_and_counted(rig):
     arm.publish_stream(codec.encode(msg))
     notice = _refusal_notice(arm, 99)
     assert notice.field == "skill_id" and "is running" in notice.reason
+    arm.wait_for_state(arm.state.seq + 2)  # the notice is sent at once, the count with the next tick's state
     assert arm.state.safety["stream_refused"] == before + 1
 
 
