@@ -81,7 +81,8 @@ def test_franky_sim_suite_in_private_network_namespace():
     report = out.stdout[-8000:] + out.stderr[-2000:]
     print(report)
     assert out.returncode == 0, report
-    assert re.search(r"\b\d+ passed", out.stdout), report
+    n_sim = len(re.findall(r"^def test_sim_", Path(__file__).read_text(), re.M))
+    assert re.search(rf"\b{n_sim} passed", out.stdout) and not re.search(r"\d+ skipped", out.stdout), report
 
 
 @pytest.fixture(scope="module")
@@ -325,7 +326,7 @@ def test_sim_gripper_works_and_does_not_stall_the_loop(franky_sim):
 
 @sim_test
 @pytest.mark.timeout(240)
-def test_sim_server_runs_goto_joints_through_the_client(franky_sim, tmp_path):
+def test_sim_server_runs_skills_through_the_client(franky_sim, tmp_path):
     from vilc.client import Arm, Refused
     from vilc.tools.embedded import EmbeddedServer
 
@@ -344,6 +345,27 @@ def test_sim_server_runs_goto_joints_through_the_client(franky_sim, tmp_path):
             assert np.abs(arm.get_joints() - goal).max() < 5e-3
             cols = arm.history(since_seq=result.start_seq, until_seq=result.end_seq)
             assert np.all(np.abs(cols["tau_c"]) <= [87, 87, 87, 87, 12, 12, 12])
+            # Cartesian impedance: 4 cm down in the base frame
+            T0 = arm.get_pose()
+            result = arm.goto_pose_delta([0.0, 0.0, -0.04], duration=2.0)
+            assert result.state == "done", result
+            # franky-sim's own gravity model differs from its hand by a few newtons: millimetres at 1500 N/m
+            assert np.linalg.norm(arm.get_pose()[:3, 3] - (T0[:3, 3] + [0, 0, -0.04])) < 0.01
+            # a pose and stiffness stream: the newest target and stiffness reach the tick
+            T1 = arm.get_pose()
+            target = T1.copy()
+            target[1, 3] += 0.03
+            with arm.start_impedance_stream(stiffness=[600] * 3 + [30] * 3, timeout_s=0.5) as stream:
+                for _ in range(150):  # 1.5 s at 100 Hz
+                    stream.send(target, stiffness=[1200, 1200, 1200, 40, 40, 40])
+                    time.sleep(0.01)
+                assert arm.state.K[0, 0] == pytest.approx(1200) and arm.state.K[4, 4] == pytest.approx(40)
+                assert abs(arm.get_pose()[1, 3] - target[1, 3]) < 0.01
+            # guide mode: gravity only (the robot compensates it), the arm stays where it is left
+            q_guide = arm.get_joints()
+            result = arm.run_guide_mode(1.0)
+            assert result.state == "done", result
+            assert np.abs(arm.get_joints() - q_guide).max() < 0.05
             # a reflex mid-move fails the skill with the robot's message; the server keeps streaming
             skill = arm.goto_joints(q0, duration=3.0, block=False)
             time.sleep(0.5)
