@@ -244,6 +244,7 @@ class Arm:
         if not skill_id:
             raise ValueError("no skill was submitted from this Arm")
         deadline = None if timeout is None else time.monotonic() + timeout
+        ended_at = None  # lockstep: when a stepped state showed the skill no longer running
         with self._cond:
             while True:
                 result = self._results.get(skill_id)
@@ -255,14 +256,23 @@ class Arm:
                                   "call arm.stop_skill() to stop it or wait longer")
                 if not self._alive or (self.stepper is None and now - self._latest_wall > STATE_SILENCE_S):
                     raise ServerGone(f"the server of robot '{self.robot}' stopped answering while skill {skill_id} ran")
-                if self.stepper is not None:
+                if self.stepper is None:
+                    self._cond.wait(0.05)
+                elif ended_at is not None:
+                    # The clock stays held while the status is on its way: how many ticks a blocking call
+                    # steps depends on the ticks alone, never on when a message arrived.
+                    if now - ended_at > STATE_SILENCE_S:
+                        raise ProtocolError(f"skill {skill_id} ended (tick {self.stepper.state.seq}) but its "
+                                            f"status did not arrive within {STATE_SILENCE_S:g} s")
+                    self._cond.wait(0.01)
+                else:
                     self._cond.release()
                     try:
-                        self.stepper.step(self.stepper.chunk)
+                        state = self.stepper.step(self.stepper.chunk)
                     finally:
                         self._cond.acquire()
-                else:
-                    self._cond.wait(0.05)
+                    if state is not None and state.skill_id != skill_id:
+                        ended_at = time.monotonic()
 
     def _run(self, request: skill_pb2.SkillRequest, block: bool, timeout: float | None) -> SkillResult | int:
         skill_id = self.submit(request)
@@ -407,6 +417,13 @@ class Arm:
         duration = (Ts.shape[0] - 1) / rate_hz + extend_s
         return self._run(req, block, timeout if timeout is not None else duration + 10.0)
 
+    def _followed(self, stream):
+        """Under a held lockstep clock, every step waits for this stream's newest message (so what the
+        ticks see does not depend on when a message happened to arrive)."""
+        if self.stepper is not None:
+            self.stepper.follow(stream)
+        return stream
+
     def _execute_with_profile(self, trajectory, rate_hz, profile: Callable, profile_rate_hz, damping, damping_ratio,
                               goal_offset, extend_s, velocity_feedforward, termination, walls, timeout, name):
         rot = THESIS_STIFFNESS[3:]
@@ -418,13 +435,11 @@ class Arm:
             trajectory, rate_hz, stiffness=[*k0, *rot], damping=damping, damping_ratio=damping_ratio,
             goal_offset=goal_offset, extend_s=extend_s, velocity_feedforward=velocity_feedforward,
             termination=termination, walls=walls, block=False, variable=True, name=name)
-        stream = ImpedanceStream(self, skill_id)
+        stream = self._followed(ImpedanceStream(self, skill_id))
         ticks = max(1, int(round(1.0 / (profile_rate_hz * self.info.tick_s))))
         period = 1.0 / profile_rate_hz
         deadline = None if timeout is None else time.monotonic() + timeout
         t_start = None
-        if self.stepper is not None:
-            self.stepper.follow(stream)
         try:
             while not self.is_skill_done(skill_id):
                 state = self.state
@@ -432,6 +447,8 @@ class Arm:
                     t_start = state.time if t_start is None else t_start
                     k = np.asarray(profile(state.time - t_start, state), dtype=float).ravel()
                     stream.send(stiffness=[*k, *rot])
+                elif t_start is not None:  # it ran and the newest state shows it over: its status is on its way
+                    break
                 if self.stepper is not None:
                     self.stepper.step(ticks)
                 else:
@@ -483,7 +500,7 @@ class Arm:
                                      cartesian_impedance=ctrl)
         req.termination.CopyFrom(self._termination(termination, StreamTimeout(timeout_s), walls))
         skill_id = self.submit(req)
-        return ImpedanceStream(self, skill_id)
+        return self._followed(ImpedanceStream(self, skill_id))
 
     def start_joint_stream(self, *, stiffness: npt.ArrayLike | None = None, timeout_s: float = 0.1,
                            velocity_feedforward: bool = False, name: str = "joint_stream") -> JointStreamHandle:
@@ -494,7 +511,7 @@ class Arm:
         req = skill_pb2.SkillRequest(name=name, joint_stream=skill_pb2.JointStream(velocity_feedforward=velocity_feedforward),
                                      joint_impedance=ctrl)
         req.termination.CopyFrom(StreamTimeout(timeout_s).to_proto())
-        return JointStreamHandle(self, self.submit(req))
+        return self._followed(JointStreamHandle(self, self.submit(req)))
 
     def start_torque_stream(self, *, tau: npt.ArrayLike | None = None, timeout_s: float = 0.1,
                             name: str = "torque_stream") -> TorqueStream:
@@ -503,7 +520,7 @@ class Arm:
         ctrl = skill_pb2.TorquePassThrough(tau=[] if tau is None else np.ravel(np.asarray(tau, float)).tolist())
         req = skill_pb2.SkillRequest(name=name, hold=skill_pb2.Hold(), torque=ctrl)
         req.termination.CopyFrom(StreamTimeout(timeout_s).to_proto())
-        return TorqueStream(self, self.submit(req))
+        return self._followed(TorqueStream(self, self.submit(req)))
 
     def publish_stream(self, payload: bytes) -> None:
         self._t.put(self.keys.stream, payload)

@@ -45,12 +45,18 @@ class Sim:
             arm.accept_state(reply.state)
         return ArmState.from_message(reply.state)
 
-    def reset(self, joints: npt.ArrayLike | None = None, *, keep_objects: bool = False) -> ArmState | None:
+    def reset(self, joints: npt.ArrayLike | None = None, *, keep_objects: bool = False,
+              seed: int | None = None) -> ArmState | None:
         """Teleport the arm to ``joints`` [rad] (default: home) at rest; objects back to their start unless kept.
         A running skill is stopped; the arm holds the new posture. Returns the state after the reset, which
-        this process's ``Arm``s on the server take too (``arm.get_pose()`` right after is the new pose)."""
+        this process's ``Arm``s on the server take too (``arm.get_pose()`` right after is the new pose).
+        ``seed`` (> 0) restarts the simulator's sensor noise, so that an episode stepped in lockstep
+        repeats exactly, whatever ran on the server before it."""
         q = [] if joints is None else np.ravel(np.asarray(joints, float)).tolist()
-        return self._state(self._call("reset", sim_pb2.SimRequest(reset=sim_pb2.SimReset(q=q, keep_objects=keep_objects))))
+        if seed is not None and not 0 < seed < 1 << 64:
+            raise ValueError(f"seed {seed}: use an integer in [1, 2**64)")
+        req = sim_pb2.SimReset(q=q, keep_objects=keep_objects, seed=seed or 0)
+        return self._state(self._call("reset", sim_pb2.SimRequest(reset=req)))
 
     def apply_wrench(self, wrench: npt.ArrayLike, frame: str = "ee", duration: float | None = None) -> None:
         """Exert ``wrench`` (fx, fy, fz [N], mx, my, mz [Nm]), base-frame components, on body ``frame``
@@ -126,11 +132,13 @@ class Stepper:
         self.state: ArmState | None = None
 
     def follow(self, stream) -> None:
-        """Make every step wait for ``stream``'s newest message."""
-        self.streams.append(stream)
+        """Make every step wait for ``stream``'s newest message (an Arm's streams are followed already)."""
+        if stream not in self.streams:
+            self.streams.append(stream)
 
     def step(self, ticks: int = 1, *, wrench: npt.ArrayLike | None = None, frame: str = "ee") -> ArmState | None:
-        sync = [s.sync for s in self.streams if s.seq > 0 and not s.closed]
+        self.streams = [s for s in self.streams if not s.closed]
+        sync = [s.sync for s in self.streams if s.seq > 0]
         self.state = self.sim.step(ticks, sync, self.arms, wrench=wrench, frame=frame)
         self.ticks += ticks
         return self.state

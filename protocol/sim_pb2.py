@@ -26,7 +26,7 @@ from vilc.protocol import common_pb2 as vilc_dot_protocol_dot_common__pb2
 from vilc.protocol import state_pb2 as vilc_dot_protocol_dot_state__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17vilc/protocol/sim.proto\x12\x04vilc\x1a\x1avilc/protocol/common.proto\x1a\x19vilc/protocol/state.proto\"+\n\x08SimReset\x12\t\n\x01q\x18\x01 \x03(\x01\x12\x14\n\x0ckeep_objects\x18\x02 \x01(\x08\">\n\x0b\x41pplyWrench\x12\x0e\n\x06wrench\x18\x01 \x03(\x01\x12\r\n\x05\x66rame\x18\x02 \x01(\t\x12\x10\n\x08\x64uration\x18\x03 \x01(\x01\"\r\n\x0b\x43learWrench\"\x18\n\x08\x42odyPose\x12\x0c\n\x04\x62ody\x18\x01 \x01(\t\"5\n\x0bSetBodyPose\x12\x0c\n\x04\x62ody\x18\x01 \x01(\t\x12\x18\n\x04pose\x18\x02 \x01(\x0b\x32\n.vilc.Pose\")\n\nStreamSync\x12\x0e\n\x06sender\x18\x01 \x01(\x06\x12\x0b\n\x03seq\x18\x02 \x01(\x06\"^\n\x04Step\x12\r\n\x05ticks\x18\x01 \x01(\r\x12\x1e\n\x04sync\x18\x02 \x03(\x0b\x32\x10.vilc.StreamSync\x12\'\n\x0c\x61pply_wrench\x18\x03 \x01(\x0b\x32\x11.vilc.ApplyWrench\"\t\n\x07Release\"7\n\x06Render\x12\r\n\x05width\x18\x01 \x01(\r\x12\x0e\n\x06height\x18\x02 \x01(\r\x12\x0e\n\x06\x63\x61mera\x18\x03 \x01(\t\"\xd2\x02\n\nSimRequest\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\x1f\n\x05reset\x18\x02 \x01(\x0b\x32\x0e.vilc.SimResetH\x00\x12)\n\x0c\x61pply_wrench\x18\x03 \x01(\x0b\x32\x11.vilc.ApplyWrenchH\x00\x12)\n\x0c\x63lear_wrench\x18\x04 \x01(\x0b\x32\x11.vilc.ClearWrenchH\x00\x12#\n\tbody_pose\x18\x05 \x01(\x0b\x32\x0e.vilc.BodyPoseH\x00\x12*\n\rset_body_pose\x18\x06 \x01(\x0b\x32\x11.vilc.SetBodyPoseH\x00\x12\x1a\n\x04step\x18\x07 \x01(\x0b\x32\n.vilc.StepH\x00\x12 \n\x07release\x18\x08 \x01(\x0b\x32\r.vilc.ReleaseH\x00\x12\x1e\n\x06render\x18\t \x01(\x0b\x32\x0c.vilc.RenderH\x00\x42\x04\n\x02op\"\x92\x01\n\x08SimReply\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\n\n\x02ok\x18\x02 \x01(\x08\x12\r\n\x05\x66ield\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12\x1a\n\x05state\x18\x05 \x01(\x0b\x32\x0b.vilc.State\x12\x18\n\x04pose\x18\x06 \x01(\x0b\x32\n.vilc.Pose\x12\x0b\n\x03png\x18\x07 \x01(\x0c\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17vilc/protocol/sim.proto\x12\x04vilc\x1a\x1avilc/protocol/common.proto\x1a\x19vilc/protocol/state.proto\"9\n\x08SimReset\x12\t\n\x01q\x18\x01 \x03(\x01\x12\x14\n\x0ckeep_objects\x18\x02 \x01(\x08\x12\x0c\n\x04seed\x18\x03 \x01(\x04\">\n\x0b\x41pplyWrench\x12\x0e\n\x06wrench\x18\x01 \x03(\x01\x12\r\n\x05\x66rame\x18\x02 \x01(\t\x12\x10\n\x08\x64uration\x18\x03 \x01(\x01\"\r\n\x0b\x43learWrench\"\x18\n\x08\x42odyPose\x12\x0c\n\x04\x62ody\x18\x01 \x01(\t\"5\n\x0bSetBodyPose\x12\x0c\n\x04\x62ody\x18\x01 \x01(\t\x12\x18\n\x04pose\x18\x02 \x01(\x0b\x32\n.vilc.Pose\")\n\nStreamSync\x12\x0e\n\x06sender\x18\x01 \x01(\x06\x12\x0b\n\x03seq\x18\x02 \x01(\x06\"^\n\x04Step\x12\r\n\x05ticks\x18\x01 \x01(\r\x12\x1e\n\x04sync\x18\x02 \x03(\x0b\x32\x10.vilc.StreamSync\x12\'\n\x0c\x61pply_wrench\x18\x03 \x01(\x0b\x32\x11.vilc.ApplyWrench\"\t\n\x07Release\"7\n\x06Render\x12\r\n\x05width\x18\x01 \x01(\r\x12\x0e\n\x06height\x18\x02 \x01(\r\x12\x0e\n\x06\x63\x61mera\x18\x03 \x01(\t\"\xd2\x02\n\nSimRequest\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\x1f\n\x05reset\x18\x02 \x01(\x0b\x32\x0e.vilc.SimResetH\x00\x12)\n\x0c\x61pply_wrench\x18\x03 \x01(\x0b\x32\x11.vilc.ApplyWrenchH\x00\x12)\n\x0c\x63lear_wrench\x18\x04 \x01(\x0b\x32\x11.vilc.ClearWrenchH\x00\x12#\n\tbody_pose\x18\x05 \x01(\x0b\x32\x0e.vilc.BodyPoseH\x00\x12*\n\rset_body_pose\x18\x06 \x01(\x0b\x32\x11.vilc.SetBodyPoseH\x00\x12\x1a\n\x04step\x18\x07 \x01(\x0b\x32\n.vilc.StepH\x00\x12 \n\x07release\x18\x08 \x01(\x0b\x32\r.vilc.ReleaseH\x00\x12\x1e\n\x06render\x18\t \x01(\x0b\x32\x0c.vilc.RenderH\x00\x42\x04\n\x02op\"\x92\x01\n\x08SimReply\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\n\n\x02ok\x18\x02 \x01(\x08\x12\r\n\x05\x66ield\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12\x1a\n\x05state\x18\x05 \x01(\x0b\x32\x0b.vilc.State\x12\x18\n\x04pose\x18\x06 \x01(\x0b\x32\n.vilc.Pose\x12\x0b\n\x03png\x18\x07 \x01(\x0c\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,25 +34,25 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'vilc.protocol.sim_pb2', _gl
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_SIMRESET']._serialized_start=88
-  _globals['_SIMRESET']._serialized_end=131
-  _globals['_APPLYWRENCH']._serialized_start=133
-  _globals['_APPLYWRENCH']._serialized_end=195
-  _globals['_CLEARWRENCH']._serialized_start=197
-  _globals['_CLEARWRENCH']._serialized_end=210
-  _globals['_BODYPOSE']._serialized_start=212
-  _globals['_BODYPOSE']._serialized_end=236
-  _globals['_SETBODYPOSE']._serialized_start=238
-  _globals['_SETBODYPOSE']._serialized_end=291
-  _globals['_STREAMSYNC']._serialized_start=293
-  _globals['_STREAMSYNC']._serialized_end=334
-  _globals['_STEP']._serialized_start=336
-  _globals['_STEP']._serialized_end=430
-  _globals['_RELEASE']._serialized_start=432
-  _globals['_RELEASE']._serialized_end=441
-  _globals['_RENDER']._serialized_start=443
-  _globals['_RENDER']._serialized_end=498
-  _globals['_SIMREQUEST']._serialized_start=501
-  _globals['_SIMREQUEST']._serialized_end=839
-  _globals['_SIMREPLY']._serialized_start=842
-  _globals['_SIMREPLY']._serialized_end=988
+  _globals['_SIMRESET']._serialized_end=145
+  _globals['_APPLYWRENCH']._serialized_start=147
+  _globals['_APPLYWRENCH']._serialized_end=209
+  _globals['_CLEARWRENCH']._serialized_start=211
+  _globals['_CLEARWRENCH']._serialized_end=224
+  _globals['_BODYPOSE']._serialized_start=226
+  _globals['_BODYPOSE']._serialized_end=250
+  _globals['_SETBODYPOSE']._serialized_start=252
+  _globals['_SETBODYPOSE']._serialized_end=305
+  _globals['_STREAMSYNC']._serialized_start=307
+  _globals['_STREAMSYNC']._serialized_end=348
+  _globals['_STEP']._serialized_start=350
+  _globals['_STEP']._serialized_end=444
+  _globals['_RELEASE']._serialized_start=446
+  _globals['_RELEASE']._serialized_end=455
+  _globals['_RENDER']._serialized_start=457
+  _globals['_RENDER']._serialized_end=512
+  _globals['_SIMREQUEST']._serialized_start=515
+  _globals['_SIMREQUEST']._serialized_end=853
+  _globals['_SIMREPLY']._serialized_start=856
+  _globals['_SIMREPLY']._serialized_end=1002
 # @@protoc_insertion_point(module_scope)

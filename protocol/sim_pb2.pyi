@@ -9,12 +9,14 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class SimReset(_message.Message):
-    __slots__ = ("q", "keep_objects")
+    __slots__ = ("q", "keep_objects", "seed")
     Q_FIELD_NUMBER: _ClassVar[int]
     KEEP_OBJECTS_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
     q: _containers.RepeatedScalarFieldContainer[float]
     keep_objects: bool
-    def __init__(self, q: _Optional[_Iterable[float]] = ..., keep_objects: _Optional[bool] = ...) -> None: ...
+    seed: int
+    def __init__(self, q: _Optional[_Iterable[float]] = ..., keep_objects: _Optional[bool] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class ApplyWrench(_message.Message):
     __slots__ = ("wrench", "frame", "duration")

@@ -173,7 +173,6 @@ class Server:
         msg = None
         try:
             msg = codec.decode(stream_pb2.StreamTarget, payload, what="stream message")
-            self.engine.inbox.arrived(msg.sender, msg.seq)
             sample = to_sample(msg, self.engine.stream_target(msg.skill_id), self.desc.dof)
         except (Refusal, codec.CodecError) as exc:
             self.engine.inbox.refused += 1
@@ -183,8 +182,12 @@ class Server:
                                                 seq=msg.seq if msg else 0, field=field, reason=reason,
                                                 refused_total=self.engine.inbox.refused)
                 self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)))
+            if msg is not None:  # counted first: a lockstep step waiting for it sees the count in its ticks
+                self.engine.inbox.arrived(msg.sender, msg.seq)
             return
         self.engine.inbox.offer(sample)
+        # only now "arrived": a lockstep step that waits for this message must find it offered
+        self.engine.inbox.arrived(msg.sender, msg.seq)
 
     def on_history(self, payload: bytes):
         """StateBatch replies of at most HISTORY_CHUNK states each, oldest first (an iterator)."""
@@ -293,7 +296,7 @@ class Server:
             q = v.joints("q", m.q, self.desc) if len(m.q) else None
 
             def do_reset() -> None:
-                backend.reset(q, keep_objects=m.keep_objects)
+                backend.reset(q, keep_objects=m.keep_objects, seed=m.seed)
                 self.engine.reset(backend.state)
                 self.loop.after_next_tick(lambda: reply(self._state_reply()))  # the first state after it
 

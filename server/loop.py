@@ -136,6 +136,7 @@ class StepGate:
             if self._pending_reply is not None:
                 reply, self._pending_reply = self._pending_reply, None
                 reply()
+                self._last_request = time.monotonic()  # the lease counts the client's silence from its answer
             if self._requests:
                 ticks, sync, reply, before = self._requests.popleft()
                 self._wait_for(sync, run_commands)

@@ -151,7 +151,11 @@ class MujocoBackend(Backend):
         d.qfrc_applied[:] = self._qfrc
 
     # ------------------------------------------------------------------ simulation operations
-    def reset(self, q: np.ndarray | None = None, keep_objects: bool = False) -> None:
+    def reset(self, q: np.ndarray | None = None, keep_objects: bool = False, seed: int = 0) -> None:
+        """The arm at ``q`` (default: home) at rest, objects back unless kept; ``seed`` > 0 restarts the
+        sensor noise from (the server's seed, ``seed``), so that an episode repeats bit for bit."""
+        if seed:
+            self.rng = np.random.default_rng([self.cfg.seed, seed])
         m, d = self.m, self.d
         objects = d.qpos.copy()
         mujoco.mj_resetData(m, d)

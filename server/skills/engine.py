@@ -225,7 +225,7 @@ class Engine:
     def _step(self, skill: Skill, state: RobotState) -> Ending | None:
         """Run the skill's three parts and the impedance safety; None, or why it must end now."""
         ctx, des, imp, cmd = self.ctx, self.desired, self.imp, self.cmd
-        ctx.t = state.time - skill.t0
+        ctx.t = self._since(state.time, skill.t0)
         try:
             skill.generator.step(ctx, des)
             ctrl = skill.controller
@@ -291,7 +291,15 @@ class Engine:
             self.stream_seq = sample.seq
             self.stream_sent_time = sample.sent_time
         ctx.stream = sample
-        ctx.stream_age = state.time - self.last_stream_time
+        ctx.stream_age = self._since(state.time, self.last_stream_time)
+
+    def _since(self, now: float, then: float) -> float:
+        """Robot time elapsed [s], on the tick grid (robot time is: libfranka's 1 ms cycle, the simulator's
+        tick). A difference of two large times differs in its last bits with the absolute time; counting
+        ticks makes a skill's time the same whatever ran before it, so lockstep runs repeat exactly."""
+        if then == -np.inf:
+            return np.inf
+        return round((now - then) / self.dt) * self.dt
 
     def _start_skill(self, skill: Skill, state: RobotState) -> None:
         skill.t0 = state.time

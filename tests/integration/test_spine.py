@@ -76,6 +76,38 @@ def test_after_a_reset_the_arm_reports_the_new_posture_at_once(lockstep):
             assert arm.state.seq == seq + 4
 
 
+def test_a_seeded_reset_repeats_an_episode_exactly(lockstep):
+    """The same seeded episode, after a different number of ticks, gives the same numbers bit for bit
+    (sensor noise restarted by the reset, skill time counted in ticks, the clock held through a long
+    step), and another seed gives other noise."""
+    server, arm = lockstep
+    from vilc.client import Sim
+
+    def episode(seed: int, ticks_before: int) -> tuple[np.ndarray, np.ndarray]:
+        with sim.lockstep(arm) as clock:
+            clock.step(ticks_before)
+            sim.reset(TARGETS[0], seed=seed)
+            skill = arm.goto_joints(TARGETS[2], duration=0.3, block=False)
+            clock.step(300)
+            cols = arm.history(since_seq=arm.state.seq - 299)
+            arm.stop_skill(skill)
+            clock.step(2)
+        assert cols["seq"].size == 300
+        return cols["tau_J"], cols["q"]
+
+    with Sim(connect=server.endpoint) as sim:
+        tau_a, q_a = episode(7, ticks_before=3)
+        # a step longer than the clock's lease (2 s of wall time): the hold must outlast it
+        t0 = time.monotonic()
+        tau_b, q_b = episode(7, ticks_before=30011)
+        assert time.monotonic() - t0 > 2.0, "make the long step longer than the lease"
+        tau_c, _ = episode(8, ticks_before=3)
+    assert np.array_equal(tau_a, tau_b) and np.array_equal(q_a, q_b)
+    assert not np.array_equal(tau_a, tau_c)  # the noise is the seed's
+    with pytest.raises(ValueError, match="seed -1"):
+        sim.reset(seed=-1)
+
+
 @pytest.mark.timeout(120)
 @pytest.mark.realtime
 def test_realtime_state_stream_runs_at_1_khz():

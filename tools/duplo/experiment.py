@@ -110,24 +110,24 @@ def _run(cfg: ExperimentConfig, arm: Arm, sim: Sim) -> dict:
     if arm.info.backend != "mujoco":
         raise SystemExit(f"vilc duplo needs a simulated arm with the duplo scene; {arm.info.robot} runs "
                          f"the {arm.info.backend} backend")
-    sim.reset()
-    try:
-        task = P.Task.from_sim(arm, sim)
-    except Refused as exc:
-        raise SystemExit(f"the server has no Duplo scene ({exc.reason}); start it with --scene duplo") from None
-    results: dict = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
-                     "server": {"backend": arm.info.backend, "clock": arm.info.clock, "version": arm.info.version}}
-    pictures = {"scene": _picture(sim, cfg.out / "plots" / "scene.png", "front"),
-                "closeup": _picture(sim, cfg.out / "plots" / "closeup.png", "duplo")}
-    results["pictures"] = pictures
     stepped = not cfg.realtime and arm.info.clock == "lockstep"
     n_total = cfg.demos + 1
-    if stepped:
+    if stepped:  # held from here on: the task is read at one tick, whatever the server ran before
         ctx = sim.lockstep(arm, chunk=25)
         clock = ctx.__enter__()
     else:
         ctx, clock = None, RealtimeClock(arm, sim)
     try:
+        sim.reset(seed=P.episode_seed("teach", cfg.seed))
+        try:
+            task = P.Task.from_sim(arm, sim)
+        except Refused as exc:
+            raise SystemExit(f"the server has no Duplo scene ({exc.reason}); start it with --scene duplo") from None
+        results: dict = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+                         "server": {"backend": arm.info.backend, "clock": arm.info.clock, "version": arm.info.version}}
+        pictures = {"scene": _picture(sim, cfg.out / "plots" / "scene.png", "front"),
+                    "closeup": _picture(sim, cfg.out / "plots" / "closeup.png", "duplo")}
+        results["pictures"] = pictures
         demos: list[P.Demonstration] = []
         for i in tqdm(range(n_total), desc="teach  ", disable=cfg.quiet, unit="demo"):
             d = P.teach(arm, sim, clock, task, i, seed=cfg.seed * 1000 + i, cfg=OperatorConfig())

@@ -47,7 +47,9 @@ def planned_path(start: np.ndarray, goal: np.ndarray, seconds: float = PATH_S, r
 
 
 def _metrics(cols: dict, goal: np.ndarray, clips0: int, model_ns: bool) -> dict:
-    t = cols["time"] - cols["time"][0]
+    # time since the start on the tick grid (a difference of absolute times varies in its last bits)
+    dt = float(np.median(np.diff(cols["time"]))) if cols["time"].size > 1 else 0.001
+    t = np.round((cols["time"] - cols["time"][0]) / dt) * dt
     p = cols["O_T_EE"][:, 12:15]
     pd = cols["O_T_EE_d"][:, 12:15]
     force = np.linalg.norm(cols["O_F_ext_hat_K"][:, :3], axis=1)
@@ -98,10 +100,10 @@ def evaluate(cfg, arm, sim, clock, task, demos, models, plot_path=None) -> list[
     rng = np.random.default_rng(cfg.seed + 7919)
     for run in tqdm(range(cfg.online_runs), desc="online ", disable=cfg.quiet, unit="start"):
         start = P.random_start(np.random.default_rng(rng.integers(1 << 31)), task)
-        q_start = P.move_to_start(arm, sim, start)
+        q_start = P.move_to_start(arm, sim, start, P.episode_seed("online_start", cfg.seed * 1000 + run))
         path = planned_path(arm.get_pose(), task.goal)
         for mode in MODES:
-            sim.reset(q_start)
+            sim.reset(q_start, seed=P.episode_seed("online", cfg.seed * 1000 + run))  # the same noise in every mode
             clips0 = arm.state.safety["stiffness_rate"]
             kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=P.EXTEND_S, name=f"online_{mode}_{run}")
             if mode == "constant":

@@ -92,9 +92,19 @@ def random_start(rng: np.random.Generator, task: Task) -> np.ndarray:
     return T
 
 
-def move_to_start(arm: Arm, sim: Sim, start: np.ndarray) -> np.ndarray:
-    """Home, then a stiff Cartesian move to ``start``; returns the joints reached."""
-    sim.reset(HOME)
+EPISODES = ("teach", "execute", "online_start", "online")
+
+
+def episode_seed(kind: str, seed: int) -> int:
+    """The simulator's noise seed for one episode (``Sim.reset(seed=...)``): one per kind and seed, never 0,
+    so an episode's numbers do not depend on how many ticks the server ran before it."""
+    return int(np.random.SeedSequence([EPISODES.index(kind), seed]).generate_state(1, np.uint64)[0]) | 1
+
+
+def move_to_start(arm: Arm, sim: Sim, start: np.ndarray, seed: int) -> np.ndarray:
+    """Home, then a stiff Cartesian move to ``start``; returns the joints reached. ``seed``: the
+    simulator's noise seed for the move (see :func:`episode_seed`)."""
+    sim.reset(HOME, seed=seed)
     arm.goto_pose(start, 2.5, stiffness=[2500] * 3 + [200] * 3)
     return arm.get_joints()
 
@@ -103,7 +113,7 @@ def teach(arm: Arm, sim: Sim, clock, task: Task, index: int, seed: int, cfg: Ope
     """Kinaesthetic teaching (Algorithm 1, step 1): guide mode, the virtual operator's hand, the pose
     recorded at ``cfg.rate_hz`` for ``cfg.duration_s``."""
     rng = np.random.default_rng(seed)
-    q_start = move_to_start(arm, sim, random_start(rng, task))
+    q_start = move_to_start(arm, sim, random_start(rng, task), episode_seed("teach", seed))
     T0 = arm.get_pose()
     path = HumanPath(rng, T0[:3, 3], T0[:3, :3], task.goal[:3, 3], task.goal[:3, :3], cfg)
     operator = VirtualOperator(path, cfg)
@@ -127,7 +137,7 @@ def execute(arm: Arm, sim: Sim, demo: Demonstration, path: Path,
             stiffness: float | Callable = 800.0, rotational: float = 30.0) -> Execution:
     """Impedance-controlled execution (Algorithm 1, step 2): the demonstration played back at its
     rate from its start posture, the goal 3 cm below and 2 s longer, telemetry recorded to MCAP."""
-    sim.reset(demo.q_start)
+    sim.reset(demo.q_start, seed=episode_seed("execute", demo.seed))
     if callable(stiffness):
         k = stiffness
     else:
@@ -142,7 +152,7 @@ def execute(arm: Arm, sim: Sim, demo: Demonstration, path: Path,
     contact = force > 2.0
     T, Td = cols["O_T_EE"][:, 12:15], cols["O_T_EE_d"][:, 12:15]
     return Execution(demo.index, str(path), depth, lateral, seated(depth, lateral), float(force.max()),
-                     float(force[contact].mean()) if contact.any() else 0.0, float(cols["time"][-1] - cols["time"][0]),
+                     float(force[contact].mean()) if contact.any() else 0.0, (cols["seq"].size - 1) * arm.info.tick_s,
                      float(np.sqrt(np.mean(np.sum((T - Td) ** 2, axis=1)))))
 
 
