@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # each runs the pipeline: tens of seconds
+
 torch = pytest.importorskip("torch")
 
 from vilc.client import Arm, Sim  # noqa: E402
