@@ -238,7 +238,7 @@ class Loop:
         self._run_after_tick()
         self._run_commands()
         if self.backend.paces_itself:
-            pass
+            pass  # the robot's own cycle paces the loop: the backend's read blocks until it
         elif self.clock_mode == "lockstep":
             if self.gate.before_tick(self._run_commands, lambda: bool(self._after_tick)):
                 self.idle_clock.reset()

@@ -36,6 +36,7 @@ import subprocess
 import sys
 import threading
 import time
+from abc import abstractmethod
 from types import ModuleType
 from typing import Any
 
@@ -365,8 +366,9 @@ class _FrankaArm(Backend):
                         "(--set libfranka.realtime=ignore)")
             raise ConfigError(f"cannot connect to the {self.arm} at {self.ip}: {msg}; {hint}") from None
 
+    @abstractmethod
     def _load_dynamics(self, robot: Any) -> Any:
-        raise NotImplementedError
+        """The robot's identified dynamics (libfranka's Model) behind one interface."""
 
     def connect(self) -> None:
         """Connect, set the collision behaviour and the load, load the model; raises ConfigError."""
