@@ -44,7 +44,18 @@ def test_the_pipeline_at_a_small_size(tmp_path):
     assert "Table 5.4" in report and "8.4e+04" in report  # the thesis's numbers beside ours
     for name in results["plots"]:
         assert (tmp_path / "run" / "plots" / name).stat().st_size > 10_000
-    assert (tmp_path / "run" / "recordings" / "execution_00.mcap").exists()
+    # the exported model equals PyTorch's on recorded inputs, in float64
+    from vilc.client.learning import export
+    from vilc.server.skills.control.learned import MLP
+
+    ds = D.from_recording(tmp_path / "run" / "recordings" / "execution_00.mcap")
+    net = M.StiffnessNet((32, 16), ds.features.mean(axis=0), ds.features.std(axis=0) + 1e-6, z_clip=5.0)
+    mlp = MLP(export.to_proto(net))
+    with torch.no_grad():
+        ref = net.double()(torch.from_numpy(ds.features.astype(np.float64))).numpy()
+    got = np.array([mlp(f).copy() for f in ds.features])
+    assert ds.features.shape[0] > 500 and np.ptp(ref, axis=0).min() > 1.0  # real, varying outputs
+    assert np.abs(ref - got).max() <= 1e-9
 
 
 def _soft_in_contact(t, state) -> np.ndarray:

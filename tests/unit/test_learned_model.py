@@ -29,7 +29,6 @@ def test_exported_model_matches_pytorch_in_float64(arch, rng):
     net = _net(arch)
     mlp = MLP(export.to_proto(net))
     # inputs as the recordings give them: poses, twists, wrenches (some beyond the clipping range)
-    T = geometry.pose_matrix(rng.normal(size=(200, 3)) * 0.2, rng.normal(size=(200, 4)) / 1.0)
     q = rng.normal(size=(200, 4))
     T = geometry.pose_matrix(rng.normal(size=(200, 3)) * 0.2, q / np.linalg.norm(q, axis=1, keepdims=True))
     feats = geometry.impedance_features(T, rng.normal(size=(200, 6)), rng.normal(size=(200, 6)) * 5, np.diag([1.0, -1, -1]))
