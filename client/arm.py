@@ -46,6 +46,18 @@ def open_arms(connect: str, robot: str) -> list["Arm"]:
     return [a for a in list(_OPEN_ARMS) if a.connect == connect and a.robot == robot and a._alive]
 
 
+def _answer(cls, data: bytes, what: str, granted: str = "accepted"):
+    """A server's answer of type ``cls``; Refused (its field and reason) when its ``granted`` flag is
+    false, ProtocolError when the bytes are not such a message."""
+    try:
+        reply = codec.decode(cls, data, what=what)
+    except codec.CodecError as exc:
+        raise ProtocolError(str(exc)) from None
+    if not getattr(reply, granted):
+        raise Refused(reply.reason, reply.field)
+    return reply
+
+
 def _impedance_fields(stiffness, damping, damping_ratio) -> dict:
     out: dict = {"stiffness": list(map(float, np.ravel(stiffness)))}
     if damping is not None:
@@ -164,13 +176,7 @@ class Arm:
             pending = self._t.query_start(self.keys.robot_ops, codec.encode(request), timeout)
             while (data := pending.poll()) is None:
                 self.stepper.step(10)
-        try:
-            reply = codec.decode(robot_pb2.RobotReply, data, what="robot reply")
-        except codec.CodecError as exc:
-            raise ProtocolError(str(exc)) from None
-        if not reply.ok:
-            raise Refused(reply.reason, reply.field)
-        return reply
+        return _answer(robot_pb2.RobotReply, data, "robot reply", granted="ok")
 
     # ------------------------------------------------------------------ state
     @property
@@ -211,12 +217,7 @@ class Arm:
     def submit(self, request: skill_pb2.SkillRequest) -> int:
         """Submit a SkillRequest; returns the skill id. Raises Refused with the server's field and reason."""
         data = self._t.query(self.keys.skill, codec.encode(skill_pb2.SkillCommand(start=request)), QUERY_TIMEOUT_S)
-        try:
-            reply = codec.decode(skill_pb2.SkillReply, data, what="skill reply")
-        except codec.CodecError as exc:
-            raise ProtocolError(str(exc)) from None
-        if not reply.accepted:
-            raise Refused(reply.reason, reply.field)
+        reply = _answer(skill_pb2.SkillReply, data, "skill reply")
         with self._cond:
             self._last_skill = reply.skill_id
             self._results.setdefault(reply.skill_id, SkillResult(reply.skill_id, request.name, "running", "", "", 0, 0, 0.0))
@@ -226,9 +227,7 @@ class Arm:
         """Stop the running skill (or ``skill_id``); the arm holds where it is."""
         data = self._t.query(self.keys.skill, codec.encode(skill_pb2.SkillCommand(stop=skill_pb2.StopSkill(
             skill_id=skill_id or 0))), QUERY_TIMEOUT_S)
-        reply = codec.decode(skill_pb2.SkillReply, data, what="stop reply")
-        if not reply.accepted:
-            raise Refused(reply.reason, reply.field)
+        _answer(skill_pb2.SkillReply, data, "stop reply")
 
     def skill_result(self, skill_id: int | None = None) -> SkillResult | None:
         with self._cond:

@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vilc.client import poses
+from vilc.client.errors import VilcError
 from vilc.protocol import codec, stream_pb2
 
 
@@ -54,7 +55,7 @@ class _Stream:
         if stop and not self.arm.is_skill_done(self.skill_id):
             try:
                 self.arm.stop_skill(self.skill_id)
-            except Exception:  # already ended (timeout) between the check and the stop
+            except VilcError:  # already ended (timeout) between the check and the stop
                 pass
 
     def __enter__(self):

@@ -237,6 +237,6 @@ class ServerTransport:
         self._stream_thread.join(timeout=2.0)
         try:
             self._alive.undeclare()
-        except Exception:
+        except zenoh.ZError:
             pass
         self.session.close()
