@@ -278,7 +278,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--connect", help="use a running vilc-server (with --scene duplo) instead of starting one")
     p.add_argument("--models", default="32x16,256x128x64")
     p.add_argument("--variants", default="faithful,improved")
-    p.add_argument("--no-online", action="store_true", help="skip the in-loop (VILC) evaluation")
+    online = p.add_mutually_exclusive_group()
+    online.add_argument("--online", action="store_true", help="run the in-loop (VILC) evaluation (the default)")
+    online.add_argument("--no-online", action="store_true", help="skip the in-loop (VILC) evaluation")
     p.add_argument("--online-runs", type=int, default=20)
     a = p.parse_args(argv)
     if a.demos < 1:
