@@ -13,6 +13,7 @@ server reports a failure. The same script drives the simulator and a real arm.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 import weakref
@@ -22,12 +23,14 @@ import numpy as np
 import numpy.typing as npt
 
 from vilc.client import poses
-from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout
+from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.stream import ImpedanceStream, JointStreamHandle, TorqueStream
 from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls
 from vilc.client.transport import ClientTransport
-from vilc.protocol import codec, common_pb2, robot_pb2, skill_pb2, state_pb2
+from vilc.protocol import codec, common_pb2, lease_pb2, robot_pb2, skill_pb2, state_pb2
+
+log = logging.getLogger("vilc.client")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: translational [N/m] and rotational [Nm/rad] stiffness of goto_pose when none is given
@@ -36,6 +39,7 @@ DEFAULT_CARTESIAN_STIFFNESS = (2000.0, 2000.0, 2000.0, 150.0, 150.0, 150.0)
 THESIS_STIFFNESS = (800.0, 800.0, 800.0, 30.0, 30.0, 30.0)
 QUERY_TIMEOUT_S = 10.0
 STATE_SILENCE_S = 3.0  # no state for this long while waiting → the server is gone
+CONNECT_TIMEOUT_S = 2.0  # nothing to talk to at the endpoint after this long → fail (unless asked to wait longer)
 
 _OPEN_ARMS: "weakref.WeakSet[Arm]" = weakref.WeakSet()
 
@@ -54,7 +58,7 @@ def _answer(cls, data: bytes, what: str, granted: str = "accepted"):
     except codec.CodecError as exc:
         raise ProtocolError(str(exc)) from None
     if not getattr(reply, granted):
-        raise Refused(reply.reason, reply.field)
+        raise refusal(reply.reason, reply.field)
     return reply
 
 
@@ -80,9 +84,22 @@ def _nullspace(nullspace: dict | None) -> skill_pb2.NullSpace:
 
 
 class Arm:
-    """A connection to one robot's server. Thread-safe for reading state; issue skills from one thread."""
+    """A connection to one robot's server. Thread-safe for reading state; issue skills from one thread.
 
-    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, timeout: float = 10.0) -> None:
+    ``timeout`` [s]: how long to wait for the server's first state. When nothing at all answers at
+    ``connect`` (no server, no router), the Arm gives up after ``min(timeout, 2 s)`` instead; pass
+    ``wait=True`` to wait the whole ``timeout`` for a server that is still starting.
+
+    The first command (a skill, a stream, a simulator or robot operation) takes the robot's commander
+    lease: while this process holds it, other clients are refused (:class:`~vilc.client.errors.NotInControl`,
+    naming this one). It is given back on :meth:`close` and at exit; :meth:`take_control` takes it
+    explicitly (``force=True`` from another holder, whose running skill then ends). Reads (state,
+    history, recording) never need it.
+    """
+
+    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, timeout: float = 10.0,
+                 wait: bool = False) -> None:
+        start = time.monotonic()
         self.robot = robot
         self.connect = connect
         self._t = ClientTransport(connect, robot)
@@ -97,11 +114,13 @@ class Arm:
         self.server_errors: list[str] = []
         self.bad_messages = 0
         self.stepper = None  # set by Sim.lockstep(): waits then advance the simulation instead of sleeping
+        self.lease: lease_pb2.LeaseStatus | None = None  # the newest lease change the server reported
         self._alive = True
+        self._was_alive = False
         self._t.subscribe(self.keys.state, self._on_state)
         self._t.subscribe(self.keys.status, self._on_status)
         self._t.watch_alive(self._on_alive)
-        self._wait_first_state(timeout)
+        self._wait_first_state(start, timeout, timeout if wait else min(timeout, CONNECT_TIMEOUT_S))
         self.info = codec.decode(common_pb2.ServerInfo, self._t.query(self.keys.info, None, QUERY_TIMEOUT_S),
                                  what="server info")
         _OPEN_ARMS.add(self)
@@ -139,24 +158,59 @@ class Arm:
                 del self.notices[:-100]
             elif which == "server_error":
                 self.server_errors.append(upd.server_error)
+            elif which == "lease":
+                self.lease = upd.lease
+                prev, new = upd.lease.previous.client_id, upd.lease.holder.client_id
+                if prev == self._t.client_id and new != prev and upd.lease.event == lease_pb2.LEASE_TAKEN_OVER:
+                    log.warning("robot '%s': client %s (host %s, pid %d) took control from this one; %s", self.robot,
+                                new, upd.lease.holder.host, upd.lease.holder.pid, upd.lease.detail)
             self._cond.notify_all()
 
     def _on_alive(self, alive: bool) -> None:
         with self._cond:
+            if alive and self._was_alive and not self._alive:
+                log.warning("robot '%s': the server at %s is back; reconnected (its first command takes the lease "
+                            "again)", self.robot, self.connect)
+            elif not alive and self._alive and self._was_alive:
+                log.warning("robot '%s': the server at %s is gone (stopped, or the link was lost); waiting for it "
+                            "to come back", self.robot, self.connect)
             self._alive = alive
+            self._was_alive = self._was_alive or alive
             self._cond.notify_all()
 
-    def _wait_first_state(self, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
+    def _wait_first_state(self, start: float, timeout: float, connect_timeout: float) -> None:
         with self._cond:
             while self._latest is None:
-                left = deadline - time.monotonic()
-                if left <= 0:
+                waited = time.monotonic() - start
+                lonely = waited >= connect_timeout and not self._t.connected()
+                if waited >= timeout or lonely:
                     self._t.close()
+                    what = "nothing answers there" if lonely else "no state"
                     raise ServerGone(
-                        f"no vilc server for robot '{self.robot}' at {self._t.endpoint} (no state within {timeout:g} s); "
-                        f"start one with: vilc-server --robot {self.robot} --listen {self._t.endpoint}")
-                self._cond.wait(min(left, 0.1))
+                        f"no vilc server for robot '{self.robot}' at {self._t.endpoint} ({what} within {waited:.1f} s); "
+                        f"start one with: vilc-server --robot {self.robot} --listen {self._t.endpoint}, or pass "
+                        "Arm(..., timeout=T, wait=True) to wait longer for one that is starting")
+                self._cond.wait(max(0.0, min(timeout - waited, connect_timeout - waited, 0.05)) or 0.01)
+
+    # ------------------------------------------------------------------ the commander lease
+    def take_control(self, force: bool = False, timeout: float = 5.0) -> None:
+        """Take the robot's commander lease now (the first command takes it anyway). ``force=True`` takes it
+        from another client (an operator's override): that client's running skill ends and the arm holds.
+        Raises NotInControl naming the holder when another client holds it and ``force`` is False."""
+        reply = self._t.lease(take=True, force=force, timeout=timeout)
+        if not reply.granted:
+            raise refusal(reply.reason, "lease")
+
+    def release_control(self, timeout: float = 5.0) -> None:
+        """Give the lease back (close() and exit do this): a running skill of this client ends, the arm holds."""
+        reply = self._t.lease(take=False, timeout=timeout)
+        if not reply.granted:
+            raise refusal(reply.reason, reply.field)
+
+    @property
+    def in_control(self) -> bool:
+        """Whether this process holds the lease, as the server last reported it."""
+        return self.lease is not None and self.lease.holder.client_id == self._t.client_id
 
     # ------------------------------------------------------------------ the robot itself
     def recover(self, timeout: float = 30.0) -> None:

@@ -16,6 +16,16 @@ class Refused(VilcError):
         self.reason = reason
 
 
+class NotInControl(Refused):
+    """Another client holds the robot's commander lease; ``reason`` names it (host, pid, since when)
+    and says how to take over (``arm.take_control(force=True)``)."""
+
+
+def refusal(reason: str, field: str = "") -> Refused:
+    """The exception for a server's refusal: :class:`NotInControl` for the lease, else :class:`Refused`."""
+    return NotInControl(reason, field) if field == "lease" else Refused(reason, field)
+
+
 class Timeout(VilcError):
     """Something did not happen in time (a reply, a skill's end)."""
 

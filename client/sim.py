@@ -11,7 +11,7 @@ import numpy.typing as npt
 
 from vilc.client import poses
 from vilc.client.arm import open_arms
-from vilc.client.errors import ProtocolError, Refused
+from vilc.client.errors import ProtocolError, refusal
 from vilc.client.state import ArmState
 from vilc.client.transport import ClientTransport
 from vilc.protocol import codec, geometry, sim_pb2
@@ -34,7 +34,7 @@ class Sim:
         except codec.CodecError as exc:
             raise ProtocolError(str(exc)) from None
         if not reply.ok:
-            raise Refused(reply.reason, reply.field)
+            raise refusal(reply.reason, reply.field)
         return reply
 
     def _state(self, reply: sim_pb2.SimReply, arms=()) -> ArmState | None:

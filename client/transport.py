@@ -5,18 +5,39 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
+import socket
 import threading
 import weakref
 from collections.abc import Callable
 
 import zenoh
 
-from vilc.client.errors import ProtocolError, Refused, ServerGone, Timeout
-from vilc.protocol import codec, common_pb2
+from vilc.client import errors
+from vilc.client.errors import ProtocolError, ServerGone, Timeout
+from vilc.protocol import codec, common_pb2, lease_pb2
 from vilc.protocol import keys as keys_mod
 
+#: how long close() waits for the server to acknowledge the lease's release [s]
+RELEASE_TIMEOUT_S = 0.5
+
 _lock = threading.Lock()
-_sessions: dict[str, list] = {}  # endpoint → [session, users]
+
+
+class _Shared:
+    """One Zenoh session per endpoint and process, and this process's identity on it: its client id (the
+    attachment of every message it sends) and, once it has commanded a robot, that robot's lease token."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.users = 0
+        self.client_id = keys_mod.make_client_id(socket.gethostname(), os.getpid(), secrets.token_hex(4))
+        self.attachment = self.client_id.encode("ascii")
+        self.tokens: dict[str, zenoh.LivelinessToken] = {}  # robot → its lease token
+        self.users_of: dict[str, int] = {}  # robot → transports open on it
+
+
+_sessions: dict[str, _Shared] = {}  # endpoint → its session
 _transports: "weakref.WeakSet[ClientTransport]" = weakref.WeakSet()
 
 
@@ -40,7 +61,7 @@ def raise_refusal(key: str, err: bytes) -> None:
         refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
     except codec.CodecError:
         raise ProtocolError(f"{key}: the server answered with an error that is not a vilc Refusal: {err[:200]!r}") from None
-    raise Refused(refusal.reason, refusal.field)
+    raise errors.refusal(refusal.reason, refusal.field)
 
 
 class ClientTransport:
@@ -57,9 +78,15 @@ class ClientTransport:
                     session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
                 except zenoh.ZError as exc:
                     raise ServerGone(f"cannot open a Zenoh session to {connect}: {exc}") from None
-                entry = _sessions[connect] = [session, 0]
-            entry[1] += 1
-        self.session: zenoh.Session = entry[0]
+                entry = _sessions[connect] = _Shared(session)
+            entry.users += 1
+            entry.users_of[robot] = entry.users_of.get(robot, 0) + 1
+        self._shared = entry
+        self.session: zenoh.Session = entry.session
+        self.client_id = entry.client_id
+        self._attachment = entry.attachment
+        root = self.keys.root
+        self._commands = (self.keys.skill, self.keys.stream, self.keys.robot_ops, self.keys.lease, f"{root}/sim/")
         self._declared: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
@@ -91,20 +118,67 @@ class ClientTransport:
         self._declared.append(self.session.liveliness().declare_subscriber(
             self.keys.alive, zenoh.handlers.Callback(on_token, indirect=False), history=True))
 
+    def connected(self) -> bool:
+        """Whether this session reaches anything (a server in peer mode, a router in client mode)."""
+        info = self.session.info
+        return bool(list(info.peers_zid()) or list(info.routers_zid()))
+
     def server_alive(self, timeout: float = 1.0) -> bool:
         replies = self.session.liveliness().get(self.keys.alive, timeout=timeout)
         return any(r.ok is not None for r in replies)
 
+    # ------------------------------------------------------------------ the commander lease
+    def _commanding(self, key: str) -> None:
+        """Before a command: hold this robot's lease token (the server grants the lease on the first command
+        of a client whose token it sees, and frees it when the token goes)."""
+        if key.startswith(self._commands) and self.keys.robot not in self._shared.tokens:
+            with _lock:
+                if self.keys.robot not in self._shared.tokens:
+                    self._shared.tokens[self.keys.robot] = self.session.liveliness().declare_token(
+                        self.keys.lease_token(self.client_id))
+
+    def lease(self, take: bool, force: bool = False, timeout: float = 5.0) -> lease_pb2.LeaseReply:
+        """Take (``force``: from another holder) or release the commander lease; the server's reply."""
+        req = lease_pb2.LeaseRequest(take=lease_pb2.TakeControl(force=force)) if take else \
+            lease_pb2.LeaseRequest(release=lease_pb2.ReleaseControl())
+        data = self.query(self.keys.lease, codec.encode(req), timeout, command=take)
+        try:
+            return codec.decode(lease_pb2.LeaseReply, data, what="lease reply")
+        except codec.CodecError as exc:
+            raise ProtocolError(str(exc)) from None
+
+    def _release_lease(self) -> None:
+        """The last user of this robot on this session closes: give the lease back, drop the token."""
+        token = self._shared.tokens.pop(self.keys.robot, None)
+        if token is None:
+            return
+        try:
+            self.lease(take=False, timeout=RELEASE_TIMEOUT_S)
+        except (errors.VilcError, zenoh.ZError):
+            pass  # the server is gone, or never granted it; the token's end tells it anyway
+        try:
+            token.undeclare()
+        except zenoh.ZError:
+            pass
+
+    # ------------------------------------------------------------------ messages
     def put(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
+            self._commanding(key)
             pub = self._publishers[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
-        pub.put(payload)
+        pub.put(payload, attachment=self._attachment)
 
-    def query(self, key: str, payload: bytes | None, timeout: float) -> bytes:
-        """One reply's bytes. An error reply raises the Refused it carries; no reply raises Timeout."""
-        replies = self.session.get(key, payload=payload, timeout=timeout)
+    def _get(self, key: str, payload: bytes | None, timeout: float, command: bool = True, **kw):
+        if command:
+            self._commanding(key)
+        return self.session.get(key, payload=payload, timeout=timeout, attachment=self._attachment, **kw)
+
+    def query(self, key: str, payload: bytes | None, timeout: float, command: bool = True) -> bytes:
+        """One reply's bytes. An error reply raises the Refused it carries; no reply raises Timeout.
+        A command (``key`` a skill, stream, sim, robot or lease key) first declares this robot's lease token."""
+        replies = self._get(key, payload, timeout, command)
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
@@ -115,12 +189,11 @@ class ClientTransport:
     def query_start(self, key: str, payload: bytes | None, timeout: float) -> "PendingQuery":
         """Send a query and return at once; :meth:`PendingQuery.poll` gives its reply when it is there
         (for a client that must keep stepping a lockstep simulation while it waits)."""
-        return PendingQuery(self, key, self.session.get(key, payload=payload, timeout=timeout), timeout)
+        return PendingQuery(self, key, self._get(key, payload, timeout), timeout)
 
     def query_all(self, key: str, payload: bytes | None, timeout: float) -> list[bytes]:
         """Every reply's bytes (a reply split in parts), in arrival order; an error reply raises Refused."""
-        replies = self.session.get(key, payload=payload, timeout=timeout,
-                                   consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE))
+        replies = self._get(key, payload, timeout, consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE))
         out = []
         got_final = False
         for reply in replies:
@@ -148,13 +221,18 @@ class ClientTransport:
                 p.undeclare()
             except zenoh.ZError:
                 pass
+        shared = self._shared
         with _lock:
-            entry = _sessions.get(self.endpoint)
-            if entry is not None:
-                entry[1] -= 1
-                if entry[1] <= 0:
+            shared.users_of[self.keys.robot] -= 1
+            last_on_robot = shared.users_of[self.keys.robot] <= 0
+        if last_on_robot:
+            self._release_lease()
+        with _lock:
+            shared.users -= 1
+            if shared.users <= 0:
+                if _sessions.get(self.endpoint) is shared:
                     del _sessions[self.endpoint]
-                    entry[0].close()
+                shared.session.close()
 
 
 class PendingQuery:

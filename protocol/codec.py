@@ -18,7 +18,7 @@ from typing import TypeVar
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
-from vilc.protocol import common_pb2, model_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import common_pb2, lease_pb2, model_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 
 PROTOCOL_VERSION: int = common_pb2.PROTOCOL_VERSION
 
@@ -41,6 +41,8 @@ MAX_SIZE: dict[type[Message], int] = {
     common_pb2.ServerInfo: 1 << 20,
     common_pb2.Refusal: 64 << 10,
     model_pb2.ImpedanceModel: 64 << 20,
+    lease_pb2.LeaseRequest: 1 << 10,
+    lease_pb2.LeaseReply: 4 << 10,
 }
 
 

@@ -12,6 +12,8 @@ key                           what                                              
 ``vilc/<robot>/alive``        liveliness token held by the server                    —
 ``vilc/<robot>/robot``        error recovery, the gripper (queryable)                ``RobotRequest`` → ``RobotReply``
 ``vilc/<robot>/sim/<op>``     simulation only: reset, wrench, body poses, stepping   ``SimRequest`` → ``SimReply``
+``vilc/<robot>/lease``        take or release the commander lease (queryable)        ``LeaseRequest`` → ``LeaseReply``
+``vilc/<robot>/lease/<id>``   liveliness token of a commanding client                —
 ============================  =====================================================  ==========================
 """
 
@@ -33,6 +35,29 @@ def check_robot_name(robot: str) -> str:
             f"robot name {robot!r} is not valid: use 1-64 letters, digits, '_' or '-' (no '/', '*', '$' or spaces)"
         )
     return robot
+
+
+# --------------------------------------------------------------------------- client identity
+#: ``<host>.<pid>.<random>``: one per client process (every Arm and Sim of a process shares it). It is
+#: the suffix of the client's lease token and travels as the attachment of each command it sends.
+_CLIENT_ID = re.compile(r"^[A-Za-z0-9_\-.]{1,64}\.[0-9]{1,10}\.[0-9a-f]{8}$")
+
+
+def make_client_id(host: str, pid: int, nonce: str) -> str:
+    host = re.sub(r"[^A-Za-z0-9_\-.]", "-", host)[:64] or "host"
+    return check_client_id(f"{host}.{int(pid)}.{nonce}")
+
+
+def check_client_id(client_id: str) -> str:
+    if not isinstance(client_id, str) or not _CLIENT_ID.match(client_id):
+        raise ValueError(f"client id {client_id!r} is not <host>.<pid>.<8 hex digits>")
+    return client_id
+
+
+def parse_client_id(client_id: str) -> tuple[str, int]:
+    """(host, pid) of a client id made by :func:`make_client_id`."""
+    host, pid, _ = check_client_id(client_id).rsplit(".", 2)
+    return host, int(pid)
 
 
 @dataclass(frozen=True)
@@ -79,6 +104,25 @@ class Keys:
     @property
     def robot_ops(self) -> str:
         return f"{self.root}/robot"
+
+    @property
+    def lease(self) -> str:
+        return f"{self.root}/lease"
+
+    @property
+    def lease_all(self) -> str:
+        return f"{self.root}/lease/**"
+
+    def lease_token(self, client_id: str) -> str:
+        return f"{self.root}/lease/{check_client_id(client_id)}"
+
+    def client_of_token(self, key: str) -> str | None:
+        """The client id of a ``lease/<id>`` token key of this robot, or None."""
+        prefix = f"{self.root}/lease/"
+        if not key.startswith(prefix):
+            return None
+        cid = key[len(prefix):]
+        return cid if _CLIENT_ID.match(cid) else None
 
     @property
     def sim_all(self) -> str:

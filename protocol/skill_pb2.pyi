@@ -1,5 +1,6 @@
 from vilc.protocol import common_pb2 as _common_pb2
 from vilc.protocol import model_pb2 as _model_pb2
+from vilc.protocol import lease_pb2 as _lease_pb2
 from google.protobuf.internal import containers as _containers
 from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from google.protobuf import descriptor as _descriptor
@@ -353,15 +354,17 @@ class SkillAccepted(_message.Message):
     def __init__(self, skill_id: _Optional[int] = ..., request: _Optional[_Union[SkillRequest, _Mapping]] = ..., wall_time: _Optional[float] = ...) -> None: ...
 
 class StatusUpdate(_message.Message):
-    __slots__ = ("protocol_version", "skill", "stream", "server_error", "accepted")
+    __slots__ = ("protocol_version", "skill", "stream", "server_error", "accepted", "lease")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     SKILL_FIELD_NUMBER: _ClassVar[int]
     STREAM_FIELD_NUMBER: _ClassVar[int]
     SERVER_ERROR_FIELD_NUMBER: _ClassVar[int]
     ACCEPTED_FIELD_NUMBER: _ClassVar[int]
+    LEASE_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     skill: SkillStatus
     stream: StreamNotice
     server_error: str
     accepted: SkillAccepted
-    def __init__(self, protocol_version: _Optional[int] = ..., skill: _Optional[_Union[SkillStatus, _Mapping]] = ..., stream: _Optional[_Union[StreamNotice, _Mapping]] = ..., server_error: _Optional[str] = ..., accepted: _Optional[_Union[SkillAccepted, _Mapping]] = ...) -> None: ...
+    lease: _lease_pb2.LeaseStatus
+    def __init__(self, protocol_version: _Optional[int] = ..., skill: _Optional[_Union[SkillStatus, _Mapping]] = ..., stream: _Optional[_Union[StreamNotice, _Mapping]] = ..., server_error: _Optional[str] = ..., accepted: _Optional[_Union[SkillAccepted, _Mapping]] = ..., lease: _Optional[_Union[_lease_pb2.LeaseStatus, _Mapping]] = ...) -> None: ...

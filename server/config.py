@@ -57,6 +57,17 @@ class MujocoConfig:
     home: tuple[float, ...] = ()  # initial joints [rad]; empty: the description's home
 
 
+LEASE_ON_LOSS = ("hold", "finish")
+
+
+@dataclass
+class LeaseConfig:
+    """The commander lease (server/lease.py): what happens when the commanding client goes away."""
+
+    on_loss: str = "hold"  # "hold": end the running skill now, hold the arm; "finish": let it end on its own
+    token_grace_s: float = 1.0  # [s] a commander whose liveliness token has not shown up by then loses the lease
+
+
 @dataclass
 class LibfrankaConfig:
     robot_ip: str = ""
@@ -84,12 +95,16 @@ class ServerConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     mujoco: MujocoConfig = field(default_factory=MujocoConfig)
     libfranka: LibfrankaConfig = field(default_factory=LibfrankaConfig)
+    lease: LeaseConfig = field(default_factory=LeaseConfig)
 
     def validate(self) -> "ServerConfig":
         _choice("backend", self.backend, BACKENDS)
         _choice("clock", self.clock, CLOCKS)
         _choice("robot_model", self.robot_model, ROBOT_MODELS)
         _choice("mujoco.scene", self.mujoco.scene, SCENES)
+        _choice("lease.on_loss", self.lease.on_loss, LEASE_ON_LOSS)
+        if not (0.05 <= self.lease.token_grace_s <= 30.0):
+            raise ConfigError(f"lease.token_grace_s: {self.lease.token_grace_s} is outside [0.05, 30] s")
         if not self.listen.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")):
             raise ConfigError(
                 f"listen: {self.listen!r} is not a loopback endpoint; use tcp/127.0.0.1:<port> "

@@ -21,13 +21,14 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-from vilc.protocol import codec, common_pb2, geometry, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import codec, common_pb2, geometry, lease_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
 from vilc.server import description as description_mod
 from vilc.server.backends.base import Backend
 from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
+from vilc.server.lease import Holder, Lease
 from vilc.server.loop import Loop
 from vilc.server.model import RobotModel
 from vilc.server.skills import build as build_mod
@@ -102,9 +103,10 @@ class Server:
         busy = (lambda: self.backend.wrench_active) if self.backend.simulated else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
+        self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
-            robot=self.on_robot))
+            lease=self.on_lease, token=self.lease.token, robot=self.on_robot))
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
@@ -119,6 +121,29 @@ class Server:
         """From the loop thread, inside a tick: encoded and sent by the outbox thread after the tick."""
         if self.transport is not None:
             self.transport.send_status(lambda: codec.encode(skill_pb2.StatusUpdate(skill=status)), wake=False)
+
+    def _on_lease_change(self, event: int, previous: Holder | None, new: Holder | None) -> None:
+        """The lease changed hands (a network thread): report it; a commander that is gone or was taken over
+        leaves no skill running behind it (unless lease.on_loss = "finish"): no skill runs without a commander."""
+        detail = ""
+        if event != lease_pb2.LEASE_ACQUIRED and previous is not None:
+            why = {lease_pb2.LEASE_LOST: f"the commander {previous.describe()} is gone",
+                   lease_pb2.LEASE_RELEASED: f"the commander {previous.describe()} gave control back",
+                   }.get(event, f"{new.describe() if new else 'another client'} took control from {previous.describe()}")
+            if self.config.lease.on_loss == "hold":
+                self.engine.request_stop(0, f"{why}; holding")
+                self.loop.gate.release()  # a held lockstep clock runs on (idling) without its holder
+                detail = "the running skill stopped; the arm holds"
+            else:
+                detail = "the running skill runs to its end (lease.on_loss = finish), then the arm holds"
+            log.warning("%s: %s", why, detail)
+        if self.transport is not None:
+            msg = lease_pb2.LeaseStatus(event=event, detail=detail)
+            if previous is not None:
+                msg.previous.CopyFrom(previous.to_proto())
+            if new is not None:
+                msg.holder.CopyFrom(new.to_proto())
+            self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(lease=msg)))
 
     def run(self) -> None:
         sys.setswitchinterval(self.config.gil_switch_us * 1e-6)
@@ -138,7 +163,30 @@ class Server:
             self.transport = None
 
     # ------------------------------------------------------------------ handlers (network threads)
-    def on_skill(self, payload: bytes) -> bytes:
+    def on_lease(self, payload: bytes, client: str | None) -> bytes:
+        try:
+            req = codec.decode(lease_pb2.LeaseRequest, payload, what="lease query")
+        except codec.CodecError as exc:
+            return codec.encode(lease_pb2.LeaseReply(granted=False, field="payload", reason=str(exc)))
+        which = req.WhichOneof("op")
+        if which == "take":
+            ok, reason, holder = self.lease.take(client, req.take.force)
+            field = "" if ok else ("take.force" if client else "lease")
+        elif which == "release":
+            ok, reason = self.lease.release(client)
+            holder, field = self.lease.holder, "" if ok else "release"
+        else:
+            return codec.encode(lease_pb2.LeaseReply(granted=False, field="op", reason="set take or release"))
+        reply = lease_pb2.LeaseReply(granted=ok, field=field, reason=reason)
+        if holder is not None:
+            reply.holder.CopyFrom(holder.to_proto())
+        return codec.encode(reply)
+
+    def on_skill(self, payload: bytes, client: str | None = None) -> bytes:
+        try:
+            self.lease.check(client, "skill command")
+        except Refusal as r:
+            return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
         try:
             cmd = codec.decode(skill_pb2.SkillCommand, payload, what="skill query")
         except codec.CodecError as exc:
@@ -169,8 +217,16 @@ class Server:
                                                      field="" if ok else "stop.skill_id", reason=reason))
         return codec.encode(skill_pb2.SkillReply(accepted=False, field="command", reason="set start or stop"))
 
-    def on_stream(self, payload: bytes) -> None:
+    def on_stream(self, payload: bytes, client: str | None = None) -> None:
         msg = None
+        try:
+            self.lease.check(client, "stream message")
+        except Refusal as r:  # before decoding: a stranger's flood costs a string compare per message
+            self.engine.inbox.refused += 1
+            if self.transport is not None and self.notices.allow("lease"):
+                notice = skill_pb2.StreamNotice(field=r.field, reason=r.reason, refused_total=self.engine.inbox.refused)
+                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)))
+            return
         try:
             msg = codec.decode(stream_pb2.StreamTarget, payload, what="stream message")
             sample = to_sample(msg, self.engine.stream_target(msg.skill_id), self.desc.dof)
@@ -203,14 +259,17 @@ class Server:
     def on_info(self) -> bytes:
         return codec.encode(common_pb2.ServerInfo.FromString(self.info.SerializeToString()))
 
-    def on_robot(self, payload: bytes, reply) -> None:
+    def on_robot(self, payload: bytes, reply, client: str | None = None) -> None:
         """vilc/<robot>/robot: error recovery runs on the loop thread between ticks (libfranka's Robot is
         not thread-safe), gripper commands on a thread of their own (they take seconds)."""
         def answer(ok: bool, field: str = "", reason: str = "", width: float = 0.0) -> None:
             reply(codec.encode(robot_pb2.RobotReply(ok=ok, field=field, reason=reason, gripper_width=width)))
 
         try:
+            self.lease.check(client, "robot request")
             req = codec.decode(robot_pb2.RobotRequest, payload, what="robot query")
+        except Refusal as r:
+            return answer(False, r.field, r.reason)
         except codec.CodecError as exc:
             return answer(False, "payload", str(exc))
         which = req.WhichOneof("op")
@@ -243,9 +302,14 @@ class Server:
 
         threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()
 
-    def on_sim(self, op: str, payload: bytes, reply) -> None:
+    def on_sim(self, op: str, payload: bytes, reply, client: str | None = None) -> None:
         def refuse(field: str, reason: str) -> None:
             reply(codec.encode(sim_pb2.SimReply(ok=False, field=field, reason=reason)))
+
+        try:
+            self.lease.check(client, f"sim/{op} request")
+        except Refusal as r:
+            return refuse(r.field, r.reason)
 
         if not self.backend.simulated:
             return refuse("op", f"the server runs the {self.config.backend} backend, not a simulator; "

@@ -41,14 +41,21 @@ STREAM_MIN_INTERVAL_S = 2e-4
 @dataclass
 class Handlers:
     """What the daemon does with each request. Each returns the reply's bytes (or None when it
-    replies later through :meth:`ServerTransport.reply_later`)."""
+    replies later through :meth:`ServerTransport.reply_later`).
 
-    skill: Callable[[bytes], bytes]
-    stream: Callable[[bytes], None]
+
+    The commanding handlers also get the sender's client id (the attachment of its message; None when
+    it sent none or not a valid one), which the daemon checks against the commander lease.
+    """
+
+    skill: Callable[[bytes, str | None], bytes]
+    stream: Callable[[bytes, str | None], None]
     history: Callable[[bytes], Iterable[bytes]]  # one reply per item
     info: Callable[[], bytes]
-    sim: Callable[[str, bytes, Callable[[bytes], None]], None]
-    robot: Callable[[bytes, Callable[[bytes], None]], None] | None = None  # recover, gripper (replies later)
+    sim: Callable[[str, bytes, Callable[[bytes], None], str | None], None]
+    lease: Callable[[bytes, str | None], bytes]  # take / release the commander lease
+    token: Callable[[str, bool], None]  # a lease token (client id) appeared / went away
+    robot: Callable[[bytes, Callable[[bytes], None], str | None], None] | None = None  # recover, gripper (replies later)
 
 
 class ServerTransport:
@@ -84,6 +91,8 @@ class ServerTransport:
             s.declare_queryable(keys.history, direct(self._on_history)),
             s.declare_queryable(keys.info, direct(self._on_info)),
             s.declare_queryable(keys.sim_all, direct(self._on_sim)),
+            s.declare_queryable(keys.lease, direct(self._on_lease)),
+            s.liveliness().declare_subscriber(keys.lease_all, direct(self._on_token), history=True),
         ]
         if handlers.robot is not None:
             self._subs.append(s.declare_queryable(keys.robot_ops, direct(self._on_robot)))
@@ -145,6 +154,20 @@ class ServerTransport:
         p = obj.payload
         return b"" if p is None else p.to_bytes()
 
+    @staticmethod
+    def _client(obj) -> str | None:
+        """The sender's client id: its message's attachment, when that is a valid id."""
+        a = obj.attachment
+        if a is None:
+            return None
+        raw = a.to_bytes()
+        if len(raw) > 96:
+            return None
+        try:
+            return keys_mod.check_client_id(raw.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            return None
+
     def _reply(self, query: zenoh.Query, data: bytes) -> None:
         try:
             query.reply(query.key_expr, data)
@@ -179,8 +202,8 @@ class ServerTransport:
                     sample = newer
             except zenoh.ZError:  # the subscriber was undeclared: shutting down
                 return
-            payload = self._payload(sample)
-            self._guard("stream", lambda p=payload: self.handlers.stream(p))
+            payload, client = self._payload(sample), self._client(sample)
+            self._guard("stream", lambda: self.handlers.stream(payload, client))
             # at most one message per STREAM_MIN_INTERVAL_S: under a flood the ring fills meanwhile
             # and only its newest message is taken
             now = time.perf_counter()
@@ -190,7 +213,15 @@ class ServerTransport:
                 time.sleep(wait)
 
     def _on_skill(self, query: zenoh.Query) -> None:
-        self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))))
+        self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query), self._client(query))))
+
+    def _on_lease(self, query: zenoh.Query) -> None:
+        self._guard("lease", lambda: self._reply(query, self.handlers.lease(self._payload(query), self._client(query))))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        client = self.keys.client_of_token(str(sample.key_expr))
+        if client is not None:
+            self._guard("lease token", lambda: self.handlers.token(client, sample.kind == zenoh.SampleKind.PUT))
 
     def _on_history(self, query: zenoh.Query) -> None:
         def replies() -> None:
@@ -216,7 +247,8 @@ class ServerTransport:
         def reply(data: bytes) -> None:
             self.later(lambda: self._reply(query, data))
 
-        self._guard("sim", lambda: self.handlers.sim(op, payload, reply))
+        client = self._client(query)
+        self._guard("sim", lambda: self.handlers.sim(op, payload, reply, client))
 
     def _on_robot(self, query: zenoh.Query) -> None:
         payload = self._payload(query)
@@ -224,7 +256,8 @@ class ServerTransport:
         def reply(data: bytes) -> None:
             self.later(lambda: self._reply(query, data))
 
-        self._guard("robot", lambda: self.handlers.robot(payload, reply))
+        client = self._client(query)
+        self._guard("robot", lambda: self.handlers.robot(payload, reply, client))
 
     def close(self) -> None:
         self._stop.set()

@@ -118,7 +118,7 @@ class Engine:
         self.cmd = Command()
         self.tau = np.zeros(desc.dof)
         self._pending: deque[Skill] = deque()
-        self._stops: deque[int] = deque()
+        self._stops: deque[tuple[int, str]] = deque()  # (skill id, 0: whichever runs; why)
         self._next_id = 1
         self._id_lock = threading.Lock()  # skills arrive on several network threads
         self.current: Skill = self._idle_hold(None, None)
@@ -148,13 +148,14 @@ class Engine:
         self._pending.append(Skill(skill_id, spec))
         return skill_id
 
-    def request_stop(self, skill_id: int) -> tuple[bool, str]:
+    def request_stop(self, skill_id: int, detail: str = "stopped on request") -> tuple[bool, str]:
+        """Stop skill ``skill_id`` (0: whichever runs) at the next tick; the arm holds. (ok, why not)."""
         current = self.current
         if skill_id and skill_id != current.id and all(s.id != skill_id for s in self._pending):
             if current.id == IDLE_ID:
                 return False, f"skill {skill_id} is not running (no skill is running)"
             return False, f"skill {skill_id} is not running (skill {current.id} '{current.name}' is)"
-        self._stops.append(skill_id)
+        self._stops.append((skill_id, detail))
         return True, ""
 
     def stream_target(self, skill_id: int) -> Skill:
@@ -274,9 +275,9 @@ class Engine:
 
     def _take_stops(self) -> None:
         while self._stops:
-            skill_id = self._stops.popleft()
+            skill_id, detail = self._stops.popleft()
             if skill_id in (0, self.current.id) and self.current.id != IDLE_ID:
-                self._end(Ending(common_pb2.TERMINATION_STOP_REQUESTED, "stopped on request"), self.ctx.state)
+                self._end(Ending(common_pb2.TERMINATION_STOP_REQUESTED, detail), self.ctx.state)
 
     def _take_stream(self, state: RobotState) -> None:
         sample = self.inbox.latest

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vilc.protocol import codec, common_pb2, model_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import codec, common_pb2, lease_pb2, model_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 
 GOLDEN = Path(__file__).with_name("messages.golden.json")
 
@@ -61,6 +61,11 @@ def samples() -> dict[str, object]:
                                                                            duration=0.5)),
         "server_info": common_pb2.ServerInfo(robot="panda", backend="mujoco", clock="lockstep", version="0.1.0",
                                              config_json="{}", tick_s=0.001),
+        "lease_take": lease_pb2.LeaseRequest(take=lease_pb2.TakeControl(force=True)),
+        "lease_status": skill_pb2.StatusUpdate(lease=lease_pb2.LeaseStatus(
+            event=lease_pb2.LEASE_LOST, previous=lease_pb2.LeaseHolder(client_id="ws1.4242.0badcafe", host="ws1",
+                                                                       pid=4242, since=1.7e9),
+            detail="the running skill stopped; the arm holds")),
         "refusal": common_pb2.Refusal(field="seconds", reason="-1.0 is negative; it must be >= 0"),
         "model": model_pb2.ImpedanceModel(
             name="tiny", input_names=["x"], input_mean=[0.1], input_std=[2.0], orientation_reference=[1, 0, 0, 0],

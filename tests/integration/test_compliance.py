@@ -340,6 +340,7 @@ FLOODER = """
 import json, sys, time, zenoh
 from vilc.protocol import codec, common_pb2, keys, stream_pb2
 endpoint, skill_id, seconds, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+client_id = sys.argv[7].encode()  # the commanding Arm's id: the flood comes from the lease holder
 s = zenoh.open(zenoh.Config.from_json5(json.dumps(keys.session_config(connect=[endpoint]))))
 pub = s.declare_publisher(keys.Keys("panda").stream, congestion_control=zenoh.CongestionControl.DROP)
 msg = stream_pb2.StreamTarget(skill_id=skill_id, sender=77, pose=common_pb2.Pose(
@@ -352,7 +353,7 @@ while time.perf_counter() - t0 < seconds:
     while n < (time.perf_counter() - t0) * rate:
         n += 1
         msg.seq = n
-        pub.put(codec.encode(msg))
+        pub.put(codec.encode(msg), attachment=client_id)
     time.sleep(0.0005)
 print(n / (time.perf_counter() - t0), flush=True)
 s.close()
@@ -372,7 +373,8 @@ def test_a_10_khz_stream_flood_neither_stops_nor_stalls_the_loop():
         time.sleep(0.3)
         s0 = arm.state
         flood = subprocess.run([sys.executable, "-c", FLOODER, server.endpoint, str(stream.skill_id), "2.0", "10000",
-                                json.dumps(p.tolist()), json.dumps(q.tolist())], capture_output=True, text=True,
+                                json.dumps(p.tolist()), json.dumps(q.tolist()), arm.transport.client_id],
+                               capture_output=True, text=True,
                                timeout=60)
         s1 = arm.state
         rate = float(flood.stdout.strip())
