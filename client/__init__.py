@@ -4,13 +4,13 @@
 """
 
 from vilc.client.arm import Arm
-from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, VilcError
+from vilc.client.errors import NotInControl, ProtocolError, Refused, ServerGone, SkillFailed, Timeout, VilcError
 from vilc.client.sim import Sim
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.terminations import Contact, FinalJoints, FinalPose, StreamTimeout, TimeLimit, VirtualWalls
 
 __all__ = [
     "Arm", "Sim", "ArmState", "SkillResult",
-    "VilcError", "Refused", "Timeout", "ServerGone", "ProtocolError", "SkillFailed",
+    "VilcError", "Refused", "NotInControl", "Timeout", "ServerGone", "ProtocolError", "SkillFailed",
     "TimeLimit", "FinalJoints", "FinalPose", "Contact", "StreamTimeout", "VirtualWalls",
 ]

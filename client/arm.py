@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vilc.client import poses
-from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
+from vilc.client.errors import ProtocolError, ServerGone, SkillFailed, Timeout, refusal
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.stream import ImpedanceStream, JointStreamHandle, TorqueStream
 from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls
@@ -117,6 +117,7 @@ class Arm:
         self.lease: lease_pb2.LeaseStatus | None = None  # the newest lease change the server reported
         self._alive = True
         self._was_alive = False
+        self._restarted = False
         self._t.subscribe(self.keys.state, self._on_state)
         self._t.subscribe(self.keys.status, self._on_status)
         self._t.watch_alive(self._on_alive)
@@ -137,8 +138,10 @@ class Arm:
     def accept_state(self, msg: state_pb2.State) -> None:
         """Take a state that arrived another way (a lockstep step's reply) if it is the newest."""
         with self._cond:
-            if self._latest is None or msg.seq >= self._latest.seq or msg.seq + 1000 < self._latest.seq:
+            if (self._latest is None or msg.seq >= self._latest.seq or msg.seq + 1000 < self._latest.seq
+                    or self._restarted):
                 self._latest = msg
+                self._restarted = False
                 self._latest_wall = time.monotonic()
                 self._cache = None
             self._cond.notify_all()
@@ -169,6 +172,7 @@ class Arm:
     def _on_alive(self, alive: bool) -> None:
         with self._cond:
             if alive and self._was_alive and not self._alive:
+                self._restarted = True  # a new server counts its ticks from 0 again
                 log.warning("robot '%s': the server at %s is back; reconnected (its first command takes the lease "
                             "again)", self.robot, self.connect)
             elif not alive and self._alive and self._was_alive:

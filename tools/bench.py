@@ -504,6 +504,10 @@ def markdown(results: dict) -> str:
                              f"{base['robot']['missed_cycles']} in {base['robot']['robot_cycles']} "
                              f"({base['robot']['missed_fraction'] * 100:.2f} %); compute p50 / p99 "
                              f"{lp['compute_us']['p50']:.0f} / {lp['compute_us']['p99']:.0f} µs", "", None))
+    if "faults" in results:
+        from vilc.tools import faults
+
+        rows += faults.markdown_rows(results["faults"], _row)
     return "\n".join(rows)
 
 
@@ -527,6 +531,10 @@ def run(what: str, seconds: float, json_path: str | None, markdown_from: str | N
         results["record"] = bench_record(max(seconds, 60.0) if what == "all" else seconds)
     if what in ("libfranka", "all"):  # skipped, with the reason, without pylibfranka and franky-sim
         results["libfranka"] = bench_libfranka(min(seconds, 20.0) if what == "all" else seconds)
+    if what in ("faults", "all"):
+        from vilc.tools import faults
+
+        results["faults"] = faults.bench_faults()
     if what in ("inertia", "all"):  # lockstep, so not timed: a stability study of inertia shaping
         from vilc.tools import inertia_study
 
