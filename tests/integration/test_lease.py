@@ -127,3 +127,14 @@ def test_an_arm_reconnects_to_a_restarted_server_says_so_and_commands_again(capl
         finally:
             second.send_signal(signal.SIGTERM)
             second.wait(timeout=10)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.realtime
+def test_with_on_loss_finish_a_dead_commanders_move_runs_to_its_end(lockstep_server):
+    server = lockstep_server(clock="realtime", extra=["--set", "lease.on_loss=finish"])
+    with Commander(server.endpoint, "goto") as proc, Arm(connect=server.endpoint) as watcher:
+        proc.kill()
+        _wait(skill_ended(watcher, proc.skill_id), 15.0, "the move ending")
+        assert watcher.skill_result(proc.skill_id).state == "done"
+        assert np.abs(watcher.get_joints() - AWAY).max() < 1e-3
