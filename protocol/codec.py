@@ -18,29 +18,28 @@ from typing import TypeVar
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
-from vilc.protocol import common_pb2, model_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import common_pb2, limits, model_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 
 PROTOCOL_VERSION: int = common_pb2.PROTOCOL_VERSION
 
 M = TypeVar("M", bound=Message)
 
-#: The largest payload accepted per message type [bytes]. A skill request carries whole
-#: trajectories (10 min at 100 Hz is about 0.5 MB); a stream target is small.
+#: The largest payload accepted per message type [bytes] (the requests' limits: vilc.protocol.limits).
 MAX_SIZE: dict[type[Message], int] = {
-    skill_pb2.SkillCommand: 32 << 20,
+    skill_pb2.SkillCommand: limits.MAX_BYTES_SKILL_COMMAND,
     skill_pb2.SkillReply: 64 << 10,
     skill_pb2.StatusUpdate: 64 << 10,
-    stream_pb2.StreamTarget: 4 << 10,
+    stream_pb2.StreamTarget: limits.MAX_BYTES_STREAM_TARGET,
     state_pb2.State: 16 << 10,
     state_pb2.StateBatch: 512 << 20,
-    state_pb2.HistoryRequest: 1 << 10,
-    sim_pb2.SimRequest: 1 << 20,
+    state_pb2.HistoryRequest: limits.MAX_BYTES_HISTORY_REQUEST,
+    sim_pb2.SimRequest: limits.MAX_BYTES_SIM_REQUEST,
     sim_pb2.SimReply: 64 << 20,
-    robot_pb2.RobotRequest: 4 << 10,
+    robot_pb2.RobotRequest: limits.MAX_BYTES_ROBOT_REQUEST,
     robot_pb2.RobotReply: 64 << 10,
-    common_pb2.ServerInfo: 1 << 20,
+    common_pb2.ServerInfo: limits.MAX_BYTES_DEFAULT,
     common_pb2.Refusal: 64 << 10,
-    model_pb2.ImpedanceModel: 64 << 20,
+    model_pb2.ImpedanceModel: limits.MAX_BYTES_MODEL,
 }
 
 
@@ -60,13 +59,13 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = ""
     """Parse ``data`` as ``cls``; raise :class:`CodecError` naming the message and the reason."""
     name = cls.DESCRIPTOR.full_name
     where = f" ({what})" if what else ""
-    limit = MAX_SIZE.get(cls, 1 << 20)
+    limit = MAX_SIZE.get(cls, limits.MAX_BYTES_DEFAULT)
     if len(data) > limit:
         raise CodecError(f"{name}{where}: {len(data)} bytes is over the {limit}-byte limit for this message")
     msg = cls()
     try:
         msg.ParseFromString(bytes(data))
-    except DecodeError as exc:
+    except (DecodeError, RecursionError, ValueError, TypeError) as exc:  # whatever bytes: one error type
         raise CodecError(f"{name}{where}: not a valid {name} ({exc}); is the sender a vilc {name} encoder?") from None
     version = getattr(msg, "protocol_version", None)
     if version != PROTOCOL_VERSION:

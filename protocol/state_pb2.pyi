@@ -8,7 +8,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class SafetyCounters(_message.Message):
-    __slots__ = ("torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite", "stiffness_bound", "damping_bound", "stiffness_rate", "stream_refused", "stream_superseded", "model_output")
+    __slots__ = ("torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite", "stiffness_bound", "damping_bound", "stiffness_rate", "stream_refused", "stream_superseded", "model_output", "stream_stale", "stream_jump", "stream_lead", "pose_error")
     TORQUE_CLAMP_FIELD_NUMBER: _ClassVar[int]
     TORQUE_RATE_FIELD_NUMBER: _ClassVar[int]
     JOINT_POSITION_FIELD_NUMBER: _ClassVar[int]
@@ -20,6 +20,10 @@ class SafetyCounters(_message.Message):
     STREAM_REFUSED_FIELD_NUMBER: _ClassVar[int]
     STREAM_SUPERSEDED_FIELD_NUMBER: _ClassVar[int]
     MODEL_OUTPUT_FIELD_NUMBER: _ClassVar[int]
+    STREAM_STALE_FIELD_NUMBER: _ClassVar[int]
+    STREAM_JUMP_FIELD_NUMBER: _ClassVar[int]
+    STREAM_LEAD_FIELD_NUMBER: _ClassVar[int]
+    POSE_ERROR_FIELD_NUMBER: _ClassVar[int]
     torque_clamp: int
     torque_rate: int
     joint_position: int
@@ -31,7 +35,11 @@ class SafetyCounters(_message.Message):
     stream_refused: int
     stream_superseded: int
     model_output: int
-    def __init__(self, torque_clamp: _Optional[int] = ..., torque_rate: _Optional[int] = ..., joint_position: _Optional[int] = ..., joint_velocity: _Optional[int] = ..., non_finite: _Optional[int] = ..., stiffness_bound: _Optional[int] = ..., damping_bound: _Optional[int] = ..., stiffness_rate: _Optional[int] = ..., stream_refused: _Optional[int] = ..., stream_superseded: _Optional[int] = ..., model_output: _Optional[int] = ...) -> None: ...
+    stream_stale: int
+    stream_jump: int
+    stream_lead: int
+    pose_error: int
+    def __init__(self, torque_clamp: _Optional[int] = ..., torque_rate: _Optional[int] = ..., joint_position: _Optional[int] = ..., joint_velocity: _Optional[int] = ..., non_finite: _Optional[int] = ..., stiffness_bound: _Optional[int] = ..., damping_bound: _Optional[int] = ..., stiffness_rate: _Optional[int] = ..., stream_refused: _Optional[int] = ..., stream_superseded: _Optional[int] = ..., model_output: _Optional[int] = ..., stream_stale: _Optional[int] = ..., stream_jump: _Optional[int] = ..., stream_lead: _Optional[int] = ..., pose_error: _Optional[int] = ...) -> None: ...
 
 class State(_message.Message):
     __slots__ = ("protocol_version", "seq", "time", "wall_time", "q", "dq", "tau_J", "tau_ext_hat", "O_T_EE", "O_F_ext_hat_K", "O_dP_EE", "tau_c", "O_F_c", "O_T_EE_d", "q_d", "K", "D", "K_q", "D_q", "skill_id", "skill_state", "compute_ns", "period_ns", "backend_ns", "deadline_misses", "stream_seq", "stream_sent_time", "safety", "gripper_width", "publish_ns", "O_F_coriolis", "model_ns", "Lambda_diag")

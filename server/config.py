@@ -6,18 +6,24 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tomllib
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from vilc.server.errors import ConfigError
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10 (Ubuntu 22.04): the same parser, from PyPI
+    import tomli as tomllib
+
 BACKENDS = ("mujoco", "libfranka")
 CLOCKS = ("realtime", "lockstep")
 SCENES = ("table", "duplo")
 ROBOT_MODELS = ("panda", "fr3")
 REALTIME = ("ignore", "enforce")  # libfranka.realtime
+GATE_MODES = ("clip", "refuse")  # stream_gate.mode
 
 
 @dataclass
@@ -34,6 +40,21 @@ class SafetyConfig:
     damping_translational: tuple[float, float] = (0.0, 600.0)  # [Ns/m]
     damping_rotational: tuple[float, float] = (0.0, 60.0)  # [Nms/rad]
     stiffness_rate_alpha: float = 20.0  # [1/s] Theorem 1's alpha; 0 turns the rise-rate limit off
+    # the Cartesian law's pose error is clipped to these norms, so a far target pulls with at most
+    # K times them rather than at the torque clamp [m], [rad]
+    max_position_error: float = 0.1
+    max_rotation_error: float = 0.5
+
+
+@dataclass
+class StreamGateConfig:
+    """Checks on each streamed pose, on the network thread (franka-node's and franky's target gate)."""
+
+    max_jump_m: float = 0.05  # [m] from the previous target of the same skill
+    max_jump_rad: float = 0.3  # [rad]
+    max_lead_m: float = 0.10  # [m] from the measured pose
+    max_lead_rad: float = 0.5  # [rad]
+    mode: str = "clip"  # "clip": move the target onto the limit (counted); "refuse": drop it (counted)
 
 
 @dataclass
@@ -82,6 +103,7 @@ class ServerConfig:
     joint_stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # idle hold [Nm/rad]
     nullspace_stiffness: float = 10.0  # [Nm/rad] default posture stiffness of Cartesian controllers
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    stream_gate: StreamGateConfig = field(default_factory=StreamGateConfig)
     mujoco: MujocoConfig = field(default_factory=MujocoConfig)
     libfranka: LibfrankaConfig = field(default_factory=LibfrankaConfig)
 
@@ -113,6 +135,17 @@ class ServerConfig:
         if self.backend == "mujoco" and self.robot_model != "panda":
             raise ConfigError(f"robot_model: the MuJoCo scene simulates the Panda only; --robot-model {self.robot_model} "
                               "needs --backend libfranka (a simulated FR3: franky-sim, see tests/integration/test_libfranka.py)")
+        if not 0 <= self.mujoco.seed <= (1 << 63) - 1:
+            raise ConfigError(f"mujoco.seed: {self.mujoco.seed} must be in [0, 2^63)")
+        _choice("stream_gate.mode", self.stream_gate.mode, GATE_MODES)
+        for key in ("max_jump_m", "max_jump_rad", "max_lead_m", "max_lead_rad"):
+            if not getattr(self.stream_gate, key) > 0:
+                raise ConfigError(f"stream_gate.{key}: {getattr(self.stream_gate, key)} must be > 0")
+        for key in ("max_position_error", "max_rotation_error"):
+            if not getattr(self.safety, key) > 0:
+                raise ConfigError(f"safety.{key}: {getattr(self.safety, key)} must be > 0")
+        if not self.safety.max_rotation_error <= 3.14159:
+            raise ConfigError(f"safety.max_rotation_error: {self.safety.max_rotation_error} rad must be <= pi")
         for name in ("stiffness_translational", "stiffness_rotational", "damping_translational", "damping_rotational"):
             lo, hi = getattr(self.safety, name)
             if not (0 <= lo <= hi):

@@ -21,7 +21,7 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-from vilc.protocol import codec, common_pb2, geometry, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import codec, common_pb2, geometry, limits, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
 from vilc.server import description as description_mod
@@ -33,13 +33,13 @@ from vilc.server.model import RobotModel
 from vilc.server.skills import build as build_mod
 from vilc.server.skills import validate as v
 from vilc.server.skills.engine import Engine
-from vilc.server.streams import NoticeLimiter, to_sample
+from vilc.server.streams import NoticeLimiter, StreamGate, to_sample
 from vilc.server.telemetry import Telemetry
 from vilc.server.transport import Handlers, ServerTransport
 
 log = logging.getLogger("vilc.server")
 
-MAX_STEP_TICKS = 1_000_000
+MAX_STEP_TICKS = limits.MAX_STEP_TICKS
 HISTORY_CHUNK = 256  # states per history reply
 
 
@@ -97,6 +97,8 @@ class Server:
         self.telemetry = Telemetry(config.history_s, config.tick_s)
         self.build_ctx = build_mod.BuildContext(self.desc, config)
         self.notices = NoticeLimiter()
+        self._render_slots = threading.BoundedSemaphore(limits.MAX_PENDING_RENDERS)
+        self.stream_gate = StreamGate(config.stream_gate, lambda: (self.model.position.copy(), self.model.rotation.copy()))
         self.transport: ServerTransport | None = None
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
         busy = (lambda: self.backend.wrench_active) if self.backend.simulated else (lambda: False)
@@ -173,14 +175,15 @@ class Server:
         msg = None
         try:
             msg = codec.decode(stream_pb2.StreamTarget, payload, what="stream message")
-            sample = to_sample(msg, self.engine.stream_target(msg.skill_id), self.desc.dof)
+            sample = to_sample(msg, self.engine.stream_target(msg.skill_id), self.desc, self.engine.inbox,
+                               self.stream_gate)
         except (Refusal, codec.CodecError) as exc:
             self.engine.inbox.refused += 1
             field, reason = (exc.field, exc.reason) if isinstance(exc, Refusal) else ("payload", str(exc))
             if self.transport is not None and self.notices.allow(field + reason[:40]):
                 notice = skill_pb2.StreamNotice(skill_id=msg.skill_id if msg else 0, sender=msg.sender if msg else 0,
                                                 seq=msg.seq if msg else 0, field=field, reason=reason,
-                                                refused_total=self.engine.inbox.refused)
+                                                refused_total=self.engine.inbox.refused & limits.UINT32_MAX)
                 self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)))
             if msg is not None:  # counted first: a lockstep step waiting for it sees the count in its ticks
                 self.engine.inbox.arrived(msg.sender, msg.seq)
@@ -195,7 +198,7 @@ class Server:
             req = codec.decode(state_pb2.HistoryRequest, payload, what="history query")
         except codec.CodecError as exc:
             raise Refusal("payload", str(exc)) from None
-        seconds = v.non_negative("seconds", req.seconds)
+        seconds = v.non_negative("seconds", req.seconds)  # beyond what is kept (even 1e308): all of it
         chunks = self.telemetry.history_chunks(seconds, req.since_seq, req.until_seq, self.config.tick_s,
                                                HISTORY_CHUNK)
         return (codec.state_batch(records) for records in chunks)
@@ -226,6 +229,10 @@ class Server:
                 answer(not reason, "" if not reason else "recover", reason)
 
             return self.loop.call_soon(do_recover)
+        try:
+            self._check_gripper(which, req)
+        except Refusal as r:
+            return answer(False, r.field, r.reason)
         gripper = backend.gripper
         if gripper is None:
             return answer(False, which, f"this server has no gripper (the {self.config.backend} backend "
@@ -233,15 +240,32 @@ class Server:
         m = getattr(req, which)
 
         def run() -> None:
-            if which == "gripper_homing":
-                r = gripper.homing()
-            elif which == "gripper_move":
-                r = gripper.move(m.width, m.speed)
-            else:
-                r = gripper.grasp(m.width, m.speed, m.force, m.epsilon_inner, m.epsilon_outer)
+            try:
+                if which == "gripper_homing":
+                    r = gripper.homing()
+                elif which == "gripper_move":
+                    r = gripper.move(m.width, m.speed)
+                else:
+                    r = gripper.grasp(m.width, m.speed, m.force, m.epsilon_inner, m.epsilon_outer)
+            except Exception as exc:  # every query is answered
+                log.exception("gripper %s", which)
+                return answer(False, which, f"the gripper operation failed on the server: {type(exc).__name__}: {exc}")
             answer(r.ok, "" if r.ok else which, r.reason, r.width)
 
         threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()
+
+    def _check_gripper(self, which: str, req: robot_pb2.RobotRequest) -> None:
+        """Every gripper number finite and within the hand's range (a NaN speed once broke the simulator)."""
+        if which not in ("gripper_move", "gripper_grasp"):
+            return
+        m = getattr(req, which)
+        max_w = self.desc.gripper_max_width
+        v.in_range(f"{which}.width", m.width, 0.0, max_w, " m")
+        v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True)
+        if which == "gripper_grasp":
+            v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True)
+            v.in_range(f"{which}.epsilon_inner", m.epsilon_inner, 0.0, max_w, " m")
+            v.in_range(f"{which}.epsilon_outer", m.epsilon_outer, 0.0, max_w, " m")
 
     def on_sim(self, op: str, payload: bytes, reply) -> None:
         def refuse(field: str, reason: str) -> None:
@@ -274,18 +298,35 @@ class Server:
     def _sim(self, op: str, m, reply) -> None:
         backend = self.backend
         ok = lambda: reply(codec.encode(sim_pb2.SimReply(ok=True)))  # noqa: E731
+
+        def on_loop(fn) -> None:
+            """Run ``fn`` on the loop thread between ticks; whatever it raises still gets a reply."""
+            def run() -> None:
+                try:
+                    fn()
+                except Refusal as r:
+                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
+                except Exception as exc:
+                    log.exception("sim/%s", op)
+                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=op, reason=f"failed on the server: "
+                                                                                  f"{type(exc).__name__}: {exc}")))
+
+            self.loop.call_soon(run)
+
         if op == "step":
             if self.config.clock != "lockstep":
                 raise Refusal("ticks", f"stepping needs the lockstep clock; this server runs {self.config.clock}")
             if not 1 <= m.ticks <= MAX_STEP_TICKS:
                 raise Refusal("ticks", f"{m.ticks} is outside [1, {MAX_STEP_TICKS}]")
+            if len(m.sync) > limits.MAX_STEP_SYNC:
+                raise Refusal("sync", f"names {len(m.sync)} stream messages; the limit is {limits.MAX_STEP_SYNC}")
             sync = [(s.sender, s.seq) for s in m.sync]
             before = None
             if m.HasField("apply_wrench"):
-                w = v.vector("apply_wrench.wrench", m.apply_wrench.wrench, 6)
-                frame = m.apply_wrench.frame or "ee"
+                w = v.wrench("apply_wrench.wrench", m.apply_wrench.wrench)
+                frame = v.name("apply_wrench.frame", m.apply_wrench.frame) or "ee"
                 backend.body_id(frame, "apply_wrench.frame")
-                duration = v.non_negative("apply_wrench.duration", m.apply_wrench.duration)
+                duration = v.duration("apply_wrench.duration", m.apply_wrench.duration)
                 before = lambda: backend.apply_wrench(w, frame, duration)  # noqa: E731
             self.loop.gate.request(m.ticks, sync, lambda: reply(self._state_reply()), before)
             return
@@ -300,56 +341,71 @@ class Server:
                 self.engine.reset(backend.state)
                 self.loop.after_next_tick(lambda: reply(self._state_reply()))  # the first state after it
 
-            return self.loop.call_soon(do_reset)
+            return on_loop(do_reset)
         if op == "apply_wrench":
-            w = v.vector("wrench", m.wrench, 6)
-            duration = v.non_negative("duration", m.duration)
-            backend.body_id(m.frame or "ee", "frame")  # refuse an unknown body now
+            w = v.wrench("wrench", m.wrench)
+            duration = v.duration("duration", m.duration)
+            frame = v.name("frame", m.frame) or "ee"
+            backend.body_id(frame, "frame")  # refuse an unknown body now
 
-            return self.loop.call_soon(lambda: (backend.apply_wrench(w, m.frame or "ee", duration), ok()))
+            return on_loop(lambda: (backend.apply_wrench(w, frame, duration), ok()))
         if op == "clear_wrench":
-            return self.loop.call_soon(lambda: (backend.clear_wrench(), ok()))
+            return on_loop(lambda: (backend.clear_wrench(), ok()))
         if op == "body_pose":
-            backend.body_id(m.body, "body")
+            backend.body_id(v.name("body", m.body), "body")
 
             def do_pose() -> None:
                 p, quat = backend.body_pose(m.body)
                 reply(codec.encode(sim_pb2.SimReply(ok=True, pose=common_pb2.Pose(position=p, quaternion=quat))))
 
-            return self.loop.call_soon(do_pose)
+            return on_loop(do_pose)
         if op == "set_body_pose":
+            v.name("body", m.body)
             p, R = v.pose("pose", m.pose)
             quat = geometry.matrix_to_quat(R)
-
-            def do_set() -> None:
-                try:
-                    backend.set_body_pose(m.body, p, quat)
-                except Refusal as r:
-                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
-                    return
-                ok()
-
-            return self.loop.call_soon(do_set)
+            return on_loop(lambda: (backend.set_body_pose(m.body, p, quat), ok()))
         if op == "render":
             width = int(m.width or 960)
             height = int(m.height or 720)
-            if not (16 <= width <= 4096 and 16 <= height <= 4096):
-                raise Refusal("width", f"{width}x{height} is outside 16..4096 pixels")
+            lo, hi = limits.MIN_RENDER_PIXELS, limits.MAX_RENDER_PIXELS
+            if not (lo <= width <= hi and lo <= height <= hi):
+                raise Refusal("width", f"{width}x{height} is outside {lo}..{hi} pixels")
+            camera = v.name("camera", m.camera)
+            if not self._render_slots.acquire(blocking=False):
+                raise Refusal("render", f"{limits.MAX_PENDING_RENDERS} pictures are being drawn (the limit); "
+                                        "ask again when one has come back")
 
-            def snapshot() -> None:
-                data = backend.snapshot_for_render()
+            taken: list = []
+            ready = threading.Event()
 
-                def render() -> None:
-                    try:
-                        png = backend.render(width, height, m.camera, data)
-                    except Refusal as r:
-                        reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
-                        return
-                    reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
+            def snapshot() -> None:  # on the loop thread, between ticks: a copy of three small arrays
+                taken.append(backend.snapshot_for_render())
+                ready.set()
 
-                threading.Thread(target=render, name="vilc-render", daemon=True).start()
+            def render() -> None:  # this thread only waits; the drawing runs in the render worker process
+                try:
+                    draw()
+                finally:
+                    self._render_slots.release()
 
-            return self.loop.call_soon(snapshot)
+            def draw() -> None:
+                try:
+                    if not ready.wait(5.0):
+                        raise Refusal("render", "the loop took no snapshot within 5 s; is the server stopping?")
+                    png = backend.render(width, height, camera, taken[0])
+                except Refusal as r:
+                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
+                    return
+                except Exception as exc:  # every query is answered
+                    log.exception("sim/render")
+                    reply(codec.encode(sim_pb2.SimReply(ok=False, field="render", reason=f"failed on the server: "
+                                                        f"{type(exc).__name__}: {exc}")))
+                    return
+                reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
+
+            on_loop(snapshot)
+            threading.Thread(target=render, name="vilc-render", daemon=True).start()
+            return None
         raise Refusal("op", f"unknown sim op {op}")  # pragma: no cover
 
 

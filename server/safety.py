@@ -29,7 +29,7 @@ from vilc.server.skills.base import Impedance
 
 #: order of the counters in :attr:`Safety.counts` (names of ``SafetyCounters`` fields)
 COUNTERS = ("torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite",
-            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output")
+            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output", "pose_error")
 _I = {name: i for i, name in enumerate(COUNTERS)}
 
 #: below this stiffness [N/m, Nm/rad] the rise-rate bound uses this value, so that a stiffness that

@@ -2,22 +2,32 @@
 
 Called on the network thread for every message; a message is refused — counted, and reported on the
 status key at most once per reason per 100 ms — when it is for another skill, carries a field the
-running skill does not take, or a value that is not finite, not unit, not positive semi-definite,
-negative, or outside the skill's virtual walls. Values above the safety bounds are not refused:
-the safety layer clips them and counts the clip.
+running skill does not take, a ``seq`` not above the last one accepted from its sender, or a value
+that is not finite, not unit, not positive semi-definite, negative, beyond a joint's hard limit, or
+outside the skill's virtual walls. Then the target gate (:class:`StreamGate`, franka-node's and
+franky's): a streamed pose may move at most ``max_jump`` from the previous target and lead the
+measured pose by at most ``max_lead``, clipped onto the limit or refused (``stream_gate.mode``),
+each counted in the state. Stiffness or damping above the safety bounds is not refused: the safety
+layer clips it and counts the clip.
 """
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 
 import numpy as np
+import pinocchio as pin
 
-from vilc.protocol import stream_pb2
+from vilc.protocol import limits, stream_pb2
+from vilc.server.bounded import LRU
+from vilc.server.config import StreamGateConfig
+from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
 from vilc.server.skills.base import StreamSample
-from vilc.server.skills.engine import IDLE_ID, Skill
+from vilc.server.skills.engine import IDLE_ID, Inbox, Skill
 
 FIELDS = ("pose", "twist", "q", "dq", "stiffness", "damping", "tau")
 
@@ -32,8 +42,77 @@ def present_fields(msg: stream_pb2.StreamTarget) -> list[str]:
     return out
 
 
-def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, dof: int) -> StreamSample:
-    """Validate ``msg`` for the running ``skill``; raise Refusal naming the field."""
+def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """The angle [rad] of the rotation from ``R_a`` to ``R_b``, in [0, pi]."""
+    c = (float(np.einsum("ij,ij->", R_a, R_b)) - 1.0) / 2.0  # (trace(R_a^T R_b) - 1) / 2
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def clip_pose(p_ref: np.ndarray, R_ref: np.ndarray, p: np.ndarray, R: np.ndarray, max_m: float,
+              max_rad: float) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """``(p, R)`` moved toward ``(p_ref, R_ref)`` until within ``max_m`` [m] and ``max_rad`` [rad]
+    of it (along the straight line and the geodesic); and whether each part was clipped."""
+    d = p - p_ref
+    dist = math.sqrt(float(d @ d))
+    clip_p = dist > max_m
+    if clip_p:
+        p = p_ref + d * (max_m / dist)
+    angle = rotation_angle(R_ref, R)
+    clip_r = angle > max_rad
+    if clip_r:
+        R = R_ref @ pin.exp3(pin.log3(R_ref.T @ R) * (max_rad / angle))
+    return p, R, clip_p, clip_r
+
+
+class StreamGate:
+    """Limits on a streamed pose target relative to the previous one and to the measured pose.
+
+    ``measured()`` gives the arm's pose now, ``(position (3,), rotation (3, 3))``. Used by one thread
+    (the stream thread); the previous target is kept for the skill it belongs to only.
+    """
+
+    def __init__(self, cfg: StreamGateConfig, measured: Callable[[], tuple[np.ndarray, np.ndarray]]) -> None:
+        self.cfg = cfg
+        self.measured = measured
+        self._prev: tuple[int, np.ndarray, np.ndarray] | None = None
+
+    def check(self, skill_id: int, p: np.ndarray, R: np.ndarray, inbox: Inbox) -> tuple[np.ndarray, np.ndarray]:
+        """The pose to use (clipped in "clip" mode); Refusal in "refuse" mode. Counts in ``inbox``."""
+        cfg = self.cfg
+        prev = self._prev
+        if prev is not None and prev[0] == skill_id:
+            p, R = self._limit(prev[1], prev[2], p, R, cfg.max_jump_m, cfg.max_jump_rad, inbox, "jump",
+                               "from the previous target", "send targets closer together")
+        p_arm, R_arm = self.measured()
+        return self._limit(p_arm, R_arm, p, R, cfg.max_lead_m, cfg.max_lead_rad, inbox, "lead",
+                           "from the arm's measured pose", "stream targets near where the arm is")
+
+    def _limit(self, p_ref: np.ndarray, R_ref: np.ndarray, p: np.ndarray, R: np.ndarray, max_m: float, max_rad: float,
+               inbox: Inbox, kind: str, where: str, advice: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(p, R)`` within the limits of ``(p_ref, R_ref)``, clipped or refused; counted as ``inbox.<kind>``."""
+        q, Rq, cp, cr = clip_pose(p_ref, R_ref, p, R, max_m, max_rad)
+        if not (cp or cr):
+            return p, R
+        setattr(inbox, kind, getattr(inbox, kind) + 1)
+        key = f"max_{kind}"
+        if self.cfg.mode == "refuse":
+            if cp:
+                field, off, limit, unit = "pose.position", float(np.linalg.norm(p - p_ref)), max_m, "m"
+            else:
+                field, off, limit, unit = "pose.quaternion", rotation_angle(R_ref, R), max_rad, "rad"
+            raise Refusal(field, f"is {off:.3f} {unit} {where}; the limit (stream_gate.{key}_{unit}) is "
+                                 f"{limit} {unit}: {advice}")
+        return q, Rq
+
+    def accepted(self, skill_id: int, p: np.ndarray, R: np.ndarray) -> None:
+        self._prev = (skill_id, p, R)
+
+
+def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, desc: RobotDescription, inbox: Inbox | None = None,
+              gate: StreamGate | None = None) -> StreamSample:
+    """Validate ``msg`` for the running ``skill``; raise Refusal naming the field. With ``inbox``, a
+    ``seq`` not above the sender's last accepted one is refused (and counted); with ``gate``, a pose
+    goes through the target gate."""
     if skill.id == IDLE_ID:
         raise Refusal("skill_id", f"no skill is running (message for skill {msg.skill_id}); start a streaming skill first")
     if msg.skill_id != skill.id:
@@ -48,18 +127,27 @@ def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, dof: int) -> StreamSam
             raise Refusal(f, f"skill {skill.id} '{skill.name}' does not take {f}; it takes: {takes}")
     if msg.seq == 0:
         raise Refusal("seq", "must start at 1 and increase per sender")
-    s = StreamSample(msg.skill_id, msg.sender, msg.seq, msg.sent_time)
+    if inbox is not None:
+        last = inbox.accepted_seq.get(msg.sender, 0)
+        if msg.seq <= last:
+            inbox.stale += 1
+            raise Refusal("seq", f"{msg.seq} is not above {last}, the last one accepted from sender {msg.sender:x}: "
+                                 "a replayed or reordered message")
+    s = StreamSample(msg.skill_id, msg.sender, msg.seq, v.finite_number("sent_time", msg.sent_time))
     if "pose" in fields:
-        s.position, s.rotation = v.pose("pose", msg.pose)
-        for wall in skill.spec.walls:
-            if not wall.contains(s.position):
-                raise Refusal("pose.position", f"{np.round(s.position, 4).tolist()} is outside the skill's virtual walls")
+        p, R = v.pose("pose", msg.pose)
+        for wall in skill.spec.walls:  # what was asked; a clip below stays inside (the boxes are convex)
+            if not wall.contains(p):
+                raise Refusal("pose.position", f"{np.round(p, 4).tolist()} is outside the skill's virtual walls")
+        if gate is not None:
+            p, R = gate.check(skill.id, p, R, inbox if inbox is not None else Inbox())
+        s.position, s.rotation = p, R
     if "twist" in fields:
-        s.twist = v.vector("twist", msg.twist, 6)
+        s.twist = v.twist("twist", msg.twist)
     if "q" in fields:
-        s.q = v.vector("q", msg.q, dof)
+        s.q = v.joints("q", msg.q, desc)
     if "dq" in fields:
-        s.dq = v.vector("dq", msg.dq, dof)
+        s.dq = v.joint_velocities("dq", msg.dq, desc)
     if "stiffness" in fields:
         s.stiffness, s.stiffness_diagonal = v.matrix6("stiffness", msg.stiffness)
     if "damping" in fields:
@@ -68,21 +156,26 @@ def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, dof: int) -> StreamSam
         s.damping, diag = v.matrix6("damping", msg.damping)
         s.stiffness_diagonal = s.stiffness_diagonal and diag
     if "tau" in fields:
-        s.tau = v.vector("tau", msg.tau, dof)
+        s.tau = v.joint_torques("tau", msg.tau, desc)
+    if gate is not None and s.position is not None:
+        gate.accepted(skill.id, s.position, s.rotation)
     return s
 
 
 class NoticeLimiter:
-    """At most one notice per reason per ``interval_s``; counts what it held back."""
+    """At most one notice per reason per ``interval_s``, for the ``limits.MAX_NOTICE_KEYS`` reasons
+    seen most recently (a reason quotes the sender's values, so there is no end to distinct ones)."""
 
-    def __init__(self, interval_s: float = 0.1) -> None:
+    def __init__(self, interval_s: float = 0.1, cap: int = limits.MAX_NOTICE_KEYS) -> None:
         self.interval_s = interval_s
-        self._last: dict[str, float] = {}
+        self._last: LRU[str, float] = LRU(cap)
 
     def allow(self, key: str) -> bool:
         now = time.monotonic()
         if now - self._last.get(key, -1e9) >= self.interval_s:
-            self._last[key] = now
+            self._last.set(key, now)
             return True
         return False
 
+    def __len__(self) -> int:
+        return len(self._last)

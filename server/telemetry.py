@@ -17,6 +17,9 @@ from vilc.server.backends.base import RobotState
 from vilc.server.model import RobotModel
 from vilc.server.skills.base import Command, Desired, Impedance, Space
 
+U32 = (1 << 32) - 1  # masks of the State's fixed32 / fixed64 fields
+U64 = (1 << 64) - 1
+
 
 class Telemetry:
     def __init__(self, history_s: float, tick_s: float) -> None:
@@ -33,12 +36,15 @@ class Telemetry:
         self._O_T_EE_d[3, :] = (0.0, 0.0, 0.0, 1.0)
         self._safety = [e.views[f"safety.{n}"] for n in (
             "torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite",
-            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output")]
+            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output", "pose_error")]
+        self._gate = [e.views[f"safety.{n}"] for n in ("stream_stale", "stream_jump", "stream_lead")]
 
     def record(self, seq: int, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance, cmd: Command,
                tau: np.ndarray, skill_id: int, skill_state: int, compute_ns: int, period_ns: int, backend_ns: int,
                deadline_misses: int, stream_seq: int, stream_sent_time: float, safety_counts: np.ndarray,
-               stream_refused: int, stream_superseded: int) -> None:
+               stream_refused: int, stream_superseded: int, stream_gate: tuple[int, int, int] = (0, 0, 0)) -> None:
+        """Encode tick ``seq``'s State into the ring. Never raises on an integer: each is written modulo
+        its field's width (counters wrap; a client's sequence number fills its 64 bits)."""
         e = self.enc
         e.seq[0] = seq
         e.time[0] = state.time
@@ -68,18 +74,20 @@ class Telemetry:
         self._D[:] = imp.D
         e.K_q[:] = imp.K_q
         e.D_q[:] = imp.D_q
-        e.skill_id[0] = skill_id
+        e.skill_id[0] = skill_id & U32
         e.skill_state[0] = skill_state
         e.compute_ns[0] = min(compute_ns, 0xFFFFFFFF)
         e.period_ns[0] = min(period_ns, 0xFFFFFFFF)
         e.backend_ns[0] = min(backend_ns, 0xFFFFFFFF)
-        e.deadline_misses[0] = deadline_misses
-        e.stream_seq[0] = stream_seq
+        e.deadline_misses[0] = deadline_misses & U64
+        e.stream_seq[0] = stream_seq & U64
         e.stream_sent_time[0] = stream_sent_time
         for view, n in zip(self._safety, safety_counts):
-            view[0] = n
-        e.safety_stream_refused[0] = stream_refused
-        e.safety_stream_superseded[0] = stream_superseded
+            view[0] = n  # numpy uint64 → uint32 wraps by itself (a Python int would raise)
+        for view, n in zip(self._gate, stream_gate):
+            view[0] = n & U32
+        e.safety_stream_refused[0] = stream_refused & U32
+        e.safety_stream_superseded[0] = stream_superseded & U32
         e.gripper_width[0] = state.gripper_width
         e.publish_ns[0] = min(self.publish_ns, 0xFFFFFFFF)
         e.model_ns[0] = min(self.model_ns, 0xFFFFFFFF)
@@ -104,7 +112,7 @@ class Telemetry:
         start = oldest
         if since_seq > 0:
             start = max(start, since_seq)
-        elif seconds > 0:
+        elif seconds > 0 and seconds / tick_s < self.capacity:  # longer (even 1e308 s): all that is kept
             start = max(start, latest - int(round(seconds / tick_s)) + 1)
         end = latest if until_seq <= 0 else min(latest, until_seq)
         return start, end

@@ -163,11 +163,30 @@ class ServerTransport:
             return
         self._reply(query, data)
 
-    def _guard(self, what: str, fn: Callable[[], None]) -> None:
+    def _guard(self, what: str, fn: Callable[[], None], query: zenoh.Query | None = None,
+               answered: Callable[[], bool] = lambda: False) -> None:
+        """Run a handler; if it raises, log it and — for a query not ``answered()`` yet — reply with a
+        Refusal naming the failure: every query gets an answer, a handler's bug included."""
         try:
             fn()
-        except Exception:  # a bug in a handler must not take the session down
+        except Exception as exc:  # a bug in a handler must not take the session down
             log.exception("handling %s", what)
+            if query is not None and not answered():
+                self._reply_error(query, what, exc)
+
+    @staticmethod
+    def _reply_error(query: zenoh.Query, what: str, exc: BaseException) -> None:
+        reason = (f"the server failed on this {what} request ({type(exc).__name__}: {exc}); "
+                  "the server keeps running — this is a bug, please report it with the request")
+        try:
+            query.reply_err(codec.encode(common_pb2.Refusal(field=what, reason=reason[:2000])))
+        except Exception:  # the query may be gone already (its reply raced the error)
+            log.exception("replying to a failed %s request", what)
+        finally:
+            try:
+                query.drop()
+            except Exception:
+                pass
 
     def _run_streams(self) -> None:
         ring = self._stream_sub.handler
@@ -190,7 +209,7 @@ class ServerTransport:
                 time.sleep(wait)
 
     def _on_skill(self, query: zenoh.Query) -> None:
-        self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))))
+        self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))), query)
 
     def _on_history(self, query: zenoh.Query) -> None:
         def replies() -> None:
@@ -200,31 +219,38 @@ class ServerTransport:
                     query.reply(query.key_expr, data)
             except Refusal as r:
                 query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
+            except Exception as exc:  # answered, even after some chunks: the client sees the error
+                log.exception("handling history")
+                self._reply_error(query, "history", exc)
             finally:
                 query.drop()
 
         self._guard("history", replies)
 
     def _on_info(self, query: zenoh.Query) -> None:
-        self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info))
+        self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info), query)
+
+    def _deferred(self, query: zenoh.Query) -> tuple[Callable[[bytes], None], Callable[[], bool]]:
+        """A reply function for a handler that answers later (from the outbox), and whether it did."""
+        sent = []
+
+        def reply(data: bytes) -> None:
+            sent.append(True)
+            self.later(lambda: self._reply(query, data))
+
+        return reply, lambda: bool(sent)
 
     def _on_sim(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         op = key.rsplit("/", 1)[-1]
         payload = self._payload(query)
-
-        def reply(data: bytes) -> None:
-            self.later(lambda: self._reply(query, data))
-
-        self._guard("sim", lambda: self.handlers.sim(op, payload, reply))
+        reply, answered = self._deferred(query)
+        self._guard("sim", lambda: self.handlers.sim(op, payload, reply), query, answered)
 
     def _on_robot(self, query: zenoh.Query) -> None:
         payload = self._payload(query)
-
-        def reply(data: bytes) -> None:
-            self.later(lambda: self._reply(query, data))
-
-        self._guard("robot", lambda: self.handlers.robot(payload, reply))
+        reply, answered = self._deferred(query)
+        self._guard("robot", lambda: self.handlers.robot(payload, reply), query, answered)
 
     def close(self) -> None:
         self._stop.set()

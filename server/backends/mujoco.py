@@ -11,7 +11,6 @@ nominal model (:mod:`.observer`) — there is no wrist force sensor, and with
 
 from __future__ import annotations
 
-import io
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ import numpy as np
 from vilc.server.backends import scene as scene_mod
 from vilc.server.backends.base import Backend, Gripper, GripperReply, RobotState
 from vilc.server.backends.observer import MomentumObserver
+from vilc.server.backends.render_worker import RenderError, RenderWorker
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.errors import ConfigError, Refusal
@@ -78,8 +78,8 @@ class MujocoBackend(Backend):
         self._tau = np.zeros(description.dof)
         self._tau_m = np.zeros(description.dof)
         self._qfrc = np.zeros(m.nv)
-        self._render_lock = threading.Lock()
-        self._render_data = mujoco.MjData(m)
+        self._renderer: RenderWorker | None = None  # started on the first picture
+        self._renderer_lock = threading.Lock()
         self._initial_qpos = self.d.qpos.copy()  # objects' poses as built (keyframe of the scene)
 
     # ------------------------------------------------------------------ backend contract
@@ -209,33 +209,34 @@ class MujocoBackend(Backend):
         self.d.qvel[self.m.jnt_dofadr[jnt] : self.m.jnt_dofadr[jnt] + 6] = 0.0
         mujoco.mj_forward(self.m, self.d)
 
-    def snapshot_for_render(self) -> mujoco.MjData:
-        """Copy the current physics state for a renderer on another thread (cheap, no allocation)."""
-        mujoco.mj_copyData(self._render_data, self.m, self.d)
-        return self._render_data
+    def snapshot_for_render(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copy what a picture needs (joint and mocap positions; microseconds), on the loop thread."""
+        d = self.d
+        return d.qpos.copy(), d.mocap_pos.copy(), d.mocap_quat.copy()
 
-    def render(self, width: int, height: int, camera: str, data: mujoco.MjData | None = None) -> bytes:
-        """A PNG of the scene. Needs an OpenGL context (MUJOCO_GL=egl or osmesa)."""
+    def render(self, width: int, height: int, camera: str,
+               snapshot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> bytes:
+        """A PNG of the scene, drawn by a worker process (see :mod:`.render_worker`: in this process the
+        drawing would hold the GIL, and so the loop, for up to 0.6 s). Call it from a worker thread."""
         cams = [self.m.camera(i).name for i in range(self.m.ncam)]
         if camera and camera not in cams:
             raise Refusal("render.camera", f"no camera {camera!r}; cameras: {', '.join(cams)} (or empty: free view)")
-        with self._render_lock:
-            data = data if data is not None else self.d
-            try:
-                renderer = mujoco.Renderer(self.m, height, width)
-            except Exception as exc:  # no GL context on this machine
-                raise Refusal("render", f"offscreen rendering is not available here ({exc}); "
-                              "set MUJOCO_GL=egl (or osmesa with Debian's libosmesa6)") from None
-            try:
-                renderer.update_scene(data, camera=camera if camera else -1)
-                image = renderer.render()
-            finally:
-                renderer.close()
-        from matplotlib import image as mpimg  # lazy: only rendering needs it
+        qpos, mocap_pos, mocap_quat = snapshot if snapshot is not None else self.snapshot_for_render()
+        with self._renderer_lock:
+            if self._renderer is None:
+                self._renderer = RenderWorker(self.m)
+            worker = self._renderer
+        try:
+            return worker.render(width, height, camera, qpos, mocap_pos, mocap_quat)
+        except RenderError as exc:
+            raise Refusal("render", str(exc)) from None
 
-        buf = io.BytesIO()
-        mpimg.imsave(buf, image, format="png")
-        return buf.getvalue()
+    def stop(self) -> None:
+        with self._renderer_lock:
+            worker, self._renderer = self._renderer, None
+        if worker is not None:
+            worker.close()
+        super().stop()
 
 
 class SimGripper(Gripper):

@@ -107,6 +107,7 @@ class Command:
     tau: np.ndarray = field(default_factory=lambda: np.zeros(7))  # [Nm], gravity excluded
     wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))  # h_c [N, Nm] (Cartesian controllers)
     coriolis_wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))  # Jbar^T C dq - Lambda Jdot dq
+    pose_error_clipped: bool = False  # the Cartesian law clipped its pose error this tick (a far target)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vilc.protocol import common_pb2, geometry, skill_pb2
+from vilc.protocol import common_pb2, geometry, limits, skill_pb2
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
@@ -37,8 +37,8 @@ from vilc.server.skills.trajectory.stream import JointStream, PoseStream
 
 DEFAULT_TIME_BUFFER_S = 0.5  # a timed skill without termination ends this long after its trajectory
 DEFAULT_STREAM_TIMEOUT_S = 1.0  # a streaming skill without termination ends after this silence
-MAX_DURATION_S = 3600.0
-MAX_PLAYBACK_SAMPLES = 1_000_000
+MAX_DURATION_S = limits.MAX_DURATION_S
+MAX_PLAYBACK_SAMPLES = limits.MAX_PLAYBACK_SAMPLES
 
 
 @dataclass
@@ -63,10 +63,7 @@ class SkillSpec:
 # ---------------------------------------------------------------------------- generators
 
 def _duration(field: str, value: float) -> float:
-    d = v.positive(field, value, "a positive duration [s]")
-    if d > MAX_DURATION_S:
-        raise Refusal(field, f"{d} s is longer than the {MAX_DURATION_S:.0f} s a single skill may last")
-    return d
+    return v.duration(field, value, positive_only=True)
 
 
 def _min_jerk_joints(m: skill_pb2.MinJerkJoints, ctx: BuildContext) -> TrajectoryGenerator:
@@ -84,8 +81,10 @@ def _linear_pose(m: skill_pb2.LinearPose, ctx: BuildContext) -> TrajectoryGenera
 
 
 def _relative_pose(m: skill_pb2.RelativePose, ctx: BuildContext) -> TrajectoryGenerator:
+    if m.frame not in (skill_pb2.POSE_FRAME_BASE, skill_pb2.POSE_FRAME_EE):
+        raise Refusal("frame", f"{m.frame} is not a PoseFrame; valid: POSE_FRAME_BASE (0), POSE_FRAME_EE (1)")
     if not len(m.delta.quaternion):
-        dp = v.vector("delta.position", m.delta.position, 3)
+        dp = v.position("delta.position", m.delta.position)
         dR = np.eye(3)
     else:
         dp, dR = v.pose("delta", m.delta)
@@ -106,7 +105,7 @@ def _pose_playback(m: skill_pb2.PosePlayback, ctx: BuildContext) -> TrajectoryGe
         raise Refusal("positions", f"has {len(m.positions)} values; expected N*3 (N >= 1 samples of x, y, z)")
     n = len(m.positions) // 3
     if n > MAX_PLAYBACK_SAMPLES:
-        raise Refusal("positions", f"{n} samples is more than {MAX_PLAYBACK_SAMPLES}")
+        raise Refusal("positions", f"{n} samples is more than the limit {MAX_PLAYBACK_SAMPLES}")
     if len(m.quaternions) != 4 * n:
         raise Refusal("quaternions", f"has {len(m.quaternions)} values; expected {4 * n} (4 per position sample)")
     pos = np.asarray(m.positions, dtype=float).reshape(n, 3)
@@ -114,13 +113,16 @@ def _pose_playback(m: skill_pb2.PosePlayback, ctx: BuildContext) -> TrajectoryGe
     bad = np.flatnonzero(~np.all(np.isfinite(pos), axis=1))
     if bad.size:
         raise Refusal(f"positions[{bad[0]}]", "is not finite")
+    bad = np.flatnonzero(~(np.linalg.norm(pos, axis=1) <= limits.MAX_POSITION_M))
+    if bad.size:
+        raise Refusal(f"positions[{bad[0]}]", f"is more than the limit {limits.MAX_POSITION_M} m from the base frame's origin")
     norms = np.linalg.norm(quat, axis=1)
     bad = np.flatnonzero(~(np.abs(norms - 1.0) <= v.UNIT_QUATERNION_TOLERANCE))
     if bad.size:
         raise Refusal(f"quaternions[{bad[0]}]", f"is not a unit quaternion (norm {norms[bad[0]]:.6g})")
     quat = quat / norms[:, None]
-    offset = v.vector("goal_offset", m.goal_offset, 3) if len(m.goal_offset) else np.zeros(3)
-    extend = v.non_negative("extend_s", m.extend_s)
+    offset = v.position("goal_offset", m.goal_offset) if len(m.goal_offset) else np.zeros(3)
+    extend = v.duration("extend_s", m.extend_s)
     if np.any(offset != 0) and extend == 0:
         raise Refusal("extend_s", "is 0 but goal_offset is not: give the time [s] to move to the offset goal")
     stiffness = None
@@ -196,8 +198,13 @@ def _cartesian_impedance(m: skill_pb2.CartesianImpedance, ctx: BuildContext) -> 
     q_null, k_null, d_null = nullspace_params(m.nullspace, ctx)
     law = CartesianLaw(inertia_shaping=m.inertia_shaping, K_M=K_M, geometric=m.geometric_stiffness,
                        coriolis=not m.no_coriolis, acceleration_feedforward=m.acceleration_feedforward,
-                       q_null=q_null, K_null=k_null, D_null=d_null)
+                       q_null=q_null, K_null=k_null, D_null=d_null, max_error=max_pose_error(ctx))
     return CartesianImpedance(K, diagonal, rule, law, variable=m.variable)
+
+
+def max_pose_error(ctx: BuildContext) -> tuple[float, float]:
+    """The Cartesian law's pose-error bound [m], [rad] (safety.max_position_error / max_rotation_error)."""
+    return ctx.config.safety.max_position_error, ctx.config.safety.max_rotation_error
 
 
 def _guide_mode(m: skill_pb2.GuideMode, ctx: BuildContext) -> FeedbackController:
@@ -205,11 +212,7 @@ def _guide_mode(m: skill_pb2.GuideMode, ctx: BuildContext) -> FeedbackController
 
 
 def _torque(m: skill_pb2.TorquePassThrough, ctx: BuildContext) -> FeedbackController:
-    tau = v.vector("tau", m.tau, ctx.desc.dof) if len(m.tau) else np.zeros(ctx.desc.dof)
-    over = np.flatnonzero(np.abs(tau) > ctx.desc.tau_max)
-    if over.size:
-        i = over[0]
-        raise Refusal(f"tau[{i}]", f"{tau[i]} Nm is beyond joint {i + 1}'s torque limit {ctx.desc.tau_max[i]} Nm")
+    tau = v.joint_torques("tau", m.tau, ctx.desc) if len(m.tau) else np.zeros(ctx.desc.dof)
     return TorquePassThrough(tau)
 
 
@@ -230,7 +233,21 @@ CONTROLLERS: dict[str, Callable] = {
 # ---------------------------------------------------------------------------- termination
 
 
-def _termination(m: skill_pb2.Termination, ctx: BuildContext, field: str, walls: list[VirtualWalls]) -> TerminationHandler:
+class _TerminationBudget:
+    """Counts a skill's termination items and walls while they are built (each is checked every tick)."""
+
+    def __init__(self) -> None:
+        self.items = 0
+
+
+def _termination(m: skill_pb2.Termination, ctx: BuildContext, field: str, walls: list[VirtualWalls],
+                 budget: _TerminationBudget | None = None, depth: int = 1) -> TerminationHandler:
+    budget = budget if budget is not None else _TerminationBudget()
+    budget.items += 1
+    if budget.items > limits.MAX_TERMINATION_ITEMS:
+        raise Refusal(field, f"the skill has more than {limits.MAX_TERMINATION_ITEMS} termination items (the limit)")
+    if depth > limits.MAX_TERMINATION_DEPTH:
+        raise Refusal(field, f"any/all compositions are nested deeper than {limits.MAX_TERMINATION_DEPTH} (the limit)")
     kind = m.WhichOneof("kind")
     if kind is None:
         raise Refusal(field, "is empty: set one of any, all, time, final_joints, final_pose, contact, stream_timeout, walls")
@@ -239,10 +256,12 @@ def _termination(m: skill_pb2.Termination, ctx: BuildContext, field: str, walls:
     if kind in ("any", "all"):
         if not len(sub.items):
             raise Refusal(f"{f}.items", "is empty")
-        items = [_termination(item, ctx, f"{f}.items[{i}]", walls) for i, item in enumerate(sub.items)]
+        if len(sub.items) > limits.MAX_TERMINATION_ITEMS:  # refused before any item is built
+            raise Refusal(f"{f}.items", f"has {len(sub.items)} items; the limit is {limits.MAX_TERMINATION_ITEMS}")
+        items = [_termination(item, ctx, f"{f}.items[{i}]", walls, budget, depth + 1) for i, item in enumerate(sub.items)]
         return Any(items) if kind == "any" else All(items)
     if kind == "time":
-        return TimeLimit(v.non_negative(f"{f}.seconds", sub.seconds), v.non_negative(f"{f}.buffer_s", sub.buffer_s))
+        return TimeLimit(v.duration(f"{f}.seconds", sub.seconds), v.duration(f"{f}.buffer_s", sub.buffer_s))
     if kind == "final_joints":
         q = v.joints(f"{f}.q", sub.q, ctx.desc) if len(sub.q) else None
         return FinalJoints(q, v.non_negative(f"{f}.position_tolerance", sub.position_tolerance) or 1e-3,
@@ -259,14 +278,16 @@ def _termination(m: skill_pb2.Termination, ctx: BuildContext, field: str, walls:
             raise Refusal(f, "needs wrench (6) and/or torque (7) thresholds")
         return Contact(wrench, torque)
     if kind == "stream_timeout":
-        return StreamTimeout(v.positive(f"{f}.timeout_s", sub.timeout_s, "a positive timeout [s]"))
+        return StreamTimeout(v.duration(f"{f}.timeout_s", sub.timeout_s, positive_only=True))
     if kind == "walls":
-        lo = v.vector(f"{f}.lower", sub.lower, 3)
-        hi = v.vector(f"{f}.upper", sub.upper, 3)
+        if len(walls) >= limits.MAX_WALLS:
+            raise Refusal(f, f"the skill has more than {limits.MAX_WALLS} virtual-wall boxes (the limit)")
+        lo = v.position(f"{f}.lower", sub.lower)
+        hi = v.position(f"{f}.upper", sub.upper)
         bad = np.flatnonzero(~(lo < hi))
         if bad.size:
             raise Refusal(f"{f}.upper[{bad[0]}]", f"{hi[bad[0]]} is not above lower[{bad[0]}] = {lo[bad[0]]}")
-        wall = VirtualWalls(lo, hi, sub.include_links, v.non_negative(f"{f}.lookahead_s", sub.lookahead_s))
+        wall = VirtualWalls(lo, hi, sub.include_links, v.duration(f"{f}.lookahead_s", sub.lookahead_s))
         walls.append(wall)
         return wall
     raise Refusal(field, f"unknown termination {kind!r}")  # pragma: no cover - oneof is closed
@@ -286,6 +307,7 @@ def _compatible(gen: TrajectoryGenerator, ctrl: FeedbackController, gen_kind: st
 
 def build(request: skill_pb2.SkillRequest, ctx: BuildContext) -> SkillSpec:
     """Validate a SkillRequest; raise Refusal with a field path under ``start.``."""
+    v.name("start.name", request.name)
     gen_kind = request.WhichOneof("trajectory")
     if gen_kind is None:
         raise Refusal("start.trajectory", f"is not set; set one of: {', '.join(GENERATORS)}")

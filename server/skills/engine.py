@@ -19,8 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vilc.protocol import common_pb2, skill_pb2
+from vilc.protocol import common_pb2, limits, skill_pb2
 from vilc.server.backends.base import RobotState
+from vilc.server.bounded import LRU
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.model import RobotModel
@@ -72,30 +73,39 @@ class Skill:
 
 class Inbox:
     """The newest validated stream sample (newest wins) — written by the stream callback thread,
-    read once per tick. Reference assignment is atomic, so no lock is needed."""
+    read once per tick. Reference assignment is atomic, so no lock is needed.
+
+    Per sender it keeps the highest seq that arrived (lockstep barriers) and the highest one accepted
+    (the seq gate), for the ``limits.MAX_STREAM_SENDERS`` senders heard from most recently."""
 
     def __init__(self) -> None:
         self.latest: StreamSample | None = None
         self.refused = 0
         self.superseded = 0
-        self.last_seq: dict[int, int] = {}  # sender → highest seq received (lockstep barriers)
+        self.stale = 0  # refused: seq not above the sender's last accepted one
+        self.jump = 0  # poses that jumped too far from the previous target (clipped or refused)
+        self.lead = 0  # poses too far ahead of the measured pose (clipped or refused)
+        self.last_seq: LRU[int, int] = LRU(limits.MAX_STREAM_SENDERS)  # sender → highest seq received
+        self.accepted_seq: LRU[int, int] = LRU(limits.MAX_STREAM_SENDERS)  # sender → highest seq accepted
 
     def arrived(self, sender: int, seq: int) -> None:
         """A message arrived (valid or not): messages of this sender skipped before it were superseded."""
         last = self.last_seq.get(sender, 0)
         if seq > last:
-            if last:
-                self.superseded += seq - last - 1
-            self.last_seq[sender] = seq
+            if last:  # a hostile jump of the seq is not 2^64 lost messages
+                self.superseded += min(seq - last - 1, limits.MAX_SUPERSEDED_PER_GAP)
+            self.last_seq.set(sender, seq)
 
     def offer(self, sample: StreamSample) -> None:
         prev = self.latest
         if prev is not None and not prev.used:
             self.superseded += 1
+        self.accepted_seq.set(sample.sender, sample.seq)
         self.latest = sample
 
     def seen(self, sender: int, seq: int) -> bool:
         return self.last_seq.get(sender, 0) >= seq
+
 
 
 StatusSink = Callable[[skill_pb2.SkillStatus], None]
@@ -117,7 +127,11 @@ class Engine:
         self.imp = Impedance()
         self.cmd = Command()
         self.tau = np.zeros(desc.dof)
-        self._pending: deque[Skill] = deque()
+        # Skills submitted and not started yet: an immutable tuple, replaced whole under _pending_lock, so
+        # a network thread iterates its own snapshot while the loop takes them; the loop only *tries*
+        # the lock (held for a tuple concatenation) and takes them a tick later when it is busy.
+        self._pending: tuple[Skill, ...] = ()
+        self._pending_lock = threading.Lock()
         self._stops: deque[int] = deque()
         self._next_id = 1
         self._id_lock = threading.Lock()  # skills arrive on several network threads
@@ -145,12 +159,15 @@ class Engine:
             self._next_id += 1
         if before is not None:
             before(skill_id)
-        self._pending.append(Skill(skill_id, spec))
+        skill = Skill(skill_id, spec)
+        with self._pending_lock:
+            self._pending = self._pending + (skill,)
         return skill_id
 
     def request_stop(self, skill_id: int) -> tuple[bool, str]:
+        pending = self._pending  # read before current: a skill the loop starts meanwhile is in one of them
         current = self.current
-        if skill_id and skill_id != current.id and all(s.id != skill_id for s in self._pending):
+        if skill_id and skill_id != current.id and all(s.id != skill_id for s in pending):
             if current.id == IDLE_ID:
                 return False, f"skill {skill_id} is not running (no skill is running)"
             return False, f"skill {skill_id} is not running (skill {current.id} '{current.name}' is)"
@@ -160,10 +177,11 @@ class Engine:
     def stream_target(self, skill_id: int) -> Skill:
         """The skill a stream message for ``skill_id`` goes to: the running one, or one submitted
         but not started yet (so a client may stream right after its skill was accepted)."""
+        pending = self._pending  # a snapshot (the tuple is never changed in place), read before current
         current = self.current
         if skill_id == current.id:
             return current
-        for skill in reversed(self._pending):
+        for skill in reversed(pending):
             if skill.id == skill_id:
                 return skill
         return current
@@ -186,7 +204,8 @@ class Engine:
         if skill.id != IDLE_ID:
             self._finish(skill, common_pb2.SKILL_STOPPED, common_pb2.TERMINATION_STOP_REQUESTED,
                          "the simulation was reset", state)
-        self._pending.clear()
+        with self._pending_lock:  # a loop command between ticks, not the tick: it may wait
+            self._pending = ()
         self.current = self._idle_hold(None, None)
         self._start_skill(self.current, state)
         self.safety.reset_torque(np.zeros(self.desc.dof))
@@ -218,7 +237,7 @@ class Engine:
             self.seq, state, self.model, self.desired, self.imp, self.cmd, self.tau, skill.id,
             common_pb2.SKILL_IDLE if skill.id == IDLE_ID else skill.state, self.compute_ns, self.period_ns,
             self.backend_ns, self.deadline_misses, self.stream_seq, self.stream_sent_time, self.safety.counts,
-            self.inbox.refused, self.inbox.superseded)
+            self.inbox.refused, self.inbox.superseded, (self.inbox.stale, self.inbox.jump, self.inbox.lead))
         self.seq += 1
         return self.tau
 
@@ -238,7 +257,10 @@ class Engine:
             ctrl.damping(ctx, imp)
             if ctrl.cartesian:
                 self.safety.limit_damping(imp)
+            cmd.pose_error_clipped = False
             ctrl.torque(ctx, des, imp, cmd)
+            if cmd.pose_error_clipped:
+                self.safety.count("pose_error")
         except Exception as exc:  # a part's bug must not stop the loop
             log.exception("skill %d '%s' raised; holding", skill.id, skill.name)
             return Ending(common_pb2.TERMINATION_NON_FINITE, f"controller error: {type(exc).__name__}: {exc}")
@@ -255,11 +277,12 @@ class Engine:
 
     # ------------------------------------------------------------------ skill life
     def _take_pending(self, state: RobotState) -> None:
-        if not self._pending:
-            return
+        if not self._pending or not self._pending_lock.acquire(blocking=False):
+            return  # nothing new, or a network thread is appending right now: the next tick takes it
+        pending, self._pending = self._pending, ()
+        self._pending_lock.release()
         newest = None
-        while self._pending:
-            skill = self._pending.popleft()
+        for skill in pending:
             if newest is not None:  # replaced before it ever ran
                 self._finish(newest, common_pb2.SKILL_PREEMPTED, common_pb2.TERMINATION_PREEMPTED,
                              f"replaced by skill {skill.id} before it started", state)
@@ -353,7 +376,8 @@ class Engine:
             law = ctrl.law
             hold_ctrl = CartesianImpedance(K, self.imp.diagonal, DampingRule("explicit", D=D),
                                            CartesianLaw(inertia_shaping=False, geometric=law.geometric,
-                                                        coriolis=law.coriolis, K_null=law.K_null, D_null=law.D_null))
+                                                        coriolis=law.coriolis, K_null=law.K_null, D_null=law.D_null,
+                                                        max_error=law.max_error))
             gen = Hold(Space.CARTESIAN, position=des.position if hold_desired else None,
                        rotation=des.rotation if hold_desired else None)
         elif isinstance(ctrl, JointImpedance) and ending is not None and ending.reason not in FAILED_REASONS:

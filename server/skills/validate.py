@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from vilc.protocol import geometry
+from vilc.protocol import geometry, limits
 from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
 
@@ -35,6 +35,67 @@ def non_negative(field: str, value: float) -> float:
     if not v >= 0:
         raise Refusal(field, f"{v} is negative; it must be >= 0")
     return v
+
+
+def at_most(field: str, value: float, upper: float, unit: str = "") -> float:
+    """A finite number ``<= upper`` (an absurd-value bound from :mod:`vilc.protocol.limits`)."""
+    v = finite_number(field, value)
+    if not v <= upper:
+        raise Refusal(field, f"{v:g}{unit} is above the limit {upper:g}{unit}")
+    return v
+
+
+def in_range(field: str, value: float, lower: float, upper: float, unit: str = "", *, open_lower: bool = False) -> float:
+    """A finite number in [lower, upper] (or (lower, upper] with ``open_lower``)."""
+    v = finite_number(field, value)
+    if not (v > lower if open_lower else v >= lower) or not v <= upper:
+        lo = "(" if open_lower else "["
+        raise Refusal(field, f"{v:g}{unit} is outside {lo}{lower:g}, {upper:g}]{unit}")
+    return v
+
+
+def duration(field: str, value: float, *, positive_only: bool = False) -> float:
+    """A duration [s]: finite, >= 0 (> 0 with ``positive_only``), at most limits.MAX_DURATION_S."""
+    v = positive(field, value, "a positive duration [s]") if positive_only else non_negative(field, value)
+    if not v <= limits.MAX_DURATION_S:
+        raise Refusal(field, f"{v:g} s is longer than the limit {limits.MAX_DURATION_S:g} s")
+    return v
+
+
+def name(field: str, text: str) -> str:
+    """A label or a body/camera/frame name, at most limits.MAX_NAME_CHARS characters."""
+    if len(text) > limits.MAX_NAME_CHARS:
+        raise Refusal(field, f"has {len(text)} characters; the limit is {limits.MAX_NAME_CHARS}")
+    return text
+
+
+def norm_at_most(field: str, values: np.ndarray, upper: float, unit: str) -> None:
+    n = math.sqrt(float(values @ values))
+    if not n <= upper:
+        raise Refusal(field, f"its norm {n:g} {unit} is above the limit {upper:g} {unit}")
+
+
+def position(field: str, values: Sequence[float]) -> np.ndarray:
+    """A position [m], shape (3,), within limits.MAX_POSITION_M of the base frame's origin."""
+    p = vector(field, values, 3)
+    norm_at_most(field, p, limits.MAX_POSITION_M, "m from the base frame's origin")
+    return p
+
+
+def wrench(field: str, values: Sequence[float]) -> np.ndarray:
+    """A wrench (f, m) [N, Nm], shape (6,), with |f| and |m| within the limits of a simulated push."""
+    w = vector(field, values, 6)
+    norm_at_most(field, w[:3], limits.MAX_WRENCH_FORCE_N, "N (force)")
+    norm_at_most(field, w[3:], limits.MAX_WRENCH_TORQUE_NM, "Nm (torque)")
+    return w
+
+
+def twist(field: str, values: Sequence[float]) -> np.ndarray:
+    """A twist (v, w) [m/s, rad/s], shape (6,), within Franka's Cartesian velocity limits."""
+    t = vector(field, values, 6)
+    norm_at_most(field, t[:3], limits.MAX_LINEAR_VELOCITY, "m/s (linear velocity)")
+    norm_at_most(field, t[3:], limits.MAX_ANGULAR_VELOCITY, "rad/s (angular velocity)")
+    return t
 
 
 def vector(field: str, values: Sequence[float], n: int | tuple[int, ...], *, lower: float | None = None,
@@ -83,7 +144,7 @@ def pose(field: str, msg) -> tuple[np.ndarray, np.ndarray]:
     """Position (3,) and rotation matrix (3, 3) of a ``Pose`` message."""
     if not len(msg.position) and not len(msg.quaternion):
         raise Refusal(field, "is missing (a pose needs position (3) and quaternion (4))")
-    p = vector(f"{field}.position", msg.position, 3)
+    p = position(f"{field}.position", msg.position)
     q = quaternion(f"{field}.quaternion", msg.quaternion)
     return p, geometry.quat_to_matrix(q)
 
@@ -134,3 +195,23 @@ def per_joint(field: str, values: Sequence[float], desc: RobotDescription, defau
         v = vector(field, values, 1, lower=lower, upper=upper)
         return np.full(desc.dof, v[0])
     return vector(field, values, desc.dof, lower=lower, upper=upper)
+
+
+def _within_joint_limits(field: str, values: Sequence[float], desc: RobotDescription, limit: np.ndarray,
+                         what: str, unit: str) -> np.ndarray:
+    x = vector(field, values, desc.dof)
+    over = np.flatnonzero(~(np.abs(x) <= limit))
+    if over.size:
+        i = over[0]
+        raise Refusal(f"{field}[{i}]", f"{x[i]:.4f} {unit} is beyond joint {i + 1}'s {what} limit {limit[i]:.4f} {unit}")
+    return x
+
+
+def joint_velocities(field: str, values: Sequence[float], desc: RobotDescription) -> np.ndarray:
+    """Joint velocities [rad/s], shape (7,), within each joint's maximum speed."""
+    return _within_joint_limits(field, values, desc, desc.dq_max, "velocity", "rad/s")
+
+
+def joint_torques(field: str, values: Sequence[float], desc: RobotDescription) -> np.ndarray:
+    """Joint torques [Nm], shape (7,), within each joint's torque limit."""
+    return _within_joint_limits(field, values, desc, desc.tau_max, "torque", "Nm")

@@ -1,7 +1,12 @@
 """pyproject.toml lists every package of the four folders: a `pip install .` (not editable) ships them all."""
 
-import tomllib
+import sys
 from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser from PyPI
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -24,6 +24,12 @@ the stiffness blocks expressed in the end-effector frame. Note the factor betwee
 law's rotational stiffness acts on ``eps = sin(theta/2) axis`` (as in the thesis and in Franka's own
 example controller), so a small rotation ``theta`` is resisted by ``k theta / 2``; the geometric law's
 ``2 E^T eps`` gives ``k theta``.
+
+The pose error is clipped before either law sees it: its translation to ``max_error[0]`` [m] and its
+rotation to ``max_error[1]`` [rad] (SERL's ``serl_franka_controllers`` clip their error the same way,
+per axis, with ``translational_clip_*`` / ``rotational_clip_*``), so a target far from the arm —
+a jump, a typo — pulls with at most ``K`` times the bound, not with the torque clamp. Within the
+bounds the law is unchanged. A clipped tick sets ``Command.pose_error_clipped`` (counted).
 """
 
 from __future__ import annotations
@@ -59,8 +65,12 @@ def orientation_error(R_e: np.ndarray, R_d: np.ndarray) -> tuple[float, np.ndarr
 class CartesianLaw:
     def __init__(self, *, inertia_shaping: bool = False, K_M: np.ndarray | None = None, geometric: bool = False,
                  coriolis: bool = True, acceleration_feedforward: bool = False, q_null: np.ndarray | None = None,
-                 K_null: np.ndarray | None = None, D_null: np.ndarray | None = None) -> None:
+                 K_null: np.ndarray | None = None, D_null: np.ndarray | None = None,
+                 max_error: tuple[float, float] = (0.1, 0.5)) -> None:
         self.inertia_shaping = inertia_shaping
+        self.max_error = (float(max_error[0]), float(max_error[1]))
+        self._max_eps = math.sin(min(self.max_error[1], math.pi) / 2.0)  # |eps| = sin(theta / 2)
+        self._R_d = np.eye(3)  # the (clipped) desired rotation the geometric law uses
         self.K_M_inv = None if K_M is None else np.linalg.inv(np.asarray(K_M, float))
         self.geometric = geometric
         self.coriolis = coriolis
@@ -78,14 +88,31 @@ class CartesianLaw:
         if self.q_null is None:
             self.q_null = ctx.state.q.copy()
 
-    def pose_error(self, model, desired: Desired) -> None:
-        np.subtract(desired.position, model.position, out=self.dx[:3])
+    def pose_error(self, model, desired: Desired) -> bool:
+        """``dx`` = [p_d - p; R_e eps], clipped to ``max_error``; True when it was clipped."""
+        dp = self.dx[:3]
+        np.subtract(desired.position, model.position, out=dp)
         _, eps = orientation_error(model.rotation, desired.rotation)
+        clipped = False
+        n = math.sqrt(float(dp @ dp))
+        if n > self.max_error[0]:
+            dp *= self.max_error[0] / n
+            clipped = True
+        n_eps = math.sqrt(float(eps @ eps))
+        if n_eps > self._max_eps:
+            if self.geometric:  # the geometric law takes rotations: turn toward R_d by max_error[1] only
+                axis = eps / n_eps
+                self._R_d[:] = model.rotation @ pin.exp3(axis * self.max_error[1])
+            eps = eps * (self._max_eps / n_eps)
+            clipped = True
+        elif self.geometric:
+            self._R_d[:] = desired.rotation
         np.dot(model.rotation, eps, out=self.dx[3:])
+        return clipped
 
     def _geometric_wrench(self, model, desired: Desired, K: np.ndarray, out: np.ndarray) -> None:
         """h_Delta of (2.17)–(2.18); K's 3x3 diagonal blocks are K_Pt and K_Po in the EE frame."""
-        R_e, R_d = model.rotation, desired.rotation
+        R_e, R_d = model.rotation, self._R_d
         dp = self.dx[:3]
         K_t, K_o = K[:3, :3], K[3:, 3:]
         K1 = 0.5 * (R_d @ K_t @ R_d.T) + 0.5 * (R_e @ K_t @ R_e.T)
@@ -98,7 +125,7 @@ class CartesianLaw:
     def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
         model, state = ctx.model, ctx.state
         model.dynamics()
-        self.pose_error(model, desired)
+        out.pose_error_clipped = self.pose_error(model, desired)
         np.subtract(desired.twist, model.twist, out=self.dv)
         h = self._h
         if self.geometric:

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from vilc.protocol import codec, geometry, model_pb2
+from vilc.protocol import codec, geometry, limits, model_pb2
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
 from vilc.server.skills.base import Desired, FeedbackController, Impedance, TickContext
@@ -49,6 +49,8 @@ class MLP:
                                                 "it was exported; export it again")
         if len(model.layers) == 0:
             raise Refusal("model.layers", "is empty")
+        if len(model.layers) > limits.MAX_MODEL_LAYERS:  # it is evaluated inside the 1 ms tick
+            raise Refusal("model.layers", f"has {len(model.layers)} layers; the limit is {limits.MAX_MODEL_LAYERS}")
         self.mean = v.vector("model.input_mean", model.input_mean, N_FEATURES)
         self.std = v.vector("model.input_std", model.input_std, N_FEATURES)
         bad = np.flatnonzero(~(self.std > 0))
@@ -75,8 +77,8 @@ class MLP:
                 raise Refusal(f"{f}.in_features", f"is {layer.in_features} but the previous layer gives {width}: "
                                                   "the layer shapes do not chain")
             n_out = layer.out_features
-            if not 1 <= n_out <= 4096:
-                raise Refusal(f"{f}.out_features", f"{n_out} is outside 1..4096")
+            if not 1 <= n_out <= limits.MAX_MODEL_UNITS:
+                raise Refusal(f"{f}.out_features", f"{n_out} is outside 1..{limits.MAX_MODEL_UNITS} (the limit)")
             if len(layer.weight) != n_out * width:
                 raise Refusal(f"{f}.weight", f"has {len(layer.weight)} values; expected {n_out} x {width} = {n_out * width}")
             W = np.asarray(layer.weight, dtype=float).reshape(n_out, width)
@@ -197,7 +199,7 @@ class LearnedImpedance(CartesianLawController):
 
 def build_learned(m, ctx) -> FeedbackController:
     """From a ``LearnedImpedance`` message (skill.proto)."""
-    from vilc.server.skills.build import damping_rule, nullspace_params
+    from vilc.server.skills.build import damping_rule, max_pose_error, nullspace_params
 
     if not m.HasField("model"):
         raise Refusal("model", "is missing: export a trained model (vilc.client.learning.export) into this field")
@@ -210,7 +212,7 @@ def build_learned(m, ctx) -> FeedbackController:
         else np.array(DEFAULT_ROTATIONAL)
     rule = damping_rule(None, [], m.damping_ratio if m.HasField("damping_ratio") else None)
     q_null, k_null, d_null = nullspace_params(m.nullspace, ctx)
-    law = CartesianLaw(q_null=q_null, K_null=k_null, D_null=d_null)
+    law = CartesianLaw(q_null=q_null, K_null=k_null, D_null=d_null, max_error=max_pose_error(ctx))
     ctrl = LearnedImpedance(mlp, rot, rule, law, guard=not m.disable_stability_guard)
     ctrl.varying = not m.disable_stability_guard
     return ctrl
