@@ -78,6 +78,20 @@ def make_backend(config: ServerConfig, desc: description_mod.RobotDescription) -
     return make_libfranka_backend(desc, config)
 
 
+def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod.RobotDescription) -> None:
+    """Every gripper number finite and within the hand's range (a NaN speed once broke the simulator)."""
+    if which not in ("gripper_move", "gripper_grasp"):
+        return
+    m = getattr(req, which)
+    max_w = desc.gripper_max_width
+    v.in_range(f"{which}.width", m.width, 0.0, max_w, " m")
+    v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True)
+    if which == "gripper_grasp":
+        v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True)
+        v.in_range(f"{which}.epsilon_inner", m.epsilon_inner, 0.0, max_w, " m")
+        v.in_range(f"{which}.epsilon_outer", m.epsilon_outer, 0.0, max_w, " m")
+
+
 class Server:
     """Everything of one robot's server, wired; :meth:`run` blocks in the loop."""
 
@@ -230,7 +244,7 @@ class Server:
 
             return self.loop.call_soon(do_recover)
         try:
-            self._check_gripper(which, req)
+            check_gripper(which, req, self.desc)
         except Refusal as r:
             return answer(False, r.field, r.reason)
         gripper = backend.gripper
@@ -253,19 +267,6 @@ class Server:
             answer(r.ok, "" if r.ok else which, r.reason, r.width)
 
         threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()
-
-    def _check_gripper(self, which: str, req: robot_pb2.RobotRequest) -> None:
-        """Every gripper number finite and within the hand's range (a NaN speed once broke the simulator)."""
-        if which not in ("gripper_move", "gripper_grasp"):
-            return
-        m = getattr(req, which)
-        max_w = self.desc.gripper_max_width
-        v.in_range(f"{which}.width", m.width, 0.0, max_w, " m")
-        v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True)
-        if which == "gripper_grasp":
-            v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True)
-            v.in_range(f"{which}.epsilon_inner", m.epsilon_inner, 0.0, max_w, " m")
-            v.in_range(f"{which}.epsilon_outer", m.epsilon_outer, 0.0, max_w, " m")
 
     def on_sim(self, op: str, payload: bytes, reply) -> None:
         def refuse(field: str, reason: str) -> None:

@@ -70,7 +70,7 @@ def name(field: str, text: str) -> str:
 
 
 def norm_at_most(field: str, values: np.ndarray, upper: float, unit: str) -> None:
-    n = math.sqrt(float(values @ values))
+    n = math.hypot(*values.tolist())  # scaled: no overflow for 1e308
     if not n <= upper:
         raise Refusal(field, f"its norm {n:g} {unit} is above the limit {upper:g} {unit}")
 
@@ -134,7 +134,7 @@ def vector(field: str, values: Sequence[float], n: int | tuple[int, ...], *, low
 def quaternion(field: str, values: Sequence[float]) -> np.ndarray:
     """A unit quaternion (w, x, y, z); refused unless its norm is 1 within 1e-3; returned normalised."""
     q = vector(field, values, 4)
-    norm = math.sqrt(float(q @ q))
+    norm = math.hypot(*q.tolist())
     if not abs(norm - 1.0) <= UNIT_QUATERNION_TOLERANCE:
         raise Refusal(field, f"is not a unit quaternion (norm {norm:.6g}); send (w, x, y, z) with norm 1")
     return q / norm
