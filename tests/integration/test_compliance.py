@@ -179,7 +179,8 @@ def test_a_stalled_stream_is_held_within_20_ms(rig):
     cols = arm.history(since_seq=result.start_seq, until_seq=result.end_seq + 50)
     used = np.flatnonzero(cols["stream_seq"] == last_sent)
     last_arrival = int(cols["seq"][used[0]])
-    assert result.end_seq - last_arrival <= 20, f"held {result.end_seq - last_arrival} ms after the last message"
+    # the timeout (10 ms) includes the tick on which it fires: the hold commands 10 ticks after the last message's
+    assert result.end_seq - last_arrival == 10, f"held {result.end_seq - last_arrival} ms after the last message"
     after = cols["seq"] > result.end_seq
     assert np.all(cols["skill_id"][after] == 0)  # the idle hold took over
     assert np.ptp(cols["O_T_EE_d"][after][:, 12:15], axis=0).max() < 1e-12  # and keeps one pose
