@@ -40,13 +40,18 @@ def _raw(arm: Arm, skill_id: int, seq: int, position, quaternion, sender: int) -
         pose=common_pb2.Pose(position=list(position), quaternion=list(quaternion)))))
 
 
+def _stream_here(arm: Arm, sim: Sim, ticks: int):
+    """Start an impedance stream (the clock held) and run ``ticks``; the stream and the arm's pose."""
+    stream = arm.start_impedance_stream(stiffness=[K_TRANS] * 3 + [40] * 3, timeout_s=10.0)
+    sim.step(ticks, arms=(arm,))
+    return stream, arm.state.position.copy(), arm.state.quaternion
+
+
 @pytest.mark.timeout(120)
 def test_two_stream_messages_with_a_64_bit_seq_leave_the_server_ticking(rig):
     server, arm, sim = rig
     with sim.lockstep(arm):
-        stream = arm.start_impedance_stream(stiffness=[K_TRANS] * 3 + [40] * 3, timeout_s=10.0)
-        sim.step(5, arms=(arm,))
-        p, q = arm.state.position.copy(), arm.state.quaternion
+        stream, p, q = _stream_here(arm, sim, 5)
         for seq in (1, U64):
             _raw(arm, stream.skill_id, seq, p, q, 98)
             sim.step(5, sync=[(98, seq)], arms=(arm,))
@@ -72,9 +77,7 @@ def _assert_bounded_spring(cols, mask) -> np.ndarray:
 def test_the_target_gate_clips_a_far_target_refuses_an_old_seq_and_clips_a_1_m_jump(rig):
     server, arm, sim = rig
     with sim.lockstep(arm):
-        stream = arm.start_impedance_stream(stiffness=[K_TRANS] * 3 + [40] * 3, timeout_s=10.0)
-        sim.step(20, arms=(arm,))
-        p0, q0 = arm.state.position.copy(), arm.state.quaternion
+        stream, p0, q0 = _stream_here(arm, sim, 20)
         s0 = dict(arm.state.safety)
         seq0 = arm.state.seq
         _raw(arm, stream.skill_id, 10, p0 + [0, 0.5, 0], q0, 99)  # 50 cm from the arm: led by 10 cm at most
