@@ -46,6 +46,10 @@ MAX_MODEL_UNITS = 512
 MAX_STEP_TICKS = 1_000_000
 #: stream messages a lockstep step may wait for
 MAX_STEP_SYNC = 64
+#: lockstep steps queued and not started, and simulator/robot operations queued for the loop thread
+#: (each runs between two ticks); more are refused as busy
+MAX_PENDING_STEPS = 64
+MAX_LOOP_COMMANDS = 256
 #: senders whose last sequence number the server remembers (least recently heard forgotten first)
 MAX_STREAM_SENDERS = 1024
 #: distinct refusal reasons the stream-notice limiter remembers

@@ -78,6 +78,23 @@ def make_backend(config: ServerConfig, desc: description_mod.RobotDescription) -
     return make_libfranka_backend(desc, config)
 
 
+def busy(queued: int, limit: int, what: str) -> None:
+    """Refuse a request when ``queued`` of its kind wait already (a flood must not grow the queue)."""
+    if queued >= limit:
+        raise Refusal("op", f"{queued} {what} are queued (the limit is {limit}); ask again when one has come back")
+
+
+def guarded(fn, what: str):
+    """``fn`` with its exceptions logged, for code that runs on the loop thread."""
+    def run() -> None:
+        try:
+            fn()
+        except Exception:
+            log.exception("%s failed", what)
+
+    return run
+
+
 def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod.RobotDescription) -> None:
     """Every gripper number finite and within the hand's range (a NaN speed once broke the simulator)."""
     if which not in ("gripper_move", "gripper_grasp"):
@@ -236,12 +253,22 @@ class Server:
         backend = self.backend
         if which == "recover":
             def do_recover() -> None:
+                try:
+                    recover()
+                except Exception as exc:  # every query is answered
+                    log.exception("recover")
+                    answer(False, "recover", f"failed on the server: {type(exc).__name__}: {exc}")
+
+            def recover() -> None:
                 faulted = bool(getattr(backend, "fault", ""))
                 reason = backend.recover()
                 if faulted and not reason:
                     self.engine.reset(backend.state)  # hold where the arm is now, not where it was
                 answer(not reason, "" if not reason else "recover", reason)
 
+            if self.loop.pending_commands >= limits.MAX_LOOP_COMMANDS:
+                return answer(False, "recover", f"{limits.MAX_LOOP_COMMANDS} operations are queued for the loop; "
+                                                "ask again when one has come back")
             return self.loop.call_soon(do_recover)
         try:
             check_gripper(which, req, self.desc)
@@ -312,6 +339,7 @@ class Server:
                     reply(codec.encode(sim_pb2.SimReply(ok=False, field=op, reason=f"failed on the server: "
                                                                                   f"{type(exc).__name__}: {exc}")))
 
+            busy(self.loop.pending_commands, limits.MAX_LOOP_COMMANDS, "simulator operations")
             self.loop.call_soon(run)
 
         if op == "step":
@@ -321,6 +349,7 @@ class Server:
                 raise Refusal("ticks", f"{m.ticks} is outside [1, {MAX_STEP_TICKS}]")
             if len(m.sync) > limits.MAX_STEP_SYNC:
                 raise Refusal("sync", f"names {len(m.sync)} stream messages; the limit is {limits.MAX_STEP_SYNC}")
+            busy(self.loop.gate.pending, limits.MAX_PENDING_STEPS, "steps")
             sync = [(s.sender, s.seq) for s in m.sync]
             before = None
             if m.HasField("apply_wrench"):
@@ -329,7 +358,9 @@ class Server:
                 backend.body_id(frame, "apply_wrench.frame")
                 duration = v.duration("apply_wrench.duration", m.apply_wrench.duration)
                 before = lambda: backend.apply_wrench(w, frame, duration)  # noqa: E731
-            self.loop.gate.request(m.ticks, sync, lambda: reply(self._state_reply()), before)
+            # both run on the loop thread inside the clock's gate: whatever they raise stays here
+            self.loop.gate.request(m.ticks, sync, guarded(lambda: reply(self._state_reply()), "sim/step reply"),
+                                   guarded(before, "sim/step wrench") if before is not None else None)
             return
         if op == "release":
             self.loop.gate.release()
@@ -404,7 +435,11 @@ class Server:
                     return
                 reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
 
-            on_loop(snapshot)
+            try:
+                on_loop(snapshot)
+            except Refusal:
+                self._render_slots.release()
+                raise
             threading.Thread(target=render, name="vilc-render", daemon=True).start()
             return None
         raise Refusal("op", f"unknown sim op {op}")  # pragma: no cover

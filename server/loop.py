@@ -116,6 +116,11 @@ class StepGate:
         self._last_request = time.monotonic()
         self._event.set()
 
+    @property
+    def pending(self) -> int:
+        """Step requests queued and not started yet."""
+        return len(self._requests)
+
     def release(self) -> None:
         self.holding = False
         self._event.set()
@@ -193,6 +198,11 @@ class Loop:
         """Run ``fn`` on the loop thread before the next tick (sim operations, from network threads)."""
         self._commands.append(fn)
         self.gate.wake()
+
+    @property
+    def pending_commands(self) -> int:
+        """Commands queued for the loop thread and not run yet."""
+        return len(self._commands)
 
     def after_next_tick(self, fn: Callable[[], None]) -> None:
         """From the loop thread (a command): run ``fn`` once the next tick's state is recorded — a reply
