@@ -101,12 +101,12 @@ def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod
         return
     m = getattr(req, which)
     max_w = desc.gripper_max_width
-    v.in_range(f"{which}.width", m.width, 0.0, max_w, " m")
-    v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True)
+    v.in_range(f"{which}.width", m.width, 0.0, max_w, " m", name="width")
+    v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True, name="speed")
     if which == "gripper_grasp":
-        v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True)
-        v.in_range(f"{which}.epsilon_inner", m.epsilon_inner, 0.0, max_w, " m")
-        v.in_range(f"{which}.epsilon_outer", m.epsilon_outer, 0.0, max_w, " m")
+        v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True, name="force")
+        for eps in ("epsilon_inner", "epsilon_outer"):
+            v.in_range(f"{which}.{eps}", getattr(m, eps), 0.0, max_w, " m", name=eps)
 
 
 class Server:

@@ -45,12 +45,13 @@ def at_most(field: str, value: float, upper: float, unit: str = "") -> float:
     return v
 
 
-def in_range(field: str, value: float, lower: float, upper: float, unit: str = "", *, open_lower: bool = False) -> float:
-    """A finite number in [lower, upper] (or (lower, upper] with ``open_lower``)."""
+def in_range(field: str, value: float, lower: float, upper: float, unit: str = "", *, open_lower: bool = False,
+             name: str = "") -> float:
+    """A finite number in [lower, upper] (or (lower, upper] with ``open_lower``); ``name`` opens the reason."""
     v = finite_number(field, value)
     if not (v > lower if open_lower else v >= lower) or not v <= upper:
         lo = "(" if open_lower else "["
-        raise Refusal(field, f"{v:g}{unit} is outside {lo}{lower:g}, {upper:g}]{unit}")
+        raise Refusal(field, f"{name + ' ' if name else ''}{v:g}{unit} is outside {lo}{lower:g}, {upper:g}]{unit}")
     return v
 
 
