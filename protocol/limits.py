@@ -70,6 +70,11 @@ MAX_ANGULAR_VELOCITY = 2.5
 #: the Franka Hand: fastest finger opening speed [m/s] and largest grasp force [N]
 MAX_GRIPPER_SPEED = 0.2
 MAX_GRIPPER_FORCE = 140.0
+#: any stiffness, damping or inertia value [N/m, Nm/rad, Ns/m, Nms/rad, kg]: far above every safety bound
+#: (which clips what passes), so that only absurd numbers are refused
+MAX_IMPEDANCE = 1e6
+#: a recorded trajectory's sample rate [Hz]
+MAX_RATE_HZ = 10_000.0
 #: a rendered picture's side [pixels]
 MIN_RENDER_PIXELS = 16
 MAX_RENDER_PIXELS = 4096

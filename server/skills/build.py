@@ -100,7 +100,7 @@ def _joint_stream(m: skill_pb2.JointStream, ctx: BuildContext) -> TrajectoryGene
 
 
 def _pose_playback(m: skill_pb2.PosePlayback, ctx: BuildContext) -> TrajectoryGenerator:
-    rate = v.positive("rate_hz", m.rate_hz, "a positive rate [Hz]")
+    rate = v.in_range("rate_hz", m.rate_hz, 0.0, limits.MAX_RATE_HZ, " Hz", open_lower=True)
     if len(m.positions) == 0 or len(m.positions) % 3:
         raise Refusal("positions", f"has {len(m.positions)} values; expected N*3 (N >= 1 samples of x, y, z)")
     n = len(m.positions) // 3
@@ -130,9 +130,10 @@ def _pose_playback(m: skill_pb2.PosePlayback, ctx: BuildContext) -> TrajectoryGe
         if len(m.stiffness) != 3 * n:
             raise Refusal("stiffness", f"has {len(m.stiffness)} values; expected {3 * n} (k_x, k_y, k_z per sample)")
         stiffness = np.asarray(m.stiffness, dtype=float).reshape(n, 3)
-        bad = np.flatnonzero(~np.all(stiffness >= 0, axis=1))
+        bad = np.flatnonzero(~np.all((stiffness >= 0) & (stiffness <= limits.MAX_IMPEDANCE), axis=1))
         if bad.size:
-            raise Refusal(f"stiffness[{bad[0]}]", f"{stiffness[bad[0]].tolist()} has a negative or NaN value")
+            raise Refusal(f"stiffness[{bad[0]}]", f"{stiffness[bad[0]].tolist()} has a negative, NaN or absurd value "
+                                                 f"(the limit is {limits.MAX_IMPEDANCE:g} N/m)")
     if (n - 1) / rate + extend > MAX_DURATION_S:
         raise Refusal("positions", f"the playback lasts longer than {MAX_DURATION_S:.0f} s")
     return PosePlayback(pos, geometry.quat_to_matrix(quat), rate, offset, extend, stiffness, m.velocity_feedforward)

@@ -156,7 +156,7 @@ class Engine:
         """
         with self._id_lock:
             skill_id = self._next_id
-            self._next_id += 1
+            self._next_id = self._next_id % limits.UINT32_MAX + 1  # the id is a uint32 on the wire; 0 is the idle hold
         if before is not None:
             before(skill_id)
         skill = Skill(skill_id, spec)

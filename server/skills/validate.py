@@ -152,8 +152,8 @@ def pose(field: str, msg) -> tuple[np.ndarray, np.ndarray]:
 
 def matrix6(field: str, values: Sequence[float]) -> tuple[np.ndarray, bool]:
     """A 6x6 impedance matrix from 6 (diagonal) or 36 (row-major, symmetric positive semi-definite)
-    values, each >= 0 on the diagonal. Returns (matrix, is_diagonal)."""
-    a = vector(field, values, (6, 36))
+    values, each >= 0 on the diagonal and within limits.MAX_IMPEDANCE. Returns (matrix, is_diagonal)."""
+    a = vector(field, values, (6, 36), lower=-limits.MAX_IMPEDANCE, upper=limits.MAX_IMPEDANCE)
     if a.size == 6:
         bad = np.flatnonzero(~(a >= 0))
         if bad.size:

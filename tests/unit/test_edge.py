@@ -185,6 +185,22 @@ def test_the_codec_refuses_oversize_and_over_deep_bytes_with_a_codec_error():
         codec.decode(skill_pb2.SkillCommand, data)
 
 
+def test_absurd_impedance_and_rates_are_refused_and_skill_ids_stay_uint32(ctx):
+    req = skill_pb2.SkillRequest(hold=skill_pb2.Hold(), cartesian_impedance=skill_pb2.CartesianImpedance(
+        stiffness=[500, 500, 1e308, 30, 30, 30]))
+    r = _refusal(lambda: build.build(req, ctx))
+    assert r.field == "start.cartesian_impedance.stiffness[2]" and "above the maximum" in r.reason
+    play = skill_pb2.SkillRequest(pose_playback=skill_pb2.PosePlayback(rate_hz=1e308, positions=[0.4, 0, 0.4],
+                                                                      quaternions=[0, 1, 0, 0]),
+                                  cartesian_impedance=skill_pb2.CartesianImpedance(stiffness=[500] * 6))
+    r = _refusal(lambda: build.build(play, ctx))
+    assert r.field == "start.pose_playback.rate_hz" and f"{limits.MAX_RATE_HZ:g}" in r.reason
+    h = Harness()
+    h.engine._next_id = limits.UINT32_MAX
+    spec = build.build(_goto(), h.ctx)
+    assert [h.engine.submit(spec) for _ in range(2)] == [limits.UINT32_MAX, 1]  # wraps past 0, the idle hold
+
+
 def test_absurd_durations_positions_and_enums_in_a_skill_are_refused(ctx):
     r = _refusal(lambda: build.build(_goto(time=skill_pb2.TimeLimit(seconds=1e308)), ctx))
     assert r.field == "start.termination.time.seconds" and "limit 3600 s" in r.reason

@@ -99,7 +99,11 @@ class MLP:
         if self.act[-1] != "sigmoid":
             raise Refusal(f"model.layers[{len(model.layers) - 1}].activation", "the last layer must be a sigmoid "
                                                                               "(its output is scaled into [k_min, k_max])")
-        self.name = model.name
+        self.name = v.name("model.name", model.name)
+        if len(model.input_names) not in (0, N_FEATURES):
+            raise Refusal("model.input_names", f"has {len(model.input_names)} names; expected {N_FEATURES} (or none)")
+        for i, text in enumerate(model.input_names):
+            v.name(f"model.input_names[{i}]", text)
         # Preallocated chain. Each layer's weights carry the bias as an extra column and each buffer
         # a constant 1 in its last slot, so a layer is one matrix-vector product (plus the ReLU).
         self.Wb = [np.hstack([W, b[:, None]]) for W, b in zip(self.W, self.b)]
@@ -208,8 +212,8 @@ def build_learned(m, ctx) -> FeedbackController:
         mlp = MLP(m.model, (lo, hi))
     except Refusal as r:
         raise r if r.field.startswith("model") else r.within("model")
-    rot = v.vector("rotational_stiffness", m.rotational_stiffness, 3, lower=0.0) if len(m.rotational_stiffness) \
-        else np.array(DEFAULT_ROTATIONAL)
+    rot = (v.vector("rotational_stiffness", m.rotational_stiffness, 3, lower=0.0, upper=limits.MAX_IMPEDANCE)
+           if len(m.rotational_stiffness) else np.array(DEFAULT_ROTATIONAL))
     rule = damping_rule(None, [], m.damping_ratio if m.HasField("damping_ratio") else None)
     q_null, k_null, d_null = nullspace_params(m.nullspace, ctx)
     law = CartesianLaw(q_null=q_null, K_null=k_null, D_null=d_null, max_error=max_pose_error(ctx))
