@@ -44,7 +44,7 @@ def present_fields(msg: stream_pb2.StreamTarget) -> list[str]:
 
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """The angle [rad] of the rotation from ``R_a`` to ``R_b``, in [0, pi]."""
-    c = (float(np.einsum("ij,ij->", R_a, R_b)) - 1.0) / 2.0  # (trace(R_a^T R_b) - 1) / 2
+    c = (float(R_a.ravel() @ R_b.ravel()) - 1.0) / 2.0  # (trace(R_a^T R_b) - 1) / 2
     return math.acos(max(-1.0, min(1.0, c)))
 
 

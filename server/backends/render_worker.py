@@ -7,9 +7,10 @@ the pixels back (5–10 ms); the PNG encoding holds it too. In the server's proc
 that keeps its context between pictures. The server sends the joint positions (a copy the loop makes
 between two ticks, a few microseconds) and gets PNG bytes back.
 
-Protocol on the worker's stdin/stdout (pickled tuples; a private pipe between two vilc processes):
-request ``(width, height, camera, qpos, mocap_pos, mocap_quat)``, reply ``("ok", png)`` or
-``("error", reason)``; ``None`` ends the worker.
+Protocol on the worker's stdin/stdout (pickled; a private pipe between two vilc processes): first the
+compiled model (MJB bytes), then per picture a request ``(width, height, camera, qpos, mocap_pos,
+mocap_quat)`` answered by ``("ok", png)`` or ``("error", reason)``; ``None`` or end of input ends the
+worker (so it goes with the server, even one that was killed).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import numpy as np
 
 #: renderers (GL framebuffers) the worker keeps, one per picture size, least recently used closed first
 MAX_RENDERERS = 2
+#: a picture that takes longer than this is given up and the worker restarted [s]
+RENDER_TIMEOUT_S = 60.0
 
 
 class RenderError(RuntimeError):
@@ -38,9 +41,9 @@ class RenderWorker:
     def __init__(self, model) -> None:
         import mujoco
 
-        fd, self._path = tempfile.mkstemp(prefix="vilc-render-", suffix=".mjb")
-        os.close(fd)
-        mujoco.mj_saveModel(model, self._path, None)
+        buf = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
+        mujoco.mj_saveModel(model, None, buf)
+        self._mjb = buf.tobytes()
         self._proc: subprocess.Popen | None = None
         self._lock = threading.Lock()
 
@@ -49,8 +52,9 @@ class RenderWorker:
             env = dict(os.environ)
             env.setdefault("MUJOCO_GL", "egl")
             env.setdefault("LP_NUM_THREADS", "1")  # Mesa's software rasteriser: one thread, not one per core
-            self._proc = subprocess.Popen([sys.executable, "-m", "vilc.server.backends.render_worker", self._path],
+            self._proc = subprocess.Popen([sys.executable, "-m", "vilc.server.backends.render_worker"],
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+            pickle.dump(self._mjb, self._proc.stdin)
         return self._proc
 
     def render(self, width: int, height: int, camera: str, qpos: np.ndarray, mocap_pos: np.ndarray,
@@ -58,6 +62,8 @@ class RenderWorker:
         """A PNG of the scene at ``qpos``; raises RenderError with the worker's reason."""
         with self._lock:
             proc = self._start()
+            watchdog = threading.Timer(RENDER_TIMEOUT_S, proc.kill)  # a hung worker: EOF below, then a new one
+            watchdog.start()
             try:
                 pickle.dump((width, height, camera, qpos, mocap_pos, mocap_quat), proc.stdin)
                 proc.stdin.flush()
@@ -65,7 +71,10 @@ class RenderWorker:
             except (OSError, EOFError, pickle.UnpicklingError) as exc:
                 proc.kill()
                 proc.wait()
-                raise RenderError(f"the render worker died ({type(exc).__name__}: {exc})") from None
+                raise RenderError(f"the render worker died or took over {RENDER_TIMEOUT_S:g} s "
+                                  f"({type(exc).__name__}: {exc})") from None
+            finally:
+                watchdog.cancel()
         if status != "ok":
             raise RenderError(value)
         return value
@@ -81,10 +90,6 @@ class RenderWorker:
                 except (OSError, subprocess.TimeoutExpired):
                     proc.kill()
                     proc.wait()
-        try:
-            os.unlink(self._path)
-        except OSError:
-            pass
 
 
 def _png(image: np.ndarray) -> bytes:
@@ -95,10 +100,14 @@ def _png(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def serve(model_path: str, inp, out) -> None:
+def serve(inp, out) -> None:
     import mujoco
 
-    m = mujoco.MjModel.from_binary_path(model_path)
+    with tempfile.TemporaryDirectory(prefix="vilc-render-") as tmp:  # gone once loaded
+        path = os.path.join(tmp, "scene.mjb")
+        with open(path, "wb") as f:
+            f.write(pickle.load(inp))
+        m = mujoco.MjModel.from_binary_path(path)
     d = mujoco.MjData(m)
     cams = [m.camera(i).name for i in range(m.ncam)]
     renderers: dict[tuple[int, int], mujoco.Renderer] = {}
@@ -149,4 +158,4 @@ if __name__ == "__main__":
     # the protocol owns the original stdout; anything a library prints goes to stderr instead
     proto_out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
-    serve(sys.argv[1], sys.stdin.buffer, proto_out)
+    serve(sys.stdin.buffer, proto_out)

@@ -6,6 +6,7 @@ the target gate and the Cartesian law's error clip."""
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 import types
@@ -284,6 +285,35 @@ def test_loop_work_is_queued_up_to_a_limit_and_cannot_raise_into_the_loop():
     ran = []
     guarded(lambda: (ran.append(1), 1 / 0), "a reply")()  # logged, not raised
     assert ran == [1]
+
+
+# ------------------------------------------------------------------------------ 6. nothing slow on the loop thread
+@pytest.mark.timeout(120)
+def test_pictures_are_drawn_in_another_process_and_the_loop_only_copies_joints(monkeypatch):
+    import mujoco
+
+    h = Harness()
+
+    def no_gl_here(*a, **kw):  # creating a GL context held the GIL (and so the loop) for up to 0.6 s
+        raise AssertionError("a renderer was created in the server's process")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl_here)
+    times = []
+    for _ in range(200):
+        t0 = time.perf_counter_ns()
+        snap = h.backend.snapshot_for_render()  # the only part on the loop thread
+        times.append(time.perf_counter_ns() - t0)
+    assert min(times) < 50_000  # [ns]: a copy of three small arrays, not of MjData
+    try:
+        png = h.backend.render(32, 24, "front", snap)
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+        with pytest.raises(Refusal, match="no camera 'nope'"):
+            h.backend.render(32, 24, "nope", snap)
+        worker = h.backend._renderer
+        assert worker._proc.pid != os.getpid() and worker._proc.poll() is None
+    finally:
+        h.backend.stop()
+    assert worker._proc is None  # stopped with the backend
 
 
 # ------------------------------------------------------------------------------ 7. bounded memory

@@ -70,6 +70,8 @@ class CartesianLaw:
         self.inertia_shaping = inertia_shaping
         self.max_error = (float(max_error[0]), float(max_error[1]))
         self._max_eps = math.sin(min(self.max_error[1], math.pi) / 2.0)  # |eps| = sin(theta / 2)
+        self._max_eps2 = self._max_eps ** 2
+        self._max_p2 = self.max_error[0] ** 2
         self._R_d = np.eye(3)  # the (clipped) desired rotation the geometric law uses
         self.K_M_inv = None if K_M is None else np.linalg.inv(np.asarray(K_M, float))
         self.geometric = geometric
@@ -92,14 +94,14 @@ class CartesianLaw:
         """``dx`` = [p_d - p; R_e eps], clipped to ``max_error``; True when it was clipped."""
         dp = self.dx[:3]
         np.subtract(desired.position, model.position, out=dp)
-        _, eps = orientation_error(model.rotation, desired.rotation)
+        eta, eps = orientation_error(model.rotation, desired.rotation)
         clipped = False
-        n = math.sqrt(float(dp @ dp))
-        if n > self.max_error[0]:
-            dp *= self.max_error[0] / n
+        n2 = float(dp @ dp)
+        if n2 > self._max_p2:
+            dp *= self.max_error[0] / math.sqrt(n2)
             clipped = True
-        n_eps = math.sqrt(float(eps @ eps))
-        if n_eps > self._max_eps:
+        if 1.0 - eta * eta > self._max_eps2:  # |eps|^2 = 1 - eta^2 (a unit quaternion): no vector maths
+            n_eps = math.sqrt(float(eps @ eps))
             if self.geometric:  # the geometric law takes rotations: turn toward R_d by max_error[1] only
                 axis = eps / n_eps
                 self._R_d[:] = model.rotation @ pin.exp3(axis * self.max_error[1])
