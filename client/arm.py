@@ -13,6 +13,7 @@ server reports a failure. The same script drives the simulator and a real arm.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import weakref
@@ -82,10 +83,13 @@ def _nullspace(nullspace: dict | None) -> skill_pb2.NullSpace:
 class Arm:
     """A connection to one robot's server. Thread-safe for reading state; issue skills from one thread."""
 
-    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, timeout: float = 10.0) -> None:
+    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, timeout: float = 10.0,
+                 tls: str | os.PathLike | None = None, insecure: bool = False) -> None:
+        """``tls``: this workstation's certificate folder (``vilc certs``; default ``$VILC_TLS_DIR``) for a
+        server on another machine (``connect="tls/10.0.0.1:7447"``); ``insecure``: reach one without TLS."""
         self.robot = robot
         self.connect = connect
-        self._t = ClientTransport(connect, robot)
+        self._t = ClientTransport(connect, robot, tls=tls, insecure=insecure)
         self.keys = self._t.keys
         self._cond = threading.Condition()
         self._latest: state_pb2.State | None = None

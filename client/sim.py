@@ -4,6 +4,7 @@ object poses, pictures, and the lockstep clock. A server driving a real arm refu
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
 
 import numpy as np
@@ -21,10 +22,11 @@ SIM_TIMEOUT_S = 30.0
 
 
 class Sim:
-    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT) -> None:
+    def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, tls: str | os.PathLike | None = None,
+                 insecure: bool = False) -> None:
         self.robot = robot
         self.connect = connect
-        self._t = ClientTransport(connect, robot)
+        self._t = ClientTransport(connect, robot, tls=tls, insecure=insecure)
         self.keys = self._t.keys
 
     def _call(self, op: str, req: sim_pb2.SimRequest, timeout: float = SIM_TIMEOUT_S) -> sim_pb2.SimReply:

@@ -14,9 +14,10 @@ import zenoh
 from vilc.client.errors import ProtocolError, Refused, ServerGone, Timeout
 from vilc.protocol import codec, common_pb2
 from vilc.protocol import keys as keys_mod
+from vilc.protocol import session as session_mod
 
 _lock = threading.Lock()
-_sessions: dict[str, list] = {}  # endpoint → [session, users]
+_sessions: dict[tuple[str, str], list] = {}  # (endpoint, certificate folder) → [session, users]
 _transports: "weakref.WeakSet[ClientTransport]" = weakref.WeakSet()
 
 
@@ -44,26 +45,54 @@ def raise_refusal(key: str, err: bytes) -> None:
 
 
 class ClientTransport:
-    def __init__(self, connect: str, robot: str) -> None:
+    def __init__(self, connect: str, robot: str, tls: str | os.PathLike | None = None, insecure: bool = False) -> None:
+        """``tls``: this client's certificate folder (``vilc certs``), else ``$VILC_TLS_DIR``; needed for an
+        endpoint off this machine (``tls/10.0.0.1:7447``), which is then reached in client mode through
+        the Control PC's router. ``insecure``: allow such an endpoint without TLS (warned)."""
         self.endpoint = connect
         self.keys = keys_mod.Keys(robot)
-        allow_remote = os.environ.get("VILC_ALLOW_REMOTE") == "1"
-        conf = keys_mod.session_config(connect=[connect], allow_remote=allow_remote)
+        try:
+            self.tls = session_mod.TlsFiles.from_env_or(tls)
+            conf = session_mod.session_config(connect=[connect], tls=self.tls, insecure=insecure)
+        except ValueError as exc:
+            raise ValueError(f"connect: {exc}") from None
+        self._tls_cn = self.tls.common_name() if self.tls is not None else ""
+        self._session_key = (connect, str(self.tls.folder) if self.tls else "")
         with _lock:
-            entry = _sessions.get(connect)
+            entry = _sessions.get(self._session_key)
             if entry is None:
                 zenoh.init_log_from_env_or("error")
                 try:
                     session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
                 except zenoh.ZError as exc:
-                    raise ServerGone(f"cannot open a Zenoh session to {connect}: {exc}") from None
-                entry = _sessions[connect] = [session, 0]
+                    raise ServerGone(self._cannot_open(conf["mode"], exc)) from None
+                entry = _sessions[self._session_key] = [session, 0]
             entry[1] += 1
         self.session: zenoh.Session = entry[0]
         self._declared: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
         _transports.add(self)
+
+    def _cannot_open(self, mode: str, exc: Exception) -> str:
+        msg = f"cannot open a Zenoh session to {self.endpoint}: {exc}"
+        if mode == "client":
+            msg += ("; is vilc-server --router listening there and reachable from this machine? Over TLS the "
+                    "router refuses a client without a certificate of the lab's CA "
+                    + (f"(this one: {self.tls.folder}, CN {self._tls_cn})" if self.tls else "(none given: tls= or "
+                       f"${session_mod.TLS_DIR_ENV})"))
+        return msg
+
+    def no_reply(self, key: str, timeout: float) -> str:
+        """The Timeout message of a query on ``key`` that got no reply, naming the likely cause."""
+        commands = (self.keys.skill, self.keys.robot_ops, f"{self.keys.root}/sim/")
+        if self.tls is not None and key.startswith(commands) and self._tls_cn != session_mod.ROLE_CN["commander"]:
+            return (f"no reply on {key} within {timeout:g} s: this client's certificate (CN {self._tls_cn}, "
+                    f"{self.tls.folder}) may be a viewer, which the router's access control does not allow to "
+                    "command (it drops the request); connect with a commander's certificate (vilc certs DIR "
+                    "--commander NAME)")
+        return (f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
+                f"'{self.keys.robot}' on {self.endpoint}?")
 
     def subscribe(self, key: str, callback: Callable[[bytes], None]):
         def on_sample(sample: zenoh.Sample) -> None:
@@ -109,8 +138,7 @@ class ClientTransport:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
             raise_refusal(key, reply.err.payload.to_bytes())
-        raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
-                      f"'{self.keys.robot}' on {self.endpoint}?")
+        raise Timeout(self.no_reply(key, timeout))
 
     def query_start(self, key: str, payload: bytes | None, timeout: float) -> "PendingQuery":
         """Send a query and return at once; :meth:`PendingQuery.poll` gives its reply when it is there
@@ -130,8 +158,7 @@ class ClientTransport:
                 continue
             raise_refusal(key, reply.err.payload.to_bytes())
         if not got_final and not self.server_alive(1.0):
-            raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
-                          f"'{self.keys.robot}' on {self.endpoint}?")
+            raise Timeout(self.no_reply(key, timeout))
         return out
 
     def close(self) -> None:
@@ -149,11 +176,11 @@ class ClientTransport:
             except zenoh.ZError:
                 pass
         with _lock:
-            entry = _sessions.get(self.endpoint)
+            entry = _sessions.get(self._session_key)
             if entry is not None:
                 entry[1] -= 1
                 if entry[1] <= 0:
-                    del _sessions[self.endpoint]
+                    del _sessions[self._session_key]
                     entry[0].close()
 
 
@@ -175,7 +202,7 @@ class PendingQuery:
             reply = None
         if reply is None:
             if time.monotonic() > self._deadline:
-                raise Timeout(f"no reply on {self.key} within {self._timeout:g} s")
+                raise Timeout(self._t.no_reply(self.key, self._timeout))
             return None
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()

@@ -10,6 +10,7 @@ key                           what                                              
 ``vilc/<robot>/history``      the last seconds of telemetry (queryable)              ``HistoryRequest`` → ``StateBatch``
 ``vilc/<robot>/info``         where the server comes from (queryable)                → ``ServerInfo``
 ``vilc/<robot>/alive``        liveliness token held by the server                    —
+``vilc/<robot>/lease/<id>``   liveliness token held by the commanding client         —
 ``vilc/<robot>/robot``        error recovery, the gripper (queryable)                ``RobotRequest`` → ``RobotReply``
 ``vilc/<robot>/sim/<op>``     simulation only: reset, wrench, body poses, stepping   ``SimRequest`` → ``SimReply``
 ============================  =====================================================  ==========================
@@ -77,6 +78,15 @@ class Keys:
         return f"{self.root}/alive"
 
     @property
+    def lease(self) -> str:
+        """Prefix of the commanding client's liveliness token ``lease/<client-id>``."""
+        return f"{self.root}/lease"
+
+    @property
+    def lease_all(self) -> str:
+        return f"{self.root}/lease/**"
+
+    @property
     def robot_ops(self) -> str:
         return f"{self.root}/robot"
 
@@ -99,35 +109,5 @@ class Keys:
 
 
 # --------------------------------------------------------------------------- Zenoh session settings
-#: Endpoints a vilc session may listen on or connect to without VILC_ALLOW_REMOTE=1.
-LOOPBACK_PREFIXES = ("tcp/127.", "tcp/localhost:", "tcp/[::1]:", "udp/127.", "unixsock-stream/")
-
-
-def check_endpoint(endpoint: str, allow_remote: bool = False) -> str:
-    """Refuse an endpoint outside the loopback interface unless ``allow_remote``."""
-    if not isinstance(endpoint, str) or "/" not in endpoint:
-        raise ValueError(f"endpoint {endpoint!r} is not a Zenoh locator such as tcp/127.0.0.1:7447")
-    if not allow_remote and not endpoint.startswith(LOOPBACK_PREFIXES):
-        raise ValueError(
-            f"endpoint {endpoint!r} is not on the loopback interface; vilc sessions listen and connect on "
-            "127.0.0.1 only (set VILC_ALLOW_REMOTE=1 to reach a Zenoh router on another machine)"
-        )
-    return endpoint
-
-
-def session_config(listen: list[str] = (), connect: list[str] = (), allow_remote: bool = False) -> dict:
-    """The Zenoh configuration every vilc session uses: peer mode, the given endpoints only,
-    multicast scouting and gossip off (nothing is discovered, nothing is announced)."""
-    return {
-        "mode": "peer",
-        "listen": {"endpoints": [check_endpoint(e, allow_remote) for e in listen]},
-        "connect": {"endpoints": [check_endpoint(e, allow_remote) for e in connect]},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        # Room for bursts on the real-time priority (states, streams) when the network thread is
-        # late, and never hold a dropping publisher (the server's loop thread) for more than 50 us.
-        "transport": {"link": {"tx": {"queue": {
-            "size": {"control": 2, "real_time": 16, "interactive_high": 2, "interactive_low": 2, "data_high": 2,
-                     "data": 4, "data_low": 2, "background": 2},
-            "congestion_control": {"drop": {"wait_before_drop": 50, "max_wait_before_drop_fragments": 50000}},
-        }}}},
-    }
+# moved to vilc.protocol.session (modes, TLS, access control); the old names still import from here
+from vilc.protocol.session import check_endpoint, session_config  # noqa: E402,F401

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from vilc.protocol import session as session_mod
 from vilc.server.errors import ConfigError
 
 BACKENDS = ("mujoco", "libfranka")
@@ -67,6 +68,21 @@ class LibfrankaConfig:
 
 
 @dataclass
+class NetworkConfig:
+    """The server on a network (docs/two_machines.md). ``router``: the server's own Zenoh session is a
+    router, for workstations that connect in client mode; ``listen``: its network endpoints besides the
+    loopback ``listen`` above (e.g. ``tls/10.0.0.1:7447``); ``tls_dir``: its certificate folder (``vilc
+    certs``), which turns on mutual TLS and the role-based access control; ``insecure``: allow a network
+    endpoint without TLS (logged as a warning); ``link_lease_ms``: Zenoh's link lease in router mode."""
+
+    router: bool = False
+    listen: tuple[str, ...] = ()
+    tls_dir: str = ""
+    insecure: bool = False
+    link_lease_ms: int = 1000  # [ms] a silent workstation or cut link is noticed this long after its last message
+
+
+@dataclass
 class ServerConfig:
     robot: str = "panda"  # name in the keys vilc/<robot>/...
     robot_model: str = "panda"
@@ -84,17 +100,14 @@ class ServerConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     mujoco: MujocoConfig = field(default_factory=MujocoConfig)
     libfranka: LibfrankaConfig = field(default_factory=LibfrankaConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def validate(self) -> "ServerConfig":
         _choice("backend", self.backend, BACKENDS)
         _choice("clock", self.clock, CLOCKS)
         _choice("robot_model", self.robot_model, ROBOT_MODELS)
         _choice("mujoco.scene", self.mujoco.scene, SCENES)
-        if not self.listen.startswith(("tcp/127.", "tcp/localhost:", "tcp/[::1]:")):
-            raise ConfigError(
-                f"listen: {self.listen!r} is not a loopback endpoint; use tcp/127.0.0.1:<port> "
-                "(other interfaces go through a Zenoh router you configure yourself)"
-            )
+        self._validate_network()
         if not (1e-4 <= self.tick_s <= 0.01):
             raise ConfigError(f"tick_s: {self.tick_s} is outside [0.0001, 0.01] s")
         steps = self.tick_s / self.mujoco.timestep
@@ -118,6 +131,31 @@ class ServerConfig:
             if not (0 <= lo <= hi):
                 raise ConfigError(f"safety.{name}: bounds ({lo}, {hi}) need 0 <= lower <= upper")
         return self
+
+    def _validate_network(self) -> None:
+        try:  # judged by the address it resolves to, not by its spelling
+            local = session_mod.is_loopback(self.listen)
+        except ValueError as exc:
+            raise ConfigError(f"listen: {exc}") from None
+        if not local:
+            raise ConfigError(f"listen: {self.listen!r} is not a loopback endpoint; use tcp/127.0.0.1:<port> and put "
+                              "network endpoints in network.listen (vilc-server --router --tls-dir DIR --listen tls/ADDR:PORT)")
+        net = self.network
+        if net.listen and not (net.router or net.insecure):
+            raise ConfigError(f"network.listen: {', '.join(net.listen)} needs --router (with --tls-dir for mutual TLS "
+                              "and access control) or --insecure")
+        if net.tls_dir:
+            try:
+                session_mod.TlsFiles.from_dir(net.tls_dir)
+            except ValueError as exc:
+                raise ConfigError(f"network.tls_dir: {exc}") from None
+        for i, e in enumerate(net.listen):
+            try:
+                session_mod.check_endpoint(e, secured=bool(net.tls_dir), insecure=net.insecure)
+            except ValueError as exc:
+                raise ConfigError(f"network.listen[{i}]: {exc}") from None
+        if not 100 <= net.link_lease_ms <= 600_000:
+            raise ConfigError(f"network.link_lease_ms: {net.link_lease_ms} is outside [100, 600000] ms")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

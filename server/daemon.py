@@ -104,7 +104,7 @@ class Server:
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
-            robot=self.on_robot))
+            robot=self.on_robot), network=config.network)
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
@@ -359,7 +359,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--robot-model", choices=config_mod.ROBOT_MODELS, help="which arm (default panda)")
     p.add_argument("--backend", choices=config_mod.BACKENDS, help="mujoco (simulated, default) or libfranka")
     p.add_argument("--clock", choices=config_mod.CLOCKS, help="realtime (default) or lockstep (simulation only)")
-    p.add_argument("--listen", help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--listen", action="append", default=[],
+                   help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447); repeatable: a loopback tcp/ endpoint "
+                        "is the local one, others (tls/ADDR:PORT with --router --tls-dir) are network endpoints")
+    p.add_argument("--router", action="store_true",
+                   help="the server's session is a Zenoh router that workstations connect to (docs/two_machines.md)")
+    p.add_argument("--tls-dir", help="this server's certificate folder (vilc certs DIR --host ...: DIR/server): mutual "
+                                     "TLS and role-based access control on the network endpoints")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow a network endpoint without TLS or access control (logged as a warning)")
+    p.add_argument("--link-lease-ms", type=int, help="router mode: Zenoh's link lease [ms] (default 1000)")
     p.add_argument("--robot-ip", help="the robot's address (libfranka backend)")
     p.add_argument("--scene", choices=config_mod.SCENES, help="simulated scene (default table)")
     p.add_argument("--seed", type=int, help="simulator seed (noise, mismatch)")
@@ -375,9 +384,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def config_from_args(args: argparse.Namespace) -> ServerConfig:
     flags: dict = {}
-    for key in ("robot", "robot_model", "backend", "clock", "listen"):
+    for key in ("robot", "robot_model", "backend", "clock"):
         if getattr(args, key) is not None:
             flags[key] = getattr(args, key)
+    net = _network_flags(args)
+    if net:
+        flags["network"] = net
+    local = [e for e in args.listen if _is_local_endpoint(e)]
+    if len(local) > 1:
+        raise ConfigError(f"--listen: {', '.join(local)}: give one loopback tcp/ endpoint")
+    if local:
+        flags["listen"] = local[0]
     if args.robot_ip is not None:
         flags.setdefault("libfranka", {})["robot_ip"] = args.robot_ip
     if args.scene is not None:
@@ -386,6 +403,32 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         flags.setdefault("mujoco", {})["seed"] = args.seed
     overrides = [config_mod.parse_override(s) for s in args.set] + [flags]
     return config_mod.load(args.config, overrides)
+
+
+def _is_local_endpoint(endpoint: str) -> bool:
+    """A plain loopback endpoint (the server's local one); TLS/QUIC or another address is a network endpoint."""
+    from vilc.protocol import session
+
+    try:
+        return session.parse_locator(endpoint).proto not in session.SECURE_PROTOCOLS and session.is_loopback(endpoint)
+    except ValueError as exc:
+        raise ConfigError(f"--listen: {exc}") from None
+
+
+def _network_flags(args: argparse.Namespace) -> dict:
+    net: dict = {}
+    remote = [e for e in args.listen if not _is_local_endpoint(e)]
+    if remote:
+        net["listen"] = remote
+    if args.router:
+        net["router"] = True
+    if args.tls_dir is not None:
+        net["tls_dir"] = args.tls_dir
+    if args.insecure:
+        net["insecure"] = True
+    if args.link_lease_ms is not None:
+        net["link_lease_ms"] = args.link_lease_ms
+    return net
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -409,7 +452,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
-    print(f"vilc-server ready: robot {config.robot} ({config.backend}, {config.clock}) on {config.listen}", flush=True)
+    where = ", ".join([config.listen, *config.network.listen]) + (" (router)" if config.network.router else "")
+    print(f"vilc-server ready: robot {config.robot} ({config.backend}, {config.clock}) on {where}", flush=True)
     server.run()
     return 0
 

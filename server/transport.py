@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import threading
 import time
 from collections import deque
@@ -26,6 +25,8 @@ import zenoh
 
 from vilc.protocol import codec, common_pb2
 from vilc.protocol import keys as keys_mod
+from vilc.protocol import session as session_mod
+from vilc.server.config import NetworkConfig
 from vilc.server.errors import Refusal
 from vilc.server.telemetry import Telemetry
 
@@ -51,15 +52,30 @@ class Handlers:
     robot: Callable[[bytes, Callable[[bytes], None]], None] | None = None  # recover, gripper (replies later)
 
 
+def server_session_config(keys: keys_mod.Keys, listen: str, network: NetworkConfig | None = None) -> dict:
+    """The server's Zenoh configuration: a peer on its loopback endpoint, or (``network.router``) a router
+    that also listens on the network endpoints, with mutual TLS and the roles' access control when
+    ``network.tls_dir`` is set.
+
+    The router is the server's own session, not a process beside it: one process to start, the access
+    control guards the very session that hosts the queryables (the server's own traffic is local to the
+    router, never filtered, never one hop further), and the routing itself runs on Zenoh's threads, not
+    the loop's (``vilc bench router`` measures what 8 viewers cost the tick)."""
+    net = network or NetworkConfig()
+    tls = session_mod.TlsFiles.from_dir(net.tls_dir) if net.tls_dir else None
+    return session_mod.session_config(
+        listen=[listen, *net.listen], mode="router" if net.router else "peer", tls=tls, insecure=net.insecure,
+        robot=keys.robot, link_lease_ms=net.link_lease_ms if net.router else None)
+
+
 class ServerTransport:
-    def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers) -> None:
+    def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers,
+                 network: NetworkConfig | None = None) -> None:
         self.keys = keys
         self.telemetry = telemetry
         self.handlers = handlers
         zenoh.init_log_from_env_or("error")
-        allow_remote = os.environ.get("VILC_ALLOW_REMOTE") == "1"
-        conf = keys_mod.session_config(listen=[listen], allow_remote=allow_remote)
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(server_session_config(keys, listen, network))))
         self._outbox: deque[Callable[[], None]] = deque()
         self._wake = threading.Event()
         self._stop = threading.Event()

@@ -27,6 +27,17 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     b.add_argument("--markdown-from", metavar="JSON", help="measure nothing: print the targets table of an earlier "
                    "run's --json file")
+    c = sub.add_parser("certs", help="a lab's certificates for two machines: the CA, the Control PC's, and commander / "
+                       "viewer certificates (docs/two_machines.md)")
+    c.add_argument("folder", help="the lab's certificate folder (made if missing; an existing CA in it is reused)")
+    c.add_argument("--host", action="append", default=[], help="the Control PC's host name or IP address, as the "
+                   "workstations connect to it (repeatable): makes FOLDER/server/")
+    c.add_argument("--commander", action="append", default=[], metavar="NAME", help="a commander's certificate: "
+                   "FOLDER/commander-NAME/ (repeatable)")
+    c.add_argument("--viewer", action="append", default=[], metavar="NAME", help="a viewer's certificate: "
+                   "FOLDER/viewer-NAME/ (repeatable)")
+    c.add_argument("--days", type=int, default=825, help="validity of the new certificates (default 825 days)")
+    c.add_argument("--force", action="store_true", help="replace certificate folders that exist")
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
                    add_help=False)
     if argv is None:
@@ -44,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
         from vilc.tools import record
 
         return record.run(args.out, args.duration, args.robot, args.connect, args.compression)
+    if args.command == "certs":
+        from vilc.tools import certs
+
+        return certs.run(args.folder, args.host, args.commander, args.viewer, args.days, args.force)
     if args.command == "bench":
         from vilc.tools import bench
 
