@@ -52,7 +52,8 @@ def lab(tmp_path_factory):
         certs.make_client(rogue, "commander", "mallory")  # the right CN, but signed by another CA
         server = hosts.popen("a", [sys.executable, "-m", "vilc.server.daemon", "--router", "--tls-dir",
                                    str(folder / "server"), "--listen", f"tcp/127.0.0.1:{PORT}", "--listen",
-                                   f"tls/{hosts.addr_a}:{PORT}", "--clock", "realtime", "--log-level", "warning"],
+                                   f"tls/{hosts.addr_a}:{PORT}", "--listen", f"quic/{hosts.addr_a}:{PORT + 1}",
+                                   "--clock", "realtime", "--log-level", "warning"],
                              log_name="vilc-server")
         hosts.wait_for_line(server, "vilc-server ready", timeout=90)
         yield hosts, folder, server
@@ -71,14 +72,15 @@ def client(hosts: netns.TwoHosts, code: str, timeout: float = 90, env: dict | No
 
 
 def endpoint(hosts: netns.TwoHosts, proto: str = "tls") -> str:
-    return f"{proto}/{hosts.addr_a}:{PORT}"
+    return f"{proto}/{hosts.addr_a}:{PORT + 1 if proto == 'quic' else PORT}"
 
 
 @pytest.mark.timeout(180)
-def test_a_commander_moves_the_arm_over_mutual_tls(lab):
+@pytest.mark.parametrize("proto", ["tls", "quic"])
+def test_a_commander_moves_the_arm_over_mutual_tls(lab, proto):
     hosts, folder, _ = lab
     out = client(hosts, f"""
-        with Arm("panda", connect={endpoint(hosts)!r}, tls={str(folder / 'commander-alice')!r}) as arm:
+        with Arm("panda", connect={endpoint(hosts, proto)!r}, tls={str(folder / 'commander-alice')!r}) as arm:
             r = arm.goto_joints({TARGET!r}, duration=1.0)
             out["state"] = r.state
             out["err"] = float(np.abs(arm.get_joints() - {TARGET!r}).max())
