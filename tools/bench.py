@@ -441,6 +441,93 @@ def bench_libfranka(seconds: float = 15.0) -> dict:
     return _bench_libfranka_in_netns(cmd, seconds)
 
 
+def _stream_latency_run(arm: Arm, seconds: float) -> dict:
+    """A variable-impedance stream from ``arm`` for ``seconds``: its send → first-use latency."""
+    sent: list = []
+    cols = collect(arm, seconds, lambda a, stop: _variable_stream(a, stop, sent))
+    return stream_latency(cols, sent)
+
+
+def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
+    """The server as the Control PC's router (``--router --tls-dir``), on loopback addresses: stream latency
+    from a commander through the router over mutual TLS against the direct loopback link to the same
+    server, and tick compute / deadline misses during joint moves with ``viewers`` viewer sessions
+    subscribed to the state over TLS against none — all in the same run.
+
+    The viewers are Zenoh client sessions in one separate process at the lowest priority (nice 19: they
+    stand in for other machines), each counting its states in a trivial callback, so that what is
+    measured is the router's fan-out and encryption, not the viewers' decoding. ``publish_us`` is the
+    loop thread's own cost of publishing a state (in the slack after the tick, not in its compute)."""
+    from vilc.tools import certs
+
+    out: dict = {"viewers": viewers}
+    with tempfile.TemporaryDirectory(prefix="vilc-bench-router-") as d:
+        lab = Path(d)
+        certs.make_server(lab, ["127.0.0.1"])
+        certs.make_client(lab, "commander", "bench")
+        certs.make_client(lab, "viewer", "bench")
+        from vilc.tools.embedded import free_port
+
+        tls_ep = f"tls/127.0.0.1:{free_port()}"
+        with EmbeddedServer(clock="realtime", extra=["--router", "--tls-dir", str(lab / "server"), "--listen", tls_ep]) as server:
+            direct = Arm(connect=server.endpoint)
+            routed = Arm(connect=tls_ep, tls=lab / "commander-bench")
+            time.sleep(0.5)
+            out["stream_direct"] = _stream_latency_run(direct, seconds)
+            out["stream_router_tls"] = _stream_latency_run(routed, seconds)
+            routed.close()
+            cols = collect(direct, seconds, _moves)
+            out["ticks_no_viewers"] = {**tick_stats(cols), "publish_us": _pct(cols["publish_ns"].astype(float) / 1e3)}
+            proc = subprocess.Popen([sys.executable, "-m", "vilc.tools.bench", "viewers", tls_ep, str(lab / "viewer-bench"),
+                                     str(viewers)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            try:
+                ready = proc.stdout.readline()
+                if not ready.startswith("ready"):
+                    raise RuntimeError(f"the viewer sessions did not open: {ready!r}")
+                time.sleep(0.5)
+                cols = collect(direct, seconds, _moves)
+                out["ticks_with_viewers"] = {**tick_stats(cols), "publish_us": _pct(cols["publish_ns"].astype(float) / 1e3)}
+            finally:
+                counts, _ = proc.communicate("\n", timeout=30)  # stdin closed: the viewers print their counts
+            out["viewer_states_per_s"] = json.loads(counts.strip().splitlines()[-1])["states_per_s"]
+            direct.close()
+    base, busy = out["ticks_no_viewers"], out["ticks_with_viewers"]
+    out["compute_p99_ratio"] = busy["compute_us"]["p99"] / max(base["compute_us"]["p99"], 1e-9)
+    out["deadline_miss_ratio"] = (busy["deadline_misses"] / base["deadline_misses"]) if base["deadline_misses"] else (
+        0.0 if busy["deadline_misses"] == 0 else float("inf"))
+    return out
+
+
+def _viewers_main(endpoint: str, tls_dir: str, n: int) -> int:
+    """``n`` viewer sessions on ``endpoint`` counting state samples until stdin closes; prints their rates."""
+    import zenoh
+
+    from vilc.protocol import session
+    from vilc.protocol.keys import Keys
+
+    # the viewers stand in for other machines: on this one they take only the CPU the server leaves
+    os.nice(19)
+    conf = json.dumps(session.session_config(connect=[endpoint], tls=session.TlsFiles.from_dir(tls_dir), mode="client"))
+    counts = [0] * n
+    sessions = []
+    for i in range(n):
+        s = zenoh.open(zenoh.Config.from_json5(conf))
+
+        def count(_sample, i=i) -> None:
+            counts[i] += 1
+
+        s.declare_subscriber(Keys("panda").state, zenoh.handlers.Callback(count, indirect=False))
+        sessions.append(s)
+    t0 = time.monotonic()
+    print("ready", flush=True)
+    sys.stdin.readline()
+    elapsed = time.monotonic() - t0
+    print(json.dumps({"states_per_s": [c / elapsed for c in counts]}), flush=True)
+    for s in sessions:
+        s.close()
+    return 0
+
+
 def _row(what: str, measured: str, target: str, met: bool | None) -> str:
     verdict = "—" if met is None else ("met" if met else "**gap**")
     return f"| {what} | {measured} | {target} | {verdict} |"
@@ -492,6 +579,20 @@ def markdown(results: dict) -> str:
         rows.append(_row("recorder's cost on tick p99", f"{t['without_recorder']['p99']:.0f} → {t['with_recorder']['p99']:.0f} µs "
                          f"({t['p99_added_us']:+.1f})", "≤ +10 µs", t["p99_added_us"] <= 10))
         rows.append(_row("history fetch, 10 s (10 000 states)", f"{r['history_fetch_10s_s'] * 1e3:.0f} ms", "", None))
+    if "router" in results:
+        r = results["router"]
+        d, t = r["stream_direct"]["latency_us"], r["stream_router_tls"]["latency_us"]
+        rows.append(_row("stream latency through the router over TLS vs direct loopback (p50 / p99)",
+                         f"{t['p50'] / 1e3:.2f} / {t['p99'] / 1e3:.2f} ms vs {d['p50'] / 1e3:.2f} / {d['p99'] / 1e3:.2f} ms",
+                         "", None))
+        b, v = r["ticks_no_viewers"], r["ticks_with_viewers"]
+        rows.append(_row(f"tick compute p99 with {r['viewers']} viewers over the router vs none",
+                         f"{v['compute_us']['p99']:.0f} vs {b['compute_us']['p99']:.0f} µs ({r['compute_p99_ratio']:.2f}×)",
+                         "≤ 1.1×", r["compute_p99_ratio"] <= 1.1))
+        rows.append(_row(f"deadline misses with {r['viewers']} viewers over the router vs none",
+                         f"{v['deadline_misses']} vs {b['deadline_misses']} ({r['deadline_miss_ratio']:.2f}×) in "
+                         f"{v['seconds']:.0f} s each; each viewer got {min(r['viewer_states_per_s']):.0f}–"
+                         f"{max(r['viewer_states_per_s']):.0f} states/s", "≤ 1.1×", r["deadline_miss_ratio"] <= 1.1))
     if "libfranka" in results:
         r = results["libfranka"]
         if "skipped" in r:
@@ -525,6 +626,8 @@ def run(what: str, seconds: float, json_path: str | None, markdown_from: str | N
         results["model"] = bench_model(min(seconds, 20.0))
     if what in ("record", "all"):
         results["record"] = bench_record(max(seconds, 60.0) if what == "all" else seconds)
+    if what in ("router", "all"):
+        results["router"] = bench_router(min(seconds, 10.0) if what == "all" else seconds)
     if what in ("libfranka", "all"):  # skipped, with the reason, without pylibfranka and franky-sim
         results["libfranka"] = bench_libfranka(min(seconds, 20.0) if what == "all" else seconds)
     if what in ("inertia", "all"):  # lockstep, so not timed: a stability study of inertia shaping
@@ -544,6 +647,8 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m vilc.tools.bench libfranka SECONDS``: one benchmark's JSON on one line (the libfranka
     benchmark runs so inside its network namespace); ``vilc bench`` is the command for people."""
     args = sys.argv[1:] if argv is None else argv
+    if len(args) == 4 and args[0] == "viewers":  # bench_router's viewer sessions: ENDPOINT TLS_DIR N
+        return _viewers_main(args[1], args[2], int(args[3]))
     if len(args) != 2 or args[0] != "libfranka":
         print("usage: python -m vilc.tools.bench libfranka SECONDS   (or: vilc bench --help)", file=sys.stderr)
         return 2

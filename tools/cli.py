@@ -21,8 +21,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run "
                        "(libfranka: the FR3 backend against franky-sim, in a private network namespace; inertia: when "
-                       "inertia shaping stays stable)")
-    b.add_argument("what", choices=["loop", "skills", "record", "model", "libfranka", "inertia", "all"], nargs="?", default="loop")
+                       "inertia shaping stays stable; router: through the Control PC's router over TLS)")
+    b.add_argument("what", choices=["loop", "skills", "record", "model", "router", "libfranka", "inertia", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     b.add_argument("--markdown-from", metavar="JSON", help="measure nothing: print the targets table of an earlier "
