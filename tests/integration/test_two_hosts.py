@@ -60,9 +60,9 @@ def lab(tmp_path_factory):
         assert server.poll() is None, f"the server died; log {server.log_path}"
 
 
-def client(hosts: netns.TwoHosts, code: str, timeout: float = 90, env: dict | None = None) -> dict:
-    """Run ``code`` (after PRELUDE) in namespace B; returns its RESULT."""
-    proc = hosts.run("b", [sys.executable, "-c", PRELUDE + textwrap.dedent(code) + "\ndone()\n"], timeout=timeout,
+def client(hosts: netns.TwoHosts, code: str, timeout: float = 90, env: dict | None = None, side: str = "b") -> dict:
+    """Run ``code`` (after PRELUDE) in namespace ``side`` (B: the workstation); returns its RESULT."""
+    proc = hosts.run(side, [sys.executable, "-c", PRELUDE + textwrap.dedent(code) + "\ndone()\n"], timeout=timeout,
                      env={"VILC_TLS_DIR": "", **(env or {})})
     for line in proc.stdout.splitlines():
         if line.startswith("RESULT "):
@@ -89,6 +89,17 @@ def test_a_commander_moves_the_arm_over_mutual_tls(lab, proto):
     assert out["state"] == "done", out
     assert out["err"] < JOINT_ATOL, out
     assert out["backend"] == "mujoco"
+
+
+@pytest.mark.timeout(180)
+def test_a_script_on_the_control_pc_itself_keeps_full_rights_on_loopback(lab):
+    hosts, _, _ = lab
+    out = client(hosts, f"""
+        with Arm("panda", connect="tcp/127.0.0.1:{PORT}") as arm:
+            out["state"] = arm.goto_joints({TARGET!r}, duration=0.5).state
+            out["history"] = int(arm.history(seconds=0.2)["seq"].size)
+    """, side="a")
+    assert out["state"] == "done" and out["history"] > 100, out
 
 
 @pytest.mark.timeout(180)
