@@ -6,6 +6,9 @@
 ...     hosts.cut()                                             # the cable is pulled ...
 ...     hosts.restore()                                         # ... and plugged back in
 
+:class:`RouterLab` is the whole two-machine setup on top of it: certificates, ``vilc-server --router`` on
+host A, client scripts on host B that report a JSON result.
+
 Host A has ``10.213.<pid % 250>.1/24`` on its veth end, host B ``.2``; both have their loopback up and no
 other interface, so nothing ever leaves the namespaces. The names carry the test process's pid and a
 counter (``vilc<pid>n<i>a`` / ``...b``); every process started here is killed by its pid, and both
@@ -15,10 +18,12 @@ namespaces are deleted by name (which removes the veth pair) on :meth:`close`, a
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -129,6 +134,16 @@ class TwoHosts:
                                f"stderr:\n{err[-3000:]}") from None
         return subprocess.CompletedProcess(argv, proc.returncode, out, err)
 
+    def python(self, side: str, code: str, timeout: float, env: dict | None = None) -> dict:
+        """Run Python ``code`` in namespace ``side``; it reports by printing ``RESULT <json>`` (see
+        :data:`RESULT`), which is returned decoded. AssertionError with its output if it printed none."""
+        proc = self.run(side, [sys.executable, "-c", code], timeout=timeout, env=env)
+        for line in proc.stdout.splitlines():
+            if line.startswith("RESULT "):
+                return json.loads(line[len("RESULT "):])
+        raise AssertionError(f"the script in namespace {side} printed no result (exit {proc.returncode});\n"
+                             f"stdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}")
+
     @staticmethod
     def wait_for_line(proc: subprocess.Popen, text: str, timeout: float) -> None:
         """Wait until ``text`` shows in the output of a :meth:`popen` process (RuntimeError with the log if not)."""
@@ -172,6 +187,73 @@ class TwoHosts:
             subprocess.run(["ip", "netns", "del", self.ns[side]], capture_output=True)
 
     def __enter__(self) -> "TwoHosts":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+#: how a :meth:`TwoHosts.python` script reports: ``result({"key": value})`` prints its RESULT line
+RESULT = """
+import json as _json
+def result(out):
+    print("RESULT " + _json.dumps(out), flush=True)
+"""
+
+
+class RouterLab:
+    """The two-machine setup on two hosts: the lab's certificates in ``folder`` (the server's SAN is host A's
+    address; a commander ``alice``, a viewer ``bob``), and ``vilc-server --router`` on host A with the local
+    endpoint ``tcp/127.0.0.1:PORT``, ``tls/<A>:PORT`` and ``quic/<A>:PORT+1``. Client scripts run on host B
+    (:meth:`python`). :meth:`close` stops the server and removes the namespaces."""
+
+    PORT = 7447
+
+    def __init__(self, folder: str | os.PathLike, clock: str = "realtime", extra: list[str] | None = None,
+                 startup_timeout: float = 90.0) -> None:
+        from vilc.tools import certs
+
+        self.folder = Path(folder)
+        self.hosts = TwoHosts(log_dir=self.folder)
+        try:
+            certs.make_server(self.folder, [self.hosts.addr_a], force=True)
+            for role, person in (("commander", "alice"), ("viewer", "bob")):
+                certs.make_client(self.folder, role, person, force=True)
+            self.server = self.hosts.popen("a", [
+                sys.executable, "-m", "vilc.server.daemon", "--router", "--tls-dir", str(self.folder / "server"),
+                "--listen", f"tcp/127.0.0.1:{self.PORT}", "--listen", self.endpoint("tls"),
+                "--listen", self.endpoint("quic"), "--clock", clock, "--log-level", "warning", *(extra or [])],
+                log_name="vilc-server")
+            self.hosts.wait_for_line(self.server, "vilc-server ready", timeout=startup_timeout)
+        except BaseException:
+            self.hosts.close()
+            raise
+
+    def endpoint(self, proto: str = "tls") -> str:
+        """Host A's network endpoint for ``proto`` (tls, quic; tcp: a port nothing listens on in plain tcp)."""
+        return f"{proto}/{self.hosts.addr_a}:{self.PORT + 1 if proto == 'quic' else self.PORT}"
+
+    @property
+    def local_endpoint(self) -> str:
+        """The server's loopback endpoint, for scripts on host A."""
+        return f"tcp/127.0.0.1:{self.PORT}"
+
+    def tls_dir(self, who: str) -> Path:
+        """``commander-alice``, ``viewer-bob`` or ``server``: a certificate folder."""
+        return self.folder / who
+
+    def python(self, code: str, side: str = "b", timeout: float = 90.0, env: dict | None = None) -> dict:
+        """Run ``code`` (with :data:`RESULT`'s ``result()`` defined) on host ``side``; returns what it reported.
+        ``VILC_TLS_DIR`` is cleared unless ``env`` sets it."""
+        return self.hosts.python(side, RESULT + code, timeout, env={"VILC_TLS_DIR": "", **(env or {})})
+
+    def server_alive(self) -> bool:
+        return self.server.poll() is None
+
+    def close(self) -> None:
+        self.hosts.close()
+
+    def __enter__(self) -> "RouterLab":
         return self
 
     def __exit__(self, *exc) -> None:
