@@ -8,7 +8,8 @@ Three modes:
   loopback endpoint (local clients, full rights) and on a network endpoint with mutual TLS, and applies
   the access control of :func:`access_control` to that network side.
 * ``client`` — a workstation: connects to the Control PC's router (``tls/10.0.0.1:7447``) with its
-  certificate; chosen automatically for a non-loopback endpoint.
+  certificate; chosen automatically for a non-loopback or a TLS/QUIC endpoint. A client that cannot
+  connect fails within :data:`OPEN_TIMEOUT_MS` instead of retrying in the background.
 
 Scouting (multicast and gossip) is off everywhere: only the fixed endpoints are used, nothing is
 discovered or announced.
@@ -270,7 +271,8 @@ def session_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] 
     """The Zenoh configuration of a vilc session (a dict for ``zenoh.Config.from_json5(json.dumps(...))``).
 
     ``mode``: ``peer``, ``client`` or ``router``; None picks ``peer`` for a listening session or one that
-    connects to loopback endpoints only, and ``client`` otherwise. ``tls``: this machine's certificate folder (mutual TLS; with ``router``
+    connects to plain loopback endpoints only, and ``client`` for one that connects to another machine
+    or over ``tls/`` / ``quic/`` (a router's network endpoint). ``tls``: this machine's certificate folder (mutual TLS; with ``router``
     and ``robot``, the access control of :func:`access_control` is applied). ``insecure`` (or
     ``VILC_ALLOW_REMOTE=1``; ``allow_remote`` is its old name) allows non-loopback endpoints without TLS,
     with a warning. ``link_lease_ms``: Zenoh's link lease [ms] announced to the other side, with
@@ -280,8 +282,10 @@ def session_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] 
     Raises ``ValueError`` naming the endpoint or setting that is refused."""
     insecure = insecure or allow_remote or insecure_from_env()
     listen, connect = list(listen), list(connect)
-    if mode is None:  # a listening session (a server) is a peer; a connecting one off this machine a client
-        mode = "peer" if listen or all(is_loopback(e) for e in connect) else "client"
+    if mode is None:  # a listening session (a server) is a peer; one that connects off this machine or over
+        # TLS/QUIC (to a router, then) is a client
+        plain_local = all(is_loopback(e) and parse_locator(e).proto not in SECURE_PROTOCOLS for e in connect)
+        mode = "peer" if listen or plain_local else "client"
     if mode not in MODES:
         raise ValueError(f"mode {mode!r} is not one of {', '.join(MODES)}")
     if mode == "client" and listen:

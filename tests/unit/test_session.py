@@ -145,6 +145,8 @@ def test_a_workstation_is_a_client_with_mutual_tls_a_short_lease_and_a_bounded_o
         "transport"]["link"]["tx"]["lease"] == 500
     with pytest.raises(ValueError, match="link_lease_ms"):
         session.session_config(connect=["tls/10.0.0.1:7447"], tls=tls, link_lease_ms=10)
+    assert session.session_config(connect=["tls/127.0.0.1:7447"], tls=tls)["mode"] == "client"  # a router's TLS side
+    assert session.session_config(connect=["tcp/127.0.0.1:7447"])["mode"] == "peer"
     with pytest.raises(ValueError, match="does not listen"):
         session.session_config(listen=["tcp/127.0.0.1:7447"], mode="client")
 

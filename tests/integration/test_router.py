@@ -1,0 +1,57 @@
+"""The router's mutual TLS and access control on one host (loopback addresses, no root needed); the same on
+two hosts is tests/integration/test_two_hosts.py."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+import vilc.client.arm as arm_mod
+from tests.conftest import JOINT_ATOL
+from vilc.client import Arm
+from vilc.client.errors import ServerGone, Timeout
+from vilc.tools import certs
+from vilc.tools.embedded import EmbeddedServer, free_port
+
+TARGET = [0.2, -0.6, 0.1, -2.2, 0.1, 1.7, 0.7]
+HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory):
+    lab = tmp_path_factory.mktemp("lab")
+    certs.make_server(lab, ["127.0.0.1"])
+    certs.make_client(lab, "commander", "alice")
+    certs.make_client(lab, "viewer", "bob")
+    tls = f"tls/127.0.0.1:{free_port()}"
+    with EmbeddedServer(clock="lockstep", extra=["--router", "--tls-dir", str(lab / "server"), "--listen", tls]) as server:
+        yield server, tls, lab
+
+
+@pytest.mark.timeout(120)
+def test_commander_viewer_and_local_script_through_the_router(router, monkeypatch):
+    server, tls, lab = router
+    monkeypatch.setattr(arm_mod, "QUERY_TIMEOUT_S", 3.0)
+    with Arm(connect=server.endpoint) as local:  # loopback tcp: the Control PC's own scripts
+        assert local.goto_joints(HOME, duration=0.5).state == "done"
+    with Arm(connect=tls, tls=lab / "commander-alice") as cmd:
+        assert cmd.goto_joints(TARGET, duration=0.5).state == "done"
+        assert np.abs(cmd.get_joints() - TARGET).max() < JOINT_ATOL
+    with Arm(connect=tls, tls=lab / "viewer-bob") as view:
+        assert view.info.robot == "panda"
+        assert view.history(seconds=0.1)["seq"].size > 0  # reads are open to viewers
+        with pytest.raises(Timeout, match=r"no reply on vilc/panda/skill.*CN vilc-viewer.*may be a viewer"):
+            view.goto_joints(TARGET, duration=0.5)
+
+
+@pytest.mark.timeout(60)
+def test_a_client_with_another_cas_certificate_cannot_open_a_session(router, tmp_path):
+    _, tls, _ = router
+    rogue = certs.make_client(tmp_path, "commander", "mallory")
+    t0 = time.monotonic()
+    with pytest.raises(ServerGone, match="cannot open a Zenoh session"):
+        Arm(connect=tls, tls=rogue, timeout=3.0)
+    assert time.monotonic() - t0 < 5.0
+
