@@ -141,7 +141,8 @@ class ServerConfig:
             raise ConfigError(f"listen: {self.listen!r} is not a loopback endpoint; use tcp/127.0.0.1:<port> and put "
                               "network endpoints in network.listen (vilc-server --router --tls-dir DIR --listen tls/ADDR:PORT)")
         net = self.network
-        if net.listen and not (net.router or net.insecure):
+        insecure = net.insecure or session_mod.insecure_from_env()  # VILC_ALLOW_REMOTE=1, the old opt-in
+        if net.listen and not (net.router or insecure):
             raise ConfigError(f"network.listen: {', '.join(net.listen)} needs --router (with --tls-dir for mutual TLS "
                               "and access control) or --insecure")
         if net.tls_dir:
@@ -151,7 +152,7 @@ class ServerConfig:
                 raise ConfigError(f"network.tls_dir: {exc}") from None
         for i, e in enumerate(net.listen):
             try:
-                session_mod.check_endpoint(e, secured=bool(net.tls_dir), insecure=net.insecure)
+                session_mod.check_endpoint(e, secured=bool(net.tls_dir), insecure=insecure)
             except ValueError as exc:
                 raise ConfigError(f"network.listen[{i}]: {exc}") from None
         if not 100 <= net.link_lease_ms <= 600_000:

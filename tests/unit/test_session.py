@@ -290,3 +290,11 @@ def test_the_insecure_opt_in_lets_a_plain_network_endpoint_through(caplog):
     with caplog.at_level(logging.WARNING, logger="vilc.session"):
         config = daemon.config_from_args(daemon.parse_args(["--insecure", "--listen", "tcp/10.0.0.1:7447"]))
     assert config.network.listen == ("tcp/10.0.0.1:7447",) and "INSECURE" in caplog.text
+
+
+def test_vilc_allow_remote_is_the_servers_insecure_opt_in_too(monkeypatch):
+    with pytest.raises(ConfigError, match="needs --router"):
+        daemon.config_from_args(daemon.parse_args(["--listen", "tcp/10.0.0.1:7447"]))
+    monkeypatch.setenv("VILC_ALLOW_REMOTE", "1")
+    config = daemon.config_from_args(daemon.parse_args(["--listen", "tcp/10.0.0.1:7447"]))
+    assert config.network.listen == ("tcp/10.0.0.1:7447",) and config.listen == "tcp/127.0.0.1:7447"
