@@ -142,6 +142,19 @@ def test_a_viewer_reads_state_but_its_commands_are_dropped(lab):
             time.sleep(0.01)
         out["dz_commander"] = float(cmd.get_pose()[2, 3] - T0[2, 3])
         s.close()
+        # lease tokens: a commander's reaches the viewer; a viewer's is dropped by the router
+        seen = {{"cmd": [], "view": []}}
+        lease = cmd.keys.lease
+        for who, arm in (("cmd", cmd), ("view", view)):
+            arm.transport.session.liveliness().declare_subscriber(
+                lease + "/**", lambda sample, who=who: seen[who].append(str(sample.key_expr)))
+        tokens = [cmd.transport.session.liveliness().declare_token(lease + "/alice"),
+                  view.transport.session.liveliness().declare_token(lease + "/bob")]
+        time.sleep(1.0)
+        out["tokens_seen_by_commander"] = seen["cmd"]
+        out["tokens_seen_by_viewer"] = seen["view"]
+        for t in tokens:
+            t.undeclare()
         view.close(); cmd.close()
     """)
     assert out["viewer_states"] > 100, out  # 1 kHz state, through the router
@@ -150,6 +163,8 @@ def test_a_viewer_reads_state_but_its_commands_are_dropped(lab):
     assert "vilc-viewer" in out["viewer_skill"] and "may be a viewer" in out["viewer_skill"], out
     assert abs(out["dz_viewer"]) < 0.002, out
     assert out["dz_commander"] < -0.03, out
+    assert "vilc/panda/lease/alice" in out["tokens_seen_by_viewer"], out  # (its own it sees inside its session)
+    assert "vilc/panda/lease/bob" not in out["tokens_seen_by_commander"], out
 
 
 @pytest.mark.timeout(180)
