@@ -40,3 +40,18 @@ def test_verdicts_follow_the_figures():
     assert _verdict(bad, "tick compute, joint impedance") == "**gap**"
     assert _verdict(bad, "model evaluation in the tick, 32x16") == "**gap**"
     assert _verdict(bad, "recording at 1 kHz") == "**gap**"
+
+
+def test_router_rows_follow_the_figures():
+    def ticks(p99: float, misses: int) -> dict:
+        return {"compute_us": _pct(60, p99), "deadline_misses": misses, "seconds": 10.0}
+
+    r = {"viewers": 8, "stream_direct": {"latency_us": _pct(500, 1200)}, "stream_router_tls": {"latency_us": _pct(600, 1400)},
+         "ticks_no_viewers": ticks(130, 20), "ticks_with_viewers": ticks(140, 21), "compute_p99_ratio": 140 / 130,
+         "deadline_miss_ratio": 21 / 20, "viewer_states_per_s": [990.0, 1000.0]}
+    table = bench.markdown({"router": r})
+    assert "0.60 / 1.40 ms vs 0.50 / 1.20 ms" in table
+    assert _verdict(table, "tick compute p99 with 8 viewers") == "met"  # 1.08x
+    assert _verdict(table, "deadline misses with 8 viewers") == "met" and "990–1000 states/s" in table
+    r["ticks_with_viewers"], r["compute_p99_ratio"] = ticks(150, 21), 150 / 130
+    assert _verdict(bench.markdown({"router": r}), "tick compute p99 with 8 viewers") == "**gap**"  # 1.15x
