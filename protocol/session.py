@@ -41,7 +41,7 @@ LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe")
 LINK_LEASE_MS = 1000
 KEEP_ALIVE = 4
 #: how long a client waits for its link to the router to open (TCP + TLS handshake) before failing
-OPEN_TIMEOUT_MS = 2000
+OPEN_TIMEOUT_MS = 1500
 #: the certificate folder's files (``vilc certs`` writes them)
 TLS_FILES = {"ca": "ca.pem", "cert": "cert.pem", "key": "key.pem"}
 #: the client certificate's common name of each role (matched exactly by the router's access control)

@@ -106,7 +106,7 @@ def test_a_client_without_a_valid_certificate_cannot_open_a_session(lab):
     assert out.pop("raw")[0] == "refused"
     for name, (what, elapsed, message) in out.items():
         assert what == "ServerGone", (name, what, message)
-        assert elapsed < 6.0, (name, elapsed)  # the session fails to open at once (2 s), not after a query timeout
+        assert elapsed < 6.0, (name, elapsed)  # the session fails to open at once (1.5 s), not after a query timeout
         assert "cannot open a Zenoh session" in message, (name, message)
 
 

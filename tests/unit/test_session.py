@@ -135,8 +135,8 @@ def test_a_workstation_is_a_client_with_mutual_tls_a_short_lease_and_a_bounded_o
     conf = session.session_config(connect=["tls/10.0.0.1:7447"], tls=tls)
     assert conf["mode"] == "client"
     assert conf["transport"]["link"]["tx"]["lease"] == 1000 and conf["transport"]["link"]["tx"]["keep_alive"] == 4
-    assert conf["connect"]["timeout_ms"] == 2000 and conf["connect"]["exit_on_failure"] is True
-    assert conf["transport"]["unicast"]["open_timeout"] == 2000
+    assert conf["connect"]["timeout_ms"] == 1500 and conf["connect"]["exit_on_failure"] is True
+    assert conf["transport"]["unicast"]["open_timeout"] == 1500
     t = conf["transport"]["link"]["tls"]
     assert t["enable_mtls"] is True and t["verify_name_on_connect"] is True
     assert t["connect_certificate"].endswith("commander-alice/cert.pem")
