@@ -452,7 +452,8 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
     """The server as the Control PC's router (``--router --tls-dir``), on loopback addresses: stream latency
     from a commander through the router over mutual TLS against the direct loopback link to the same
     server, and tick compute / deadline misses during joint moves with ``viewers`` viewer sessions
-    subscribed to the state over TLS against none — all in the same run.
+    subscribed to the state over TLS against none (the mean of a run before and one after) — all in the
+    same run.
 
     The viewers are Zenoh client sessions in one separate process at the lowest priority (nice 19: they
     stand in for other machines), each counting its states in a trivial callback, so that what is
@@ -476,8 +477,7 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
             out["stream_direct"] = _stream_latency_run(direct, seconds)
             out["stream_router_tls"] = _stream_latency_run(routed, seconds)
             routed.close()
-            cols = collect(direct, seconds, _moves)
-            out["ticks_no_viewers"] = {**tick_stats(cols), "publish_us": _pct(cols["publish_ns"].astype(float) / 1e3)}
+            out["ticks_no_viewers"] = _ticks_and_publish(direct, seconds)
             proc = subprocess.Popen([sys.executable, "-m", "vilc.tools.bench", "viewers", tls_ep, str(lab / "viewer-bench"),
                                      str(viewers)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             try:
@@ -485,17 +485,26 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
                 if not ready.startswith("ready"):
                     raise RuntimeError(f"the viewer sessions did not open: {ready!r}")
                 time.sleep(0.5)
-                cols = collect(direct, seconds, _moves)
-                out["ticks_with_viewers"] = {**tick_stats(cols), "publish_us": _pct(cols["publish_ns"].astype(float) / 1e3)}
+                out["ticks_with_viewers"] = _ticks_and_publish(direct, seconds)
             finally:
                 counts, _ = proc.communicate("\n", timeout=30)  # stdin closed: the viewers print their counts
             out["viewer_states_per_s"] = json.loads(counts.strip().splitlines()[-1])["states_per_s"]
+            out["ticks_no_viewers_after"] = _ticks_and_publish(direct, seconds)
             direct.close()
-    base, busy = out["ticks_no_viewers"], out["ticks_with_viewers"]
-    out["compute_p99_ratio"] = busy["compute_us"]["p99"] / max(base["compute_us"]["p99"], 1e-9)
-    out["deadline_miss_ratio"] = (busy["deadline_misses"] / base["deadline_misses"]) if base["deadline_misses"] else (
+    # the baseline is the mean of the runs before and after the viewers: the machine's load drifts
+    before, busy, after = out["ticks_no_viewers"], out["ticks_with_viewers"], out["ticks_no_viewers_after"]
+    base_p99 = (before["compute_us"]["p99"] + after["compute_us"]["p99"]) / 2
+    base_misses = (before["deadline_misses"] + after["deadline_misses"]) / 2
+    out["compute_p99_ratio"] = busy["compute_us"]["p99"] / max(base_p99, 1e-9)
+    out["deadline_miss_ratio"] = (busy["deadline_misses"] / base_misses) if base_misses else (
         0.0 if busy["deadline_misses"] == 0 else float("inf"))
     return out
+
+
+def _ticks_and_publish(arm: Arm, seconds: float) -> dict:
+    """Joint moves for ``seconds``: the tick statistics and the loop thread's cost of publishing each state."""
+    cols = collect(arm, seconds, _moves)
+    return {**tick_stats(cols), "publish_us": _pct(cols["publish_ns"].astype(float) / 1e3)}
 
 
 def _viewers_main(endpoint: str, tls_dir: str, n: int) -> int:
@@ -586,11 +595,13 @@ def markdown(results: dict) -> str:
                          f"{t['p50'] / 1e3:.2f} / {t['p99'] / 1e3:.2f} ms vs {d['p50'] / 1e3:.2f} / {d['p99'] / 1e3:.2f} ms",
                          "", None))
         b, v = r["ticks_no_viewers"], r["ticks_with_viewers"]
-        rows.append(_row(f"tick compute p99 with {r['viewers']} viewers over the router vs none",
-                         f"{v['compute_us']['p99']:.0f} vs {b['compute_us']['p99']:.0f} µs ({r['compute_p99_ratio']:.2f}×)",
-                         "≤ 1.1×", r["compute_p99_ratio"] <= 1.1))
-        rows.append(_row(f"deadline misses with {r['viewers']} viewers over the router vs none",
-                         f"{v['deadline_misses']} vs {b['deadline_misses']} ({r['deadline_miss_ratio']:.2f}×) in "
+        a = r.get("ticks_no_viewers_after", b)
+        rows.append(_row(f"tick compute p99 with {r['viewers']} viewers over the router vs none (before / after)",
+                         f"{v['compute_us']['p99']:.0f} vs {b['compute_us']['p99']:.0f} / {a['compute_us']['p99']:.0f} µs "
+                         f"({r['compute_p99_ratio']:.2f}×)", "≤ 1.1×", r["compute_p99_ratio"] <= 1.1))
+        rows.append(_row(f"deadline misses with {r['viewers']} viewers over the router vs none (before / after)",
+                         f"{v['deadline_misses']} vs {b['deadline_misses']} / {a['deadline_misses']} "
+                         f"({r['deadline_miss_ratio']:.2f}×) in "
                          f"{v['seconds']:.0f} s each; each viewer got {min(r['viewer_states_per_s']):.0f}–"
                          f"{max(r['viewer_states_per_s']):.0f} states/s", "≤ 1.1×", r["deadline_miss_ratio"] <= 1.1))
     if "libfranka" in results:
