@@ -205,8 +205,8 @@ def tls_config(tls: TlsFiles, listen: bool, connect: bool) -> dict:
 # =========================================================================== access control
 def access_control(robot: str) -> dict:
     """The router's ``access_control``: default deny; local loopback TCP clients may do anything; a
-    certificate whose CN is ``vilc-viewer`` may read (subscribe to state and status, query history and
-    info, watch the alive and lease tokens); ``vilc-commander`` may also command (query skill, sim/**,
+    certificate whose CN is ``vilc-viewer`` may read (subscribe to state, status and stream — a
+    recorder keeps what was streamed —, query history and info, watch the alive and lease tokens); ``vilc-commander`` may also command (query skill, sim/**,
     robot; put on stream; hold a lease token under ``lease/**``). A command a viewer sends is dropped
     by the router: the query gets no reply, the put reaches no one.
 
@@ -224,9 +224,10 @@ def access_control(robot: str) -> dict:
     rules = [
         rule("local-all", "ingress", ALL_MESSAGES, ["**"]),
         rule("local-all-out", "egress", ALL_MESSAGES, ["**"]),
-        # read: state and status samples out; history and info queries in, replies out; tokens watched
-        rule("read-sub", "ingress", ["declare_subscriber"], [k.state, k.status]),
-        rule("read-samples", "egress", ["put"], [k.state, k.status]),
+        # read: state and status samples out, and the commanders' stream messages (a recorder keeps them);
+        # history and info queries in, replies out; tokens watched
+        rule("read-sub", "ingress", ["declare_subscriber"], [k.state, k.status, k.stream]),
+        rule("read-samples", "egress", ["put"], [k.state, k.status, k.stream]),
         rule("read-query", "ingress", ["query"], [k.history, k.info]),
         rule("read-reply", "egress", ["reply", "declare_queryable"], [k.history, k.info]),
         rule("read-tokens", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], tokens),
@@ -245,7 +246,8 @@ def access_control(robot: str) -> dict:
         "default_permission": "deny",
         "rules": rules,
         "subjects": [
-            # TCP arrives only through the loopback listener (the network side is TLS/QUIC only)
+            # TCP arrives only through the loopback listener (the network side is TLS/QUIC only); "lo" is
+            # Linux's loopback interface (the Control PC runs Linux for libfranka)
             {"id": "local", "interfaces": ["lo"], "link_protocols": ["tcp"]},
             {"id": "viewer", "cert_common_names": [ROLE_CN["viewer"]]},
             {"id": "commander", "cert_common_names": [ROLE_CN["commander"]]},

@@ -55,3 +55,24 @@ def test_a_client_with_another_cas_certificate_cannot_open_a_session(router, tmp
         Arm(connect=tls, tls=rogue, timeout=3.0)
     assert time.monotonic() - t0 < 5.0
 
+
+
+@pytest.mark.timeout(120)
+def test_a_viewer_records_a_commanders_stream_through_the_router(router, tmp_path):
+    _, tls, lab = router
+    from vilc.client.recording import load
+
+    with Arm(connect=tls, tls=lab / "commander-alice") as cmd, Arm(connect=tls, tls=lab / "viewer-bob") as view:
+        path = tmp_path / "viewer.mcap"
+        with view.record(path):
+            time.sleep(0.3)
+            with cmd.start_impedance_stream(timeout_s=1.0) as s:
+                T = cmd.get_pose()
+                for _ in range(20):
+                    s.send(T)
+                    time.sleep(0.01)
+                sender = s.sender
+            time.sleep(0.3)
+    rec = load(path)
+    mine = rec.stream["seq"][rec.stream["sender"] == sender]
+    assert list(mine) == list(range(1, 21))  # every message the commander streamed, in order

@@ -191,6 +191,8 @@ def test_viewers_read_and_only_commanders_command():
     for key in (k.skill, k.sim("reset"), k.robot_ops):
         assert _allowed(acl, "commander", "ingress", "query", key) and not _allowed(acl, "viewer", "ingress", "query", key)
     assert _allowed(acl, "commander", "ingress", "put", k.stream) and not _allowed(acl, "viewer", "ingress", "put", k.stream)
+    assert _allowed(acl, "viewer", "ingress", "declare_subscriber", k.stream)  # a viewer's recorder keeps the stream
+    assert not _allowed(acl, "viewer", "egress", "declare_subscriber", k.stream)  # so its publisher sends nothing
     lease = f"{k.lease}/alice-1234"
     assert _allowed(acl, "commander", "ingress", "liveliness_token", lease)
     assert not _allowed(acl, "viewer", "ingress", "liveliness_token", lease)
