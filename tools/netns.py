@@ -5,6 +5,11 @@
 ...     out = hosts.run("b", [sys.executable, "-c", client_code], timeout=60)
 ...     hosts.cut()                                             # the cable is pulled ...
 ...     hosts.restore()                                         # ... and plugged back in
+...     hosts.silence("b")                                      # host B goes silent, its link up ...
+...     hosts.unsilence("b")                                    # ... and speaks again
+
+Measured with two raw Zenoh sessions (1 s link lease, keep-alive every 250 ms), from the fault to the other
+side's liveliness token vanishing: link cut 0.98 s on both sides; silenced host 1.0 s on the other side.
 
 :class:`RouterLab` is the whole two-machine setup on top of it: certificates, ``vilc-server --router`` on
 host A, client scripts on host B that report a JSON result.
@@ -168,6 +173,18 @@ class TwoHosts:
         when both ends have carrier again."""
         _ip("-n", self.ns[side], "link", "set", self.veth[side], "up")
         self.wait_up()
+
+    def silence(self, side: str = "a") -> None:
+        """A silent host: ``side`` drops everything it would send to the other host (a blackhole route to the
+        other's address) while the link stays up, so the other side sees nothing at all: only Zenoh's link
+        lease notices."""
+        other = "b" if side == "a" else "a"
+        _ip("-n", self.ns[side], "route", "add", "blackhole", f"{self.addr[other]}/32")
+
+    def unsilence(self, side: str = "a") -> None:
+        """Let ``side``'s packets out again."""
+        other = "b" if side == "a" else "a"
+        _ip("-n", self.ns[side], "route", "del", "blackhole", f"{self.addr[other]}/32")
 
     # ------------------------------------------------------------------ teardown
     def close(self) -> None:

@@ -168,7 +168,9 @@ def test_a_viewer_reads_state_but_its_commands_are_dropped(lab):
 
 
 @pytest.mark.timeout(180)
-def test_the_link_can_be_cut_and_restored(lab):
+@pytest.mark.parametrize("fault", ["cut", "silence"])
+def test_the_link_can_be_cut_or_silenced_and_restored(lab, fault):
+    """``cut``: the veth link goes down; ``silence``: the link stays up but host A's packets go nowhere."""
     hosts = lab.hosts
     code = f"""
         t0 = time.monotonic()
@@ -181,13 +183,13 @@ def test_the_link_can_be_cut_and_restored(lab):
             out["error"] = f"{{type(exc).__name__}}: {{exc}}"
         out["elapsed"] = time.monotonic() - t0
     """
-    hosts.cut()
+    (hosts.cut if fault == "cut" else hosts.silence)()
     try:
-        assert not hosts.link_up("b")
-        cut = client(lab, code)
+        assert hosts.link_up("b") is (fault == "silence")
+        broken = client(lab, code)
     finally:
-        hosts.restore()
-    assert cut["opened"] is False and cut["error"].startswith("ServerGone"), cut
-    assert cut["elapsed"] < 6.0, cut
+        (hosts.restore if fault == "cut" else hosts.unsilence)()
+    assert broken["opened"] is False and broken["error"].startswith("ServerGone"), broken
+    assert broken["elapsed"] < 6.0, broken
     back = client(lab, code)
     assert back["opened"] is True and back["state"] == "done", back
