@@ -56,7 +56,9 @@ class ClientTransport:
             conf = session_mod.session_config(connect=[connect], tls=self.tls, insecure=insecure)
         except ValueError as exc:
             raise ValueError(f"connect: {exc}") from None
-        self._tls_cn = self.tls.common_name() if self.tls is not None else ""
+        # the role matters only where the router checks certificates: on a tls/ or quic/ link
+        secure = session_mod.parse_locator(connect).proto in session_mod.SECURE_PROTOCOLS
+        self._tls_cn = self.tls.common_name() if self.tls is not None and secure else ""
         self._session_key = (connect, str(self.tls.folder) if self.tls else "")
         with _lock:
             entry = _sessions.get(self._session_key)
@@ -86,7 +88,7 @@ class ClientTransport:
     def no_reply(self, key: str, timeout: float) -> str:
         """The Timeout message of a query on ``key`` that got no reply, naming the likely cause."""
         commands = (self.keys.skill, self.keys.robot_ops, f"{self.keys.root}/sim/")
-        if self.tls is not None and key.startswith(commands) and self._tls_cn != session_mod.ROLE_CN["commander"]:
+        if self._tls_cn and key.startswith(commands) and self._tls_cn != session_mod.ROLE_CN["commander"]:
             return (f"no reply on {key} within {timeout:g} s: this client's certificate (CN {self._tls_cn}, "
                     f"{self.tls.folder}) may be a viewer, which the router's access control does not allow to "
                     "command (it drops the request); connect with a commander's certificate (vilc certs DIR "
