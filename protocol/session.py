@@ -205,10 +205,11 @@ def tls_config(tls: TlsFiles, listen: bool, connect: bool) -> dict:
 # =========================================================================== access control
 def access_control(robot: str) -> dict:
     """The router's ``access_control``: default deny; local loopback TCP clients may do anything; a
-    certificate whose CN is ``vilc-viewer`` may read (subscribe to state, status and stream — a
-    recorder keeps what was streamed —, query history and info, watch the alive and lease tokens); ``vilc-commander`` may also command (query skill, sim/**,
-    robot; put on stream; hold a lease token under ``lease/**``). A command a viewer sends is dropped
-    by the router: the query gets no reply, the put reaches no one.
+    certificate whose CN is ``vilc-viewer`` may read (subscribe to state, status and stream — a recorder
+    keeps what was streamed —, query history and info, watch the alive and lease tokens);
+    ``vilc-commander`` may also command (query skill, sim/**, robot; put on stream; hold a lease token
+    under ``lease/**``). A command a viewer sends is dropped by the router: the query gets no reply, the
+    put reaches no one.
 
     Both directions are listed: a query must be allowed in (from the caller) and its reply out, and a
     declaration the client needs to see (the server's queryables, its stream subscriber, the tokens)
