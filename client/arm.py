@@ -14,6 +14,7 @@ server reports a failure. The same script drives the simulator and a real arm.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 import weakref
@@ -90,6 +91,9 @@ class Arm:
     ``connect`` (no server, no router), the Arm gives up after ``min(timeout, 2 s)`` instead; pass
     ``wait=True`` to wait the whole ``timeout`` for a server that is still starting.
 
+    ``tls``: this workstation's certificate folder (``vilc certs``; default ``$VILC_TLS_DIR``) for a
+    server on another machine (``connect="tls/10.0.0.1:7447"``); ``insecure``: reach one without TLS.
+
     The first command (a skill, a stream, a simulator or robot operation) takes the robot's commander
     lease: while this process holds it, other clients are refused (:class:`~vilc.client.errors.NotInControl`,
     naming this one). It is given back on :meth:`close` and at exit; :meth:`take_control` takes it
@@ -98,11 +102,11 @@ class Arm:
     """
 
     def __init__(self, robot: str = "panda", connect: str = DEFAULT_ENDPOINT, *, timeout: float = 10.0,
-                 wait: bool = False) -> None:
+                 wait: bool = False, tls: str | os.PathLike | None = None, insecure: bool = False) -> None:
         start = time.monotonic()
         self.robot = robot
         self.connect = connect
-        self._t = ClientTransport(connect, robot)
+        self._t = ClientTransport(connect, robot, tls=tls, insecure=insecure)
         self.keys = self._t.keys
         self._cond = threading.Condition()
         self._latest: state_pb2.State | None = None

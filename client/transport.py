@@ -17,6 +17,7 @@ from vilc.client import errors
 from vilc.client.errors import ProtocolError, ServerGone, Timeout
 from vilc.protocol import codec, common_pb2, lease_pb2
 from vilc.protocol import keys as keys_mod
+from vilc.protocol import session as session_mod
 
 #: how long close() waits for the server to acknowledge the lease's release [s]
 RELEASE_TIMEOUT_S = 0.5
@@ -37,7 +38,7 @@ class _Shared:
         self.users_of: dict[str, int] = {}  # robot → transports open on it
 
 
-_sessions: dict[str, _Shared] = {}  # endpoint → its session
+_sessions: dict[tuple[str, str], _Shared] = {}  # (endpoint, certificate folder) → its session
 _transports: "weakref.WeakSet[ClientTransport]" = weakref.WeakSet()
 
 
@@ -65,20 +66,30 @@ def raise_refusal(key: str, err: bytes) -> None:
 
 
 class ClientTransport:
-    def __init__(self, connect: str, robot: str) -> None:
+    def __init__(self, connect: str, robot: str, tls: str | os.PathLike | None = None, insecure: bool = False) -> None:
+        """``tls``: this client's certificate folder (``vilc certs``), else ``$VILC_TLS_DIR``; needed for an
+        endpoint off this machine (``tls/10.0.0.1:7447``), which is then reached in client mode through
+        the Control PC's router. ``insecure``: allow such an endpoint without TLS (warned)."""
         self.endpoint = connect
         self.keys = keys_mod.Keys(robot)
-        allow_remote = os.environ.get("VILC_ALLOW_REMOTE") == "1"
-        conf = keys_mod.session_config(connect=[connect], allow_remote=allow_remote)
+        try:
+            self.tls = session_mod.TlsFiles.from_env_or(tls)
+            conf = session_mod.session_config(connect=[connect], tls=self.tls, insecure=insecure)
+        except ValueError as exc:
+            raise ValueError(f"connect: {exc}") from None
+        # the role matters only where the router checks certificates: on a tls/ or quic/ link
+        secure = session_mod.parse_locator(connect).proto in session_mod.SECURE_PROTOCOLS
+        self._tls_cn = self.tls.common_name() if self.tls is not None and secure else ""
+        self._session_key = (connect, str(self.tls.folder) if self.tls else "")
         with _lock:
-            entry = _sessions.get(connect)
+            entry = _sessions.get(self._session_key)
             if entry is None:
                 zenoh.init_log_from_env_or("error")
                 try:
                     session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
                 except zenoh.ZError as exc:
-                    raise ServerGone(f"cannot open a Zenoh session to {connect}: {exc}") from None
-                entry = _sessions[connect] = _Shared(session)
+                    raise ServerGone(self._cannot_open(conf["mode"], exc)) from None
+                entry = _sessions[self._session_key] = _Shared(session)
             entry.users += 1
             entry.users_of[robot] = entry.users_of.get(robot, 0) + 1
         self._shared = entry
@@ -91,6 +102,26 @@ class ClientTransport:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
         _transports.add(self)
+
+    def _cannot_open(self, mode: str, exc: Exception) -> str:
+        msg = f"cannot open a Zenoh session to {self.endpoint}: {exc}"
+        if mode == "client":
+            msg += ("; is vilc-server --router listening there and reachable from this machine? Over TLS the "
+                    "router refuses a client without a certificate of the lab's CA "
+                    + (f"(this one: {self.tls.folder}, CN {self._tls_cn})" if self.tls else "(none given: tls= or "
+                       f"${session_mod.TLS_DIR_ENV})"))
+        return msg
+
+    def no_reply(self, key: str, timeout: float) -> str:
+        """The Timeout message of a query on ``key`` that got no reply, naming the likely cause."""
+        commands = (self.keys.skill, self.keys.robot_ops, f"{self.keys.root}/sim/")
+        if self._tls_cn and key.startswith(commands) and self._tls_cn != session_mod.ROLE_CN["commander"]:
+            return (f"no reply on {key} within {timeout:g} s: this client's certificate (CN {self._tls_cn}, "
+                    f"{self.tls.folder}) may be a viewer, which the router's access control does not allow to "
+                    "command (it drops the request); connect with a commander's certificate (vilc certs DIR "
+                    "--commander NAME)")
+        return (f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
+                f"'{self.keys.robot}' on {self.endpoint}?")
 
     def subscribe(self, key: str, callback: Callable[[bytes], None]):
         def on_sample(sample: zenoh.Sample) -> None:
@@ -183,8 +214,7 @@ class ClientTransport:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
             raise_refusal(key, reply.err.payload.to_bytes())
-        raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
-                      f"'{self.keys.robot}' on {self.endpoint}?")
+        raise Timeout(self.no_reply(key, timeout))
 
     def query_start(self, key: str, payload: bytes | None, timeout: float) -> "PendingQuery":
         """Send a query and return at once; :meth:`PendingQuery.poll` gives its reply when it is there
@@ -203,8 +233,7 @@ class ClientTransport:
                 continue
             raise_refusal(key, reply.err.payload.to_bytes())
         if not got_final and not self.server_alive(1.0):
-            raise Timeout(f"no reply on {key} within {timeout:g} s; is vilc-server running for robot "
-                          f"'{self.keys.robot}' on {self.endpoint}?")
+            raise Timeout(self.no_reply(key, timeout))
         return out
 
     def close(self) -> None:
@@ -230,8 +259,8 @@ class ClientTransport:
         with _lock:
             shared.users -= 1
             if shared.users <= 0:
-                if _sessions.get(self.endpoint) is shared:
-                    del _sessions[self.endpoint]
+                if _sessions.get(self._session_key) is shared:
+                    del _sessions[self._session_key]
                 shared.session.close()
 
 
@@ -253,7 +282,7 @@ class PendingQuery:
             reply = None
         if reply is None:
             if time.monotonic() > self._deadline:
-                raise Timeout(f"no reply on {self.key} within {self._timeout:g} s")
+                raise Timeout(self._t.no_reply(self.key, self._timeout))
             return None
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
