@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
 import socket
 import threading
 import weakref
@@ -32,7 +31,7 @@ class _Shared:
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
         self.users = 0
-        self.client_id = keys_mod.make_client_id(socket.gethostname(), os.getpid(), secrets.token_hex(4))
+        self.client_id = keys_mod.make_client_id(socket.gethostname(), os.getpid(), str(session.zid()))
         self.attachment = self.client_id.encode("ascii")
         self.tokens: dict[str, zenoh.LivelinessToken] = {}  # robot → its lease token
         self.users_of: dict[str, int] = {}  # robot → transports open on it

@@ -39,9 +39,10 @@ def check_robot_name(robot: str) -> str:
 
 
 # --------------------------------------------------------------------------- client identity
-#: ``<host>.<pid>.<random>``: one per client process (every Arm and Sim of a process shares it). It is
-#: the suffix of the client's lease token and travels as the attachment of each command it sends.
-_CLIENT_ID = re.compile(r"^[A-Za-z0-9_\-.]{1,64}\.[0-9]{1,10}\.[0-9a-f]{8}$")
+#: ``<host>.<pid>.<zid>``: one per client process and endpoint (every Arm and Sim of a process shares it), with
+#: its Zenoh session's id in hex. It is the suffix of the client's lease token and travels as the attachment
+#: of each command it sends; the zid lets the server tie the lease to the client's network link.
+_CLIENT_ID = re.compile(r"^[A-Za-z0-9_\-.]{1,64}\.[0-9]{1,10}\.[0-9a-f]{1,32}$")
 
 
 def make_client_id(host: str, pid: int, nonce: str) -> str:
@@ -51,14 +52,14 @@ def make_client_id(host: str, pid: int, nonce: str) -> str:
 
 def check_client_id(client_id: str) -> str:
     if not isinstance(client_id, str) or not _CLIENT_ID.match(client_id):
-        raise ValueError(f"client id {client_id!r} is not <host>.<pid>.<8 hex digits>")
+        raise ValueError(f"client id {client_id!r} is not <host>.<pid>.<session id: 1-32 hex digits>")
     return client_id
 
 
-def parse_client_id(client_id: str) -> tuple[str, int]:
-    """(host, pid) of a client id made by :func:`make_client_id`."""
-    host, pid, _ = check_client_id(client_id).rsplit(".", 2)
-    return host, int(pid)
+def parse_client_id(client_id: str) -> tuple[str, int, str]:
+    """(host, pid, Zenoh session id) of a client id made by :func:`make_client_id`."""
+    host, pid, zid = check_client_id(client_id).rsplit(".", 2)
+    return host, int(pid), zid
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,11 @@ MODES = ("peer", "client", "router")
 SECURE_PROTOCOLS = ("tls", "quic")
 #: locators whose address is a filesystem path (always local)
 LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe")
+#: a reliable message (a status, a reply) that cannot be queued toward a peer for this long closes that peer's
+#: link [µs]: a dead or stalled client must not hold up the router's reliable traffic (and the server's outbox
+#: behind it) for long; as long as the link lease, so a live client is cut only when it would lose it anyway
+BLOCK_CLOSE_US = 1_000_000
+
 #: Zenoh's link lease (announced to the other side, which judges this side by it) and keep-alives per
 #: lease: a silent peer is noticed ≈ LINK_LEASE_MS after its last message (keep-alive every 250 ms)
 LINK_LEASE_MS = 1000
@@ -304,7 +309,8 @@ def session_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] 
         "transport": {"link": {"tx": {"queue": {
             "size": {"control": 2, "real_time": 16, "interactive_high": 2, "interactive_low": 2, "data_high": 2,
                      "data": 4, "data_low": 2, "background": 2},
-            "congestion_control": {"drop": {"wait_before_drop": 50, "max_wait_before_drop_fragments": 50000}},
+            "congestion_control": {"drop": {"wait_before_drop": 50, "max_wait_before_drop_fragments": 50000},
+                                   "block": {"wait_before_close": BLOCK_CLOSE_US}},
         }}}},
     }
     link = conf["transport"]["link"]

@@ -140,7 +140,8 @@ class Server:
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
-            lease=self.on_lease, token=self.lease.token, robot=self.on_robot), network=config.network)
+            lease=self.on_lease, token=self.lease.token, link_gone=self.lease.link_gone, robot=self.on_robot),
+            network=config.network)
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)

@@ -39,12 +39,13 @@ class Holder:
     client_id: str
     host: str
     pid: int
+    zid: str  # its Zenoh session's id
     since: float  # UNIX time [s]
 
     @classmethod
     def of(cls, client_id: str) -> "Holder":
-        host, pid = keys_mod.parse_client_id(client_id)
-        return cls(client_id, host, pid, time.time())
+        host, pid, zid = keys_mod.parse_client_id(client_id)
+        return cls(client_id, host, pid, zid, time.time())
 
     def describe(self) -> str:
         age = max(0.0, time.time() - self.since)
@@ -88,6 +89,19 @@ class Lease:
                 lost = self._free()
         if lost is not None:
             log.warning("commander %s is gone (its liveliness token went away)", lost.describe())
+            self.on_change(lease_pb2.LEASE_LOST, lost, None)
+
+    def link_gone(self, zid: str) -> None:
+        """The last network link to Zenoh session ``zid`` closed: its tokens are gone with it. (A router may
+        keep a client's session open for a while after its link failed; the lease does not wait for that.)"""
+        lost = None
+        with self._lock:
+            for cid in [c for c in self._tokens if c.rsplit(".", 1)[1] == zid]:
+                del self._tokens[cid]
+            if self.holder is not None and self.holder.zid == zid:
+                lost = self._free()
+        if lost is not None:
+            log.warning("commander %s is gone (its last network link closed)", lost.describe())
             self.on_change(lease_pb2.LEASE_LOST, lost, None)
 
     # ------------------------------------------------------------------ commands (Zenoh threads)

@@ -56,6 +56,7 @@ class Handlers:
     sim: Callable[[str, bytes, Callable[[bytes], None], str | None], None]
     lease: Callable[[bytes, str | None], bytes]  # take / release the commander lease
     token: Callable[[str, bool], None]  # a lease token (client id) appeared / went away
+    link_gone: Callable[[str], None]  # the last link to a Zenoh session (its zid) closed
     robot: Callable[[bytes, Callable[[bytes], None], str | None], None] | None = None  # recover, gripper (replies later)
 
 
@@ -109,6 +110,7 @@ class ServerTransport:
             s.declare_queryable(keys.sim_all, direct(self._on_sim)),
             s.declare_queryable(keys.lease, direct(self._on_lease)),
             s.liveliness().declare_subscriber(keys.lease_all, direct(self._on_token), history=True),
+            s.info.declare_link_events_listener(direct(self._on_link)),
         ]
         if handlers.robot is not None:
             self._subs.append(s.declare_queryable(keys.robot_ops, direct(self._on_robot)))
@@ -254,6 +256,13 @@ class ServerTransport:
     def _on_lease(self, query: zenoh.Query) -> None:
         self._guard("lease", lambda: self._reply(query, self.handlers.lease(self._payload(query), self._client(query))),
                     query)
+
+    def _on_link(self, event) -> None:
+        if event.kind != zenoh.SampleKind.DELETE:
+            return
+        zid = str(event.link.zid)
+        if not any(str(link.zid) == zid for link in self.session.info.links()):
+            self._guard("link event", lambda: self.handlers.link_gone(zid))
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         client = self.keys.client_of_token(str(sample.key_expr))

@@ -193,3 +193,21 @@ def test_the_link_can_be_cut_or_silenced_and_restored(lab, fault):
     assert broken["elapsed"] < 6.0, broken
     back = client(lab, code)
     assert back["opened"] is True and back["state"] == "done", back
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("fault", ["cut", "silence"])
+def test_when_the_commanders_link_fails_the_arm_holds_the_client_raises_and_both_recover(lab, fault):
+    """The commander on host B moves the arm; its cable is cut (or its host goes silent): the server stops the
+    skill and holds the arm, the commander's blocked call raises ServerGone, and once the link is back the
+    same session reconnects and commands again (the next trial's move)."""
+    from vilc.tools.faults import link_faults
+
+    out = link_faults(lab, trials=2, fault=fault)
+    # Zenoh's link lease is 1 s on both sides: ≈1.0-1.3 s here; bounds with room for a loaded CI machine
+    # (`vilc bench faults` measures p50 and max)
+    assert max(out["server"]) < 3.0 and max(out["client"]) < 3.5, out
+    assert min(out["server"]) > 0.5, out  # it took the lease's expiry, not something else
+    assert all(d.startswith("stopped: the commander") and "is gone" in d for d in out["details"]), out
+    assert max(out["dq_after"]) < 0.05, out  # rad/s: holding 0.5 s after the stop
+    assert max(out["reconnect"]) < 10.0, out

@@ -10,8 +10,8 @@ from vilc.protocol import keys, lease_pb2
 from vilc.server.errors import Refusal
 from vilc.server.lease import MAX_TOKENS, Lease
 
-A = keys.make_client_id("ws1", 101, "0000000a")
-B = keys.make_client_id("ws2.lab", 202, "0000000b")
+A = keys.make_client_id("ws1", 101, "a6be424eb31e009851eb904b88720b14")
+B = keys.make_client_id("ws2.lab", 202, "b")
 
 
 @pytest.fixture
@@ -78,8 +78,18 @@ def test_a_flood_of_tokens_cannot_grow_the_servers_memory(lease):
     assert len(lease._tokens) == MAX_TOKENS
 
 
-@pytest.mark.parametrize("bad", ["", "a/b.1.00000000", "host.1.0000000", "host.x.00000000", "h*.1.00000000",
-                                 "h.1.0000000g", "h" * 70 + ".1.00000000"])
+def test_the_holders_last_link_closing_frees_the_lease(lease):
+    lease.token(A, True)
+    lease.check(A, "skill command")
+    lease.link_gone("b")  # another session's link
+    assert lease.holder.client_id == A
+    lease.link_gone("a6be424eb31e009851eb904b88720b14")
+    assert lease.holder is None and lease.events[-1] == (lease_pb2.LEASE_LOST, A, None)
+    assert A not in lease._tokens
+
+
+@pytest.mark.parametrize("bad", ["", "a/b.1.00000000", "host.1.", "host.x.00000000", "h*.1.00000000",
+                                 "h.1.0000000g", "h.1." + "0" * 33, "h" * 70 + ".1.00000000"])
 def test_client_ids_are_checked(bad):
     with pytest.raises(ValueError):
         keys.check_client_id(bad)
