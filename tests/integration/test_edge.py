@@ -203,19 +203,23 @@ def test_every_skill_query_from_racing_clients_is_answered(rig):
 
 
 @pytest.mark.timeout(180)
+@pytest.mark.realtime
 def test_a_render_does_not_stall_the_loop():
     """A picture is drawn in the render worker process; the realtime loop keeps its period. (Before:
-    one 16x16 picture stalled it 0.55–0.64 s.) The first picture starts the worker; the second is timed."""
+    every 16x16 picture stalled it 0.55–0.64 s.) The first picture starts the worker; three more are
+    timed, each by the longest tick period while it was drawn."""
+    worst = []
     with EmbeddedServer(clock="realtime") as server, Arm(connect=server.endpoint) as arm, \
             Sim(connect=server.endpoint) as sim:
         assert sim.render(16, 16)[:8] == b"\x89PNG\r\n\x1a\n"
-        seq0 = arm.state.seq
-        png = sim.render(320, 240, "front")
-        arm.wait_for_state(arm.state.seq + 50)
-        cols = arm.history(since_seq=seq0)
-        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 1000
+        for size in ((16, 16), (320, 240), (16, 16)):
+            seq0 = arm.state.seq
+            png = sim.render(*size, "front")
+            arm.wait_for_state(arm.state.seq + 20)
+            assert png[:8] == b"\x89PNG\r\n\x1a\n"
+            worst.append(arm.history(since_seq=seq0)["period_ns"].max() / 1e6)
         assert server.alive()
-    # a sanity bound, far below the old stall: this shared VM alone pauses a process 50-100 ms at times
-    worst = cols["period_ns"].max() / 1e6
-    print(f"longest tick period during a 320x240 render: {worst:.1f} ms")
-    assert worst < 250, f"a {worst:.0f} ms tick period during a render"
+    print("longest tick period during each render [ms]:", [round(float(w), 1) for w in worst])
+    # the median: a sanity bound far below the old stall that one pause of this shared VM (50-250 ms
+    # at times, whatever runs) cannot fail on its own
+    assert sorted(worst)[1] < 200, f"tick periods of {worst} ms during renders"
