@@ -403,6 +403,18 @@ def test_the_gate_in_refuse_mode_names_the_field_and_the_limit():
     assert r.field == "pose.position" and "stream_gate.max_jump_m) is 0.05 m" in r.reason and inbox.jump == 1
 
 
+def test_the_gate_and_the_error_clip_are_configured_and_checked():
+    cfg = config_mod.load(overrides=[{"stream_gate": {"mode": "refuse", "max_jump_m": 0.02},
+                                      "safety": {"max_position_error": 0.05}}])
+    assert (cfg.stream_gate.mode, cfg.stream_gate.max_jump_m, cfg.safety.max_position_error) == ("refuse", 0.02, 0.05)
+    assert build.max_pose_error(build.BuildContext(None, cfg)) == (0.05, 0.5)
+    for bad, match in (({"stream_gate": {"mode": "ignore"}}, "clip, refuse"),
+                       ({"stream_gate": {"max_lead_rad": 0.0}}, "must be > 0"),
+                       ({"safety": {"max_rotation_error": 4.0}}, "must be <= pi")):
+        with pytest.raises(config_mod.ConfigError, match=match):
+            config_mod.load(overrides=[bad])
+
+
 def test_an_old_seq_is_refused_per_sender_and_counted():
     h, sid, p, q = _streaming()
     _offer(h, _target(sid, 5, p, q))
