@@ -78,7 +78,7 @@ def make_backend(config: ServerConfig, desc: description_mod.RobotDescription) -
     return make_libfranka_backend(desc, config)
 
 
-def busy(queued: int, limit: int, what: str) -> None:
+def refuse_if_full(queued: int, limit: int, what: str) -> None:
     """Refuse a request when ``queued`` of its kind wait already (a flood must not grow the queue)."""
     if queued >= limit:
         raise Refusal("op", f"{queued} {what} are queued (the limit is {limit}); ask again when one has come back")
@@ -327,8 +327,8 @@ class Server:
         backend = self.backend
         ok = lambda: reply(codec.encode(sim_pb2.SimReply(ok=True)))  # noqa: E731
 
-        def on_loop(fn) -> None:
-            """Run ``fn`` on the loop thread between ticks; whatever it raises still gets a reply."""
+        def answering(fn):
+            """``fn`` with whatever it raises turned into a refusing reply: every query is answered."""
             def run() -> None:
                 try:
                     fn()
@@ -339,8 +339,12 @@ class Server:
                     reply(codec.encode(sim_pb2.SimReply(ok=False, field=op, reason=f"failed on the server: "
                                                                                   f"{type(exc).__name__}: {exc}")))
 
-            busy(self.loop.pending_commands, limits.MAX_LOOP_COMMANDS, "simulator operations")
-            self.loop.call_soon(run)
+            return run
+
+        def on_loop(fn) -> None:
+            """Run ``fn`` on the loop thread between ticks, answering whatever it raises."""
+            refuse_if_full(self.loop.pending_commands, limits.MAX_LOOP_COMMANDS, "simulator operations")
+            self.loop.call_soon(answering(fn))
 
         if op == "step":
             if self.config.clock != "lockstep":
@@ -349,7 +353,7 @@ class Server:
                 raise Refusal("ticks", f"{m.ticks} is outside [1, {MAX_STEP_TICKS}]")
             if len(m.sync) > limits.MAX_STEP_SYNC:
                 raise Refusal("sync", f"names {len(m.sync)} stream messages; the limit is {limits.MAX_STEP_SYNC}")
-            busy(self.loop.gate.pending, limits.MAX_PENDING_STEPS, "steps")
+            refuse_if_full(self.loop.gate.pending, limits.MAX_PENDING_STEPS, "steps")
             sync = [(s.sender, s.seq) for s in m.sync]
             before = None
             if m.HasField("apply_wrench"):
@@ -416,23 +420,14 @@ class Server:
 
             def render() -> None:  # this thread only waits; the drawing runs in the render worker process
                 try:
-                    draw()
+                    answering(draw)()
                 finally:
                     self._render_slots.release()
 
             def draw() -> None:
-                try:
-                    if not ready.wait(5.0):
-                        raise Refusal("render", "the loop took no snapshot within 5 s; is the server stopping?")
-                    png = backend.render(width, height, camera, taken[0])
-                except Refusal as r:
-                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
-                    return
-                except Exception as exc:  # every query is answered
-                    log.exception("sim/render")
-                    reply(codec.encode(sim_pb2.SimReply(ok=False, field="render", reason=f"failed on the server: "
-                                                        f"{type(exc).__name__}: {exc}")))
-                    return
+                if not ready.wait(5.0):
+                    raise Refusal("render", "the loop took no snapshot within 5 s; is the server stopping?")
+                png = backend.render(width, height, camera, taken[0])
                 reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
 
             try:

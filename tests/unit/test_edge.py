@@ -18,7 +18,7 @@ import pytest
 from tests.unit.harness import Harness
 from vilc.protocol import codec, common_pb2, geometry, limits, model_pb2, robot_pb2, skill_pb2, stream_pb2
 from vilc.server import config as config_mod
-from vilc.server.daemon import busy, check_gripper, guarded
+from vilc.server.daemon import check_gripper, guarded, refuse_if_full
 from vilc.server.errors import Refusal
 from vilc.server.skills import build, validate as v
 from vilc.server.skills.engine import Inbox
@@ -279,8 +279,8 @@ def test_a_handler_that_raises_still_answers_its_query_with_a_refusal():
 
 
 def test_loop_work_is_queued_up_to_a_limit_and_cannot_raise_into_the_loop():
-    busy(limits.MAX_PENDING_STEPS - 1, limits.MAX_PENDING_STEPS, "steps")
-    r = _refusal(lambda: busy(limits.MAX_PENDING_STEPS, limits.MAX_PENDING_STEPS, "steps"))
+    refuse_if_full(limits.MAX_PENDING_STEPS - 1, limits.MAX_PENDING_STEPS, "steps")
+    r = _refusal(lambda: refuse_if_full(limits.MAX_PENDING_STEPS, limits.MAX_PENDING_STEPS, "steps"))
     assert r.field == "op" and f"the limit is {limits.MAX_PENDING_STEPS}" in r.reason
     ran = []
     guarded(lambda: (ran.append(1), 1 / 0), "a reply")()  # logged, not raised
