@@ -107,7 +107,6 @@ class Inbox:
         return self.last_seq.get(sender, 0) >= seq
 
 
-
 StatusSink = Callable[[skill_pb2.SkillStatus], None]
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from vilc.client import Arm, Refused, Sim
 from vilc.client.errors import Timeout
-from vilc.protocol import codec, common_pb2, limits, robot_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import codec, common_pb2, limits, skill_pb2, state_pb2, stream_pb2
 from vilc.tools.embedded import EmbeddedServer
 
 U64 = (1 << 64) - 1
