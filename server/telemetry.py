@@ -38,6 +38,7 @@ class Telemetry:
             "torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite",
             "stiffness_bound", "damping_bound", "stiffness_rate", "model_output", "pose_error")]
         self._gate = [e.views[f"safety.{n}"] for n in ("stream_stale", "stream_jump", "stream_lead")]
+        self._gate_last = (0, 0, 0)
 
     def record(self, seq: int, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance, cmd: Command,
                tau: np.ndarray, skill_id: int, skill_state: int, compute_ns: int, period_ns: int, backend_ns: int,
@@ -84,8 +85,10 @@ class Telemetry:
         e.stream_sent_time[0] = stream_sent_time
         for view, n in zip(self._safety, safety_counts):
             view[0] = n  # numpy uint64 → uint32 wraps by itself (a Python int would raise)
-        for view, n in zip(self._gate, stream_gate):
-            view[0] = n & U32
+        if stream_gate != self._gate_last:  # they rarely change, and the buffer keeps what was written
+            self._gate_last = stream_gate
+            for view, n in zip(self._gate, stream_gate):
+                view[0] = n & U32
         e.safety_stream_refused[0] = stream_refused & U32
         e.safety_stream_superseded[0] = stream_superseded & U32
         e.gripper_width[0] = state.gripper_width
