@@ -18,7 +18,7 @@ import pytest
 from tests.unit.harness import Harness
 from vilc.protocol import codec, common_pb2, geometry, limits, model_pb2, robot_pb2, skill_pb2, stream_pb2
 from vilc.server import config as config_mod
-from vilc.server.daemon import busy, check_gripper, guarded
+from vilc.server.daemon import check_gripper, guarded, refuse_if_full
 from vilc.server.errors import Refusal
 from vilc.server.skills import build, validate as v
 from vilc.server.skills.engine import Inbox
@@ -279,8 +279,8 @@ def test_a_handler_that_raises_still_answers_its_query_with_a_refusal():
 
 
 def test_loop_work_is_queued_up_to_a_limit_and_cannot_raise_into_the_loop():
-    busy(limits.MAX_PENDING_STEPS - 1, limits.MAX_PENDING_STEPS, "steps")
-    r = _refusal(lambda: busy(limits.MAX_PENDING_STEPS, limits.MAX_PENDING_STEPS, "steps"))
+    refuse_if_full(limits.MAX_PENDING_STEPS - 1, limits.MAX_PENDING_STEPS, "steps")
+    r = _refusal(lambda: refuse_if_full(limits.MAX_PENDING_STEPS, limits.MAX_PENDING_STEPS, "steps"))
     assert r.field == "op" and f"the limit is {limits.MAX_PENDING_STEPS}" in r.reason
     ran = []
     guarded(lambda: (ran.append(1), 1 / 0), "a reply")()  # logged, not raised
@@ -401,6 +401,18 @@ def test_the_gate_in_refuse_mode_names_the_field_and_the_limit():
     gate.accepted(1, np.array([0.05, 0, 0]), np.eye(3))
     r = _refusal(lambda: gate.check(1, np.array([0.05, 0.09, 0]), np.eye(3), inbox))
     assert r.field == "pose.position" and "stream_gate.max_jump_m) is 0.05 m" in r.reason and inbox.jump == 1
+
+
+def test_the_gate_and_the_error_clip_are_configured_and_checked():
+    cfg = config_mod.load(overrides=[{"stream_gate": {"mode": "refuse", "max_jump_m": 0.02},
+                                      "safety": {"max_position_error": 0.05}}])
+    assert (cfg.stream_gate.mode, cfg.stream_gate.max_jump_m, cfg.safety.max_position_error) == ("refuse", 0.02, 0.05)
+    assert build.max_pose_error(build.BuildContext(None, cfg)) == (0.05, 0.5)
+    for bad, match in (({"stream_gate": {"mode": "ignore"}}, "clip, refuse"),
+                       ({"stream_gate": {"max_lead_rad": 0.0}}, "must be > 0"),
+                       ({"safety": {"max_rotation_error": 4.0}}, "must be <= pi")):
+        with pytest.raises(config_mod.ConfigError, match=match):
+            config_mod.load(overrides=[bad])
 
 
 def test_an_old_seq_is_refused_per_sender_and_counted():
