@@ -1,10 +1,14 @@
 """The robot model (pinocchio): kinematics and dynamics, computed once per tick and shared by every part.
 
-:meth:`RobotModel.update` fills preallocated arrays — ``M``, ``M_inv``, ``J``, ``Lambda``,
-``coriolis`` (C(q, dq) dq), ``gravity`` (g(q)), ``dJ_dq`` (J̇ q̇), the end-effector pose and
-twist — so that the trajectory generator, controller and termination handler of a skill read the
-same numbers without recomputing them. Frames: ``J`` and the twist are expressed in the base frame
-at the end-effector point (pinocchio's LOCAL_WORLD_ALIGNED), linear part first.
+:meth:`RobotModel.update` fills preallocated arrays — ``M``, ``M_inv``, ``J``, ``Lambda``, ``C``
+(the Coriolis matrix), ``coriolis`` (C(q, dq) dq), ``gravity`` (g(q)), ``dJ_dq`` (J̇ q̇), the
+end-effector pose and twist — so that the trajectory generator, controller and termination handler
+of a skill read the same numbers without recomputing them. Frames: ``J`` and the twist are expressed
+in the base frame at the end-effector point (pinocchio's LOCAL_WORLD_ALIGNED), linear part first.
+
+The computation is memoised on the joint values: the simulator's momentum observer evaluates the same
+nominal model at the same measured (q, dq) in ``backend.read()`` just before the engine's
+``update``, which then costs nothing (:meth:`RobotModel.compute`).
 """
 
 from __future__ import annotations
@@ -57,6 +61,7 @@ class RobotModel:
         self.Lambda = np.zeros((6, 6))
         self.Lambda_inv = np.zeros((6, 6))
         # Lambda, Lambda_inv, Minv_Jt and dJ_dq are valid after dynamics() in the same tick
+        self.C = np.zeros((n, n))  # Coriolis matrix C(q, dq) (URDF model only; the momentum observer's C^T dq)
         self.coriolis = np.zeros(n)  # C(q, dq) dq [Nm]
         self.gravity = np.zeros(n)  # g(q) [Nm]
         self.dJ_dq = np.zeros(6)  # J̇(q, dq) dq [m/s^2, rad/s^2]
@@ -72,41 +77,66 @@ class RobotModel:
         self._links = np.zeros((len(self.link_ids), 3))
         self.seq = -1
         self._dyn_seq = -1
+        # eigenpy maps pinocchio's Data members without copying, and the views stay valid as long as
+        # the Data lives: reading them here saves a wrapper per access per tick
+        data = self.data
+        self._data_M, self._data_C, self._data_g = data.M, data.C, data.g
+        ee = data.oMf[self.ee_id]
+        self._ee_rotation, self._ee_translation = ee.rotation, ee.translation
+        #: (q, dq) bytes of the last compute(); None: the outputs are not the URDF model's at any (q, dq)
+        self._key: tuple[bytes, bytes] | None = None
 
     def update(self, q: np.ndarray, dq: np.ndarray, seq: int = 0) -> None:
-        """Recompute for joint positions ``q`` [rad] and velocities ``dq`` [rad/s], shape (7,).
+        """Recompute for joint positions ``q`` [rad] and velocities ``dq`` [rad/s], shape (7,), for tick ``seq``.
 
-        Kinematics, J, M, C dq and g are computed here in one pass (pinocchio's computeAllTerms);
-        M^-1, Lambda and J̇ q̇ on first use in the tick (:meth:`dynamics`), once.
+        Kinematics, J, M, C, C dq and g are computed here (:meth:`compute`, skipped when ``q`` and ``dq``
+        are bitwise those of the last computation); M^-1, Lambda and J̇ q̇ on first use in the tick
+        (:meth:`dynamics`), once.
         """
+        self.compute(q, dq)
+        self.seq = seq
+        self._dyn_seq = -1
+        self._links_seq = -1
+
+    def compute(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """The per-tick quantities at (``q``, ``dq``), unless they are those of the last call (a pure function
+        of its inputs, so the memo changes no number). Used by :meth:`update` and the momentum observer."""
+        key = (q.tobytes(), dq.tobytes())
+        if key == self._key:
+            return
         model, data = self.model, self.data
         self.q[:] = q
         self.dq[:] = dq
-        self.seq = seq
-        pin.computeAllTerms(model, data, self.q, self.dq)  # FK, joint Jacobians, M (upper), nle, g
+        # one forward pass gives the kinematics, the joint Jacobians, their time variation (for J̇ q̇) and C
+        pin.computeCoriolisMatrix(model, data, self.q, self.dq)
+        pin.crba(model, data, self.q)  # M, upper triangle
+        pin.computeGeneralizedGravity(model, data, self.q)
         pin.updateFramePlacements(model, data)
         self.J[:] = pin.getFrameJacobian(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
-        self.O_T_EE[:] = data.oMf[self.ee_id].homogeneous
+        self.rotation[:] = self._ee_rotation
+        self.position[:] = self._ee_translation
         np.dot(self.J, self.dq, out=self.twist)
         M = self.M
-        M[:] = data.M
-        np.copyto(M, data.M.T, where=self._strict_lower)
-        self.gravity[:] = data.g
-        np.subtract(data.nle, data.g, out=self.coriolis)
+        M[:] = self._data_M
+        np.copyto(M, self._data_M.T, where=self._strict_lower)
+        self.gravity[:] = self._data_g
+        self.C[:] = self._data_C
+        np.dot(self.C, self.dq, out=self.coriolis)
         self._dyn_seq = -1
+        self._links_seq = -1
+        self._key = key
 
     def dynamics(self) -> None:
         """Lambda = (J M^-1 J^T)^-1, M^-1 J^T and J̇ q̇ for this tick (computed once, on first call)."""
         if self._dyn_seq == self.seq:
             return
-        model, data = self.model, self.data
         self.M_llt = eigenpy.LLT(self.M)
         self.Minv_Jt[:] = self.M_llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
         np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)
         self.Lambda_inv.flat[::7] += LAMBDA_EPS
         self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)
-        pin.computeJointJacobiansTimeVariation(model, data, self.q, self.dq)
-        dJ = pin.getFrameJacobianTimeVariation(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        # the joint Jacobians' time variation is in data since compute()'s Coriolis pass
+        dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
         np.dot(dJ, self.dq, out=self.dJ_dq)
         self._dyn_seq = self.seq
 

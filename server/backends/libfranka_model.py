@@ -95,6 +95,7 @@ class LibfrankaModel(RobotModel):
             self.dJ_dq[:] = 0.0
             return
         self.from_robot = True
+        self._key = None  # the outputs below are the robot's, not the URDF model's at (q, dq)
         self.q[:] = q
         self.dq[:] = dq
         self.seq = seq

@@ -25,6 +25,10 @@ from vilc.server.backends.observer import MomentumObserver
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.errors import ConfigError, Refusal
+from vilc.server.model import RobotModel
+
+#: ticks of sensor noise drawn at once (the same numbers, in the same order, as one draw per tick)
+NOISE_BLOCK = 256
 
 
 @dataclass
@@ -69,6 +73,22 @@ class MujocoBackend(Backend):
         if self.home.shape != (description.dof,):
             raise ConfigError(f"mujoco.home: expected {description.dof} joint values, got {self.home.size}")
         self.observer = MomentumObserver(description, cfg.observer_gain, config.tick_s, cfg.gripper_width)
+        # preallocated views of the measured quantities (MjData's arrays never move)
+        d = self.d
+        self._q_src, self._dq_src = _gather(d.qpos, self.qadr), _gather(d.qvel, self.vadr)
+        self._force_src, self._gravcomp_src = _gather(d.actuator_force, self.act), _gather(d.qfrc_gravcomp, self.vadr)
+        self._ctrl = _gather(d.ctrl, self.act)
+        self._ee_xmat = d.xmat[self.ee_body].reshape(3, 3)
+        self._ee_xpos = d.xpos[self.ee_body]
+        noise = cfg.noise
+        #: per tick, the noisy measurements in the order their noise is drawn, and each one's std
+        st = self.state
+        noisy = [(a, std) for a, std in ((st.tau_J, noise.tau_J_std), (st.q, noise.q_std), (st.dq, noise.dq_std))
+                 if std > 0]
+        self._noisy = [a for a, _ in noisy]
+        self._noise = np.zeros((NOISE_BLOCK, len(noisy), description.dof))
+        self._noise_std = np.array([std for _, std in noisy]).reshape(-1, 1)
+        self._noise_next = NOISE_BLOCK  # row of the next tick's noise (NOISE_BLOCK: draw a new block)
         self.time = 0.0
         self.wrench: _Wrench | None = None
         self.gripper_target = cfg.gripper_width / 2  # per finger [m], what the servo is commanded now
@@ -87,9 +107,16 @@ class MujocoBackend(Backend):
         self.reset(self.home)
         return self.state
 
+    def make_model(self, finger_width: float = 0.08) -> RobotModel:
+        """The server's RobotModel: the momentum observer's own nominal model when the fingers are locked at
+        the same width, so that the engine's update at this tick's measured (q, dq) is already computed."""
+        if finger_width == self.observer.finger_width:
+            return self.observer.model
+        return RobotModel(self.description, finger_width)
+
     def read(self) -> RobotState:
         m, d = self.m, self.d
-        d.ctrl[self.act] = self._tau
+        self._ctrl[:] = self._tau
         if self.gripper_target != self._grip_goal:  # the hand moves its fingers at the commanded speed
             step = self._grip_speed / 2 * self.tick_s
             delta = self._grip_goal - self.gripper_target
@@ -120,25 +147,32 @@ class MujocoBackend(Backend):
 
     # ------------------------------------------------------------------ measurement
     def _measure(self) -> None:
-        d, s, noise = self.d, self.state, self.cfg.noise
-        s.q[:] = d.qpos[self.qadr]
-        s.dq[:] = d.qvel[self.vadr]
+        d, s = self.d, self.state
+        s.q[:] = self._q_src
+        s.dq[:] = self._dq_src
         # Link-side joint torque: what the motor delivers, gravity compensation included.
-        np.add(d.actuator_force[self.act], d.qfrc_gravcomp[self.vadr], out=self._tau_m)
-        s.tau_J[:] = self._tau_m
-        if noise.tau_J_std > 0:
-            s.tau_J += noise.tau_J_std * self.rng.standard_normal(self.description.dof)
-        if noise.q_std > 0:
-            s.q += noise.q_std * self.rng.standard_normal(self.description.dof)
-        if noise.dq_std > 0:
-            s.dq += noise.dq_std * self.rng.standard_normal(self.description.dof)
+        np.add(self._force_src, self._gravcomp_src, out=s.tau_J)
+        if self._noisy:
+            if self._noise_next == NOISE_BLOCK:
+                self._draw_noise()
+            row = self._noise[self._noise_next]
+            self._noise_next += 1
+            for a, n in zip(self._noisy, row):
+                a += n
         self.observer.update(s.q, s.dq, s.tau_J)
         s.tau_ext_hat[:] = self.observer.tau_ext_hat
         s.O_F_ext_hat_K[:] = self.observer.O_F_ext_hat_K
-        s.O_T_EE[:3, :3] = d.xmat[self.ee_body].reshape(3, 3)
-        s.O_T_EE[:3, 3] = d.xpos[self.ee_body]
+        s.O_T_EE[:3, :3] = self._ee_xmat
+        s.O_T_EE[:3, 3] = self._ee_xpos
         s.time = self.time
         s.gripper_width = float(d.qpos[self.finger_qadr[0]] + d.qpos[self.finger_qadr[1]])
+
+    def _draw_noise(self) -> None:
+        """The next NOISE_BLOCK ticks of sensor noise, scaled: the generator's numbers in the order one
+        draw per quantity per tick would take them, so a seeded episode is the same bit for bit."""
+        self.rng.standard_normal(out=self._noise)
+        self._noise *= self._noise_std
+        self._noise_next = 0
 
     def _apply_wrench(self) -> None:
         w = self.wrench
@@ -156,6 +190,7 @@ class MujocoBackend(Backend):
         sensor noise from (the server's seed, ``seed``), so that an episode repeats bit for bit."""
         if seed:
             self.rng = np.random.default_rng([self.cfg.seed, seed])
+            self._noise_next = NOISE_BLOCK  # the rest of the block came from the old generator
         m, d = self.m, self.d
         objects = d.qpos.copy()
         mujoco.mj_resetData(m, d)
@@ -236,6 +271,13 @@ class MujocoBackend(Backend):
         buf = io.BytesIO()
         mpimg.imsave(buf, image, format="png")
         return buf.getvalue()
+
+
+def _gather(array: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``array[index]`` as a view (the arm's joints and actuators are consecutive in the scene)."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return array[index[0]: index[0] + index.size]
+    raise ConfigError(f"the arm's MuJoCo addresses {index.tolist()} are not consecutive")
 
 
 class SimGripper(Gripper):

@@ -13,30 +13,34 @@ from __future__ import annotations
 
 import eigenpy
 import numpy as np
-import pinocchio as pin
 
 from vilc.server.description import RobotDescription
-from vilc.server.model import build_pinocchio
+from vilc.server.model import RobotModel
 
 WRENCH_DAMPING = 1e-4  # lambda^2 of the damped least squares for the wrench
 
 
 class MomentumObserver:
-    def __init__(self, desc: RobotDescription, gain: float, dt: float, finger_width: float = 0.08) -> None:
-        self.model = build_pinocchio(desc, finger_width)
-        self.data = self.model.createData()
-        self.ee = self.model.getFrameId(desc.ee_frame)
+    """``model``: the nominal model to evaluate — the server's own :class:`RobotModel`, so that the
+    engine's ``update`` at the same measured (q, dq) finds M, C, g and J computed (else one of its own)."""
+
+    def __init__(self, desc: RobotDescription, gain: float, dt: float, finger_width: float = 0.08,
+                 model: RobotModel | None = None) -> None:
+        self.model = model if model is not None else RobotModel(desc, finger_width)
+        self.finger_width = finger_width
         self.gain = gain
         self.dt = dt
-        n = self.model.nv
+        n = self.model.n
         self.r = np.zeros(n)  # torque of the environment on the arm [Nm]
         self._integral = np.zeros(n)
         self._p0 = np.zeros(n)
         self._started = False
         self.tau_ext_hat = np.zeros(n)  # libfranka's sign: -r
         self.O_F_ext_hat_K = np.zeros(6)  # wrench the end effector exerts, base frame
-        self._M = np.zeros((n, n))
-        self._strict_lower = np.tril(np.ones((n, n), dtype=bool), -1)
+        self._p = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._Jtau = np.zeros(6)
+        self._JJt = np.zeros((6, 6))
 
     def reset(self) -> None:
         self.r[:] = 0.0
@@ -45,25 +49,29 @@ class MomentumObserver:
 
     def update(self, q: np.ndarray, dq: np.ndarray, tau_m: np.ndarray) -> None:
         """One step with the measured joints and the total motor torque (gravity included) [Nm]."""
-        model, data = self.model, self.data
-        pin.crba(model, data, q)
-        M = self._M
-        M[:] = data.M
-        np.copyto(M, data.M.T, where=self._strict_lower)
-        p = M @ dq
+        m = self.model
+        m.compute(q, dq)
+        p = self._p
+        np.dot(m.M, dq, out=p)
         if not self._started:
             self._p0[:] = p
             self._integral[:] = 0.0
             self._started = True
-        C = pin.computeCoriolisMatrix(model, data, q, dq)
-        g = pin.computeGeneralizedGravity(model, data, q)
-        self._integral += (tau_m + C.T @ dq - g + self.r) * self.dt
-        np.multiply(self.gain, p - self._p0 - self._integral, out=self.r)
+        tmp = self._tmp  # (tau_m + C^T dq - g + r) dt
+        np.dot(m.C.T, dq, out=tmp)
+        np.add(tau_m, tmp, out=tmp)
+        tmp -= m.gravity
+        tmp += self.r
+        tmp *= self.dt
+        self._integral += tmp
+        np.subtract(p, self._p0, out=tmp)
+        tmp -= self._integral
+        np.multiply(self.gain, tmp, out=self.r)
         np.negative(self.r, out=self.tau_ext_hat)
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        J = pin.getFrameJacobian(model, data, self.ee, pin.LOCAL_WORLD_ALIGNED)
         # tau_ext = J^T F  →  F = (J J^T + λ² I)^-1 J tau_ext
-        JJt = J @ J.T
+        J = m.J
+        JJt = self._JJt
+        np.dot(J, J.T, out=JJt)
         JJt.flat[::7] += WRENCH_DAMPING
-        self.O_F_ext_hat_K[:] = eigenpy.LDLT(JJt).solve(J @ self.tau_ext_hat)
+        np.dot(J, self.tau_ext_hat, out=self._Jtau)
+        self.O_F_ext_hat_K[:] = eigenpy.LDLT(JJt).solve(self._Jtau)

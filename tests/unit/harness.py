@@ -8,7 +8,6 @@ from vilc.protocol import codec, skill_pb2
 from vilc.server import config as config_mod
 from vilc.server import description
 from vilc.server.backends.mujoco import MujocoBackend
-from vilc.server.model import RobotModel
 from vilc.server.skills import build
 from vilc.server.skills.engine import Engine
 from vilc.server.telemetry import Telemetry
@@ -19,7 +18,7 @@ class Harness:
         self.cfg = config_mod.load(overrides=[overrides] if overrides else None)
         self.desc = description.panda()
         self.backend = MujocoBackend(self.desc, self.cfg)
-        self.model = RobotModel(self.desc)
+        self.model = self.backend.make_model(self.cfg.mujoco.gripper_width)  # as the server does
         self.telemetry = Telemetry(10.0, self.cfg.tick_s)
         self.statuses: list[skill_pb2.SkillStatus] = []
         self.engine = Engine(self.desc, self.model, self.cfg, self.telemetry, self.statuses.append)
