@@ -37,6 +37,31 @@ _I = {name: i for i, name in enumerate(COUNTERS)}
 RISE_FLOOR = 10.0
 
 
+class BlockClip:
+    """Clips the eigenvalues of a symmetric 3x3 block into [lo, hi], memoised on the block's bytes: a
+    full stiffness changes only when a stream message arrives, so its two decompositions are made once
+    per message, not once per tick (the same numbers either way)."""
+
+    def __init__(self, lo: float, hi: float) -> None:
+        self.lo, self.hi = float(lo), float(hi)
+        self._key: bytes | None = None
+        self._hit = False
+        self._clipped = np.zeros((3, 3))
+
+    def __call__(self, block: np.ndarray) -> bool:
+        """Clip ``block`` in place; True if anything changed."""
+        key = block.tobytes()
+        if key != self._key:
+            w, v = np.linalg.eigh(block)
+            self._hit = not (np.all(w >= self.lo) and np.all(w <= self.hi))
+            if self._hit:
+                np.matmul(v * np.clip(w, self.lo, self.hi), v.T, out=self._clipped)
+            self._key = key
+        if self._hit:
+            block[:] = self._clipped
+        return self._hit
+
+
 class Safety:
     def __init__(self, desc: RobotDescription, cfg: SafetyConfig, dt: float) -> None:
         self.desc = desc
@@ -49,6 +74,8 @@ class Safety:
         self.k_hi = np.array([cfg.stiffness_translational[1]] * 3 + [cfg.stiffness_rotational[1]] * 3)
         self.d_lo = np.array([cfg.damping_translational[0]] * 3 + [cfg.damping_rotational[0]] * 3)
         self.d_hi = np.array([cfg.damping_translational[1]] * 3 + [cfg.damping_rotational[1]] * 3)
+        self._clip_K = (BlockClip(self.k_lo[0], self.k_hi[0]), BlockClip(self.k_lo[3], self.k_hi[3]))
+        self._clip_D = (BlockClip(self.d_lo[0], self.d_hi[0]), BlockClip(self.d_lo[3], self.d_hi[3]))
         self.q_soft_lo = desc.q_min + cfg.joint_position_margin
         self.q_soft_hi = desc.q_max - cfg.joint_position_margin
         self.dq_soft = desc.dq_max * cfg.joint_velocity_fraction
@@ -71,15 +98,6 @@ class Safety:
         self.floor = floor and rise_limited
         self._has_prev = False
 
-    @staticmethod
-    def _clip_block(block: np.ndarray, lo: float, hi: float) -> bool:
-        """Clip the eigenvalues of a symmetric 3x3 block into [lo, hi]; True if anything changed."""
-        w, v = np.linalg.eigh(block)
-        if np.all(w >= lo) and np.all(w <= hi):
-            return False
-        block[:] = (v * np.clip(w, lo, hi)) @ v.T
-        return True
-
     def limit_stiffness(self, imp: Impedance) -> None:
         K = imp.K
         if imp.diagonal:
@@ -88,8 +106,8 @@ class Safety:
                 self.count("stiffness_bound")
                 np.fill_diagonal(K, np.clip(k, self.k_lo, self.k_hi))
         else:
-            hit = self._clip_block(K[:3, :3], self.k_lo[0], self.k_hi[0])
-            hit |= self._clip_block(K[3:, 3:], self.k_lo[3], self.k_hi[3])
+            hit = self._clip_K[0](K[:3, :3])
+            hit |= self._clip_K[1](K[3:, 3:])
             if hit:
                 self.count("stiffness_bound")
         if self.floor and self.alpha > 0:
@@ -139,14 +157,15 @@ class Safety:
 
     def limit_damping(self, imp: Impedance) -> None:
         D = imp.D
-        if imp.diagonal:
-            d = D.diagonal()
+        d = D.diagonal()
+        # a diagonal damping (also the ratio rule's for a full stiffness) has its diagonal as eigenvalues
+        if imp.diagonal or np.count_nonzero(D) == np.count_nonzero(d):
             if (d < self.d_lo).any() or (d > self.d_hi).any():
                 self.count("damping_bound")
                 np.fill_diagonal(D, np.clip(d, self.d_lo, self.d_hi))
         else:
-            hit = self._clip_block(D[:3, :3], self.d_lo[0], self.d_hi[0])
-            hit |= self._clip_block(D[3:, 3:], self.d_lo[3], self.d_hi[3])
+            hit = self._clip_D[0](D[:3, :3])
+            hit |= self._clip_D[1](D[3:, 3:])
             if hit:
                 self.count("damping_bound")
 

@@ -25,6 +25,8 @@ class DampingRule:
         self.zeta = float(zeta)
         self.D = None if D is None else np.asarray(D, float)
         self._lam = np.ones(6)
+        self._sqrt_key: bytes | None = None  # the full stiffness whose square root _sqrt_D holds
+        self._sqrt_D = np.zeros((6, 6))
 
     def prepare(self, ctx: TickContext, imp: Impedance) -> None:
         """Phase 1: explicit damping, and the (zeta, mass) per axis for the rise-rate bound."""
@@ -61,5 +63,10 @@ class DampingRule:
             imp.D[:] = 0.0
             np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(np.maximum(imp.K.diagonal(), 0.0) * self._lam))
         else:
-            w, v = np.linalg.eigh(imp.K)
-            imp.D[:] = (v * (2.0 * np.sqrt(np.maximum(w, 0.0)))) @ v.T
+            # 2 K^(1/2): decomposed once per new stiffness (a stream message), not once per tick
+            key = imp.K.tobytes()
+            if key != self._sqrt_key:
+                w, v = np.linalg.eigh(imp.K)
+                np.matmul(v * (2.0 * np.sqrt(np.maximum(w, 0.0))), v.T, out=self._sqrt_D)
+                self._sqrt_key = key
+            imp.D[:] = self._sqrt_D
