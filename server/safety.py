@@ -36,6 +36,10 @@ _I = {name: i for i, name in enumerate(COUNTERS)}
 #: starts near zero can still rise (Theorem 1 assumes K_P positive definite)
 RISE_FLOOR = 10.0
 
+# Written for the 1 kHz tick: ``np.count_nonzero(mask)`` stands for ``mask.any()`` (a C call, where
+# ``ndarray.any`` goes through a Python wrapper: a third of the cost), the same answer for any input.
+_nz = np.count_nonzero
+
 
 class BlockClip:
     """Clips the eigenvalues of a symmetric 3x3 block into [lo, hi], memoised on the block's bytes: a
@@ -102,7 +106,7 @@ class Safety:
         K = imp.K
         if imp.diagonal:
             k = K.diagonal()
-            if (k < self.k_lo).any() or (k > self.k_hi).any():
+            if _nz(k < self.k_lo) or _nz(k > self.k_hi):
                 self.count("stiffness_bound")
                 np.fill_diagonal(K, np.clip(k, self.k_lo, self.k_hi))
         else:
@@ -125,7 +129,7 @@ class Safety:
         """On the translational axes (the learned ones); rotational stiffness is the skill's constant."""
         k = imp.K.diagonal()[:3]
         floor = self.stiffness_floor(imp.zeta[:3], imp.mass[:3])
-        if (k < floor).any():
+        if _nz(k < floor):
             self.count("stiffness_rate")
             for i in range(3):
                 imp.K[i, i] = max(imp.K[i, i], floor[i])
@@ -141,11 +145,11 @@ class Safety:
         K = imp.K
         k_prev = self.K_prev.diagonal()
         rise = K.diagonal() - k_prev
-        if (rise <= 0.0).all():  # constant or falling: nothing to limit
+        if _nz(rise <= 0.0) == rise.size:  # constant or falling: nothing to limit
             return
         allowed = self.rise_bound(k_prev, imp.zeta, imp.mass) * self.dt
         over = rise > allowed
-        if not over.any():
+        if not _nz(over):
             return
         self.count("stiffness_rate")
         if imp.diagonal:
@@ -160,7 +164,7 @@ class Safety:
         d = D.diagonal()
         # a diagonal damping (also the ratio rule's for a full stiffness) has its diagonal as eigenvalues
         if imp.diagonal or np.count_nonzero(D) == np.count_nonzero(d):
-            if (d < self.d_lo).any() or (d > self.d_hi).any():
+            if _nz(d < self.d_lo) or _nz(d > self.d_hi):
                 self.count("damping_bound")
                 np.fill_diagonal(D, np.clip(d, self.d_lo, self.d_hi))
         else:
@@ -175,7 +179,7 @@ class Safety:
         cfg = self.cfg
         tmp = self._tmp
         # soft position limits: a spring back into the allowed range
-        if (q < self.q_soft_lo).any() or (q > self.q_soft_hi).any():
+        if _nz(q < self.q_soft_lo) or _nz(q > self.q_soft_hi):
             self.count("joint_position")
             np.subtract(self.q_soft_lo, q, out=tmp)
             np.maximum(tmp, 0.0, out=tmp)  # > 0 only below the soft lower limit
@@ -185,7 +189,7 @@ class Safety:
             tau += cfg.joint_position_stiffness * tmp
         # soft velocity limits: damping beyond the soft limit
         np.abs(dq, out=tmp)
-        if (tmp > self.dq_soft).any():
+        if _nz(tmp > self.dq_soft):
             self.count("joint_velocity")
             tmp -= self.dq_soft
             np.maximum(tmp, 0.0, out=tmp)
@@ -193,13 +197,13 @@ class Safety:
         # torque clamp
         lim = self.desc.tau_max
         np.abs(tau, out=tmp)
-        if (tmp > lim).any():
+        if _nz(tmp > lim):
             self.count("torque_clamp")
             np.clip(tau, -lim, lim, out=tau)
         # torque rate
         np.subtract(tau, self.tau_prev, out=tmp)
         np.abs(tmp, out=self._tmp2)
-        if (self._tmp2 > self._dtau).any():
+        if _nz(self._tmp2 > self._dtau):
             self.count("torque_rate")
             np.clip(tmp, -self._dtau, self._dtau, out=tmp)
             np.add(self.tau_prev, tmp, out=tau)

@@ -242,7 +242,7 @@ class Engine:
         except Exception as exc:  # a part's bug must not stop the loop
             log.exception("skill %d '%s' raised; holding", skill.id, skill.name)
             return Ending(common_pb2.TERMINATION_NON_FINITE, f"controller error: {type(exc).__name__}: {exc}")
-        if not np.isfinite(cmd.tau).all():
+        if np.count_nonzero(np.isfinite(cmd.tau)) != cmd.tau.size:  # = not all finite (a C call, no wrapper)
             self.safety.count("non_finite")
             return Ending(common_pb2.TERMINATION_NON_FINITE, "the controller commanded a non-finite torque; holding")
         if skill.id == IDLE_ID:
