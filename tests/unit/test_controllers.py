@@ -115,6 +115,14 @@ def test_damping_ratio_rule_uses_the_apparent_mass(model, panda, rng):
     imp.diagonal = False
     DampingRule("sqrt").derive(imp)
     assert np.allclose(imp.D @ imp.D, 4 * imp.K)
+    # one rule over changing and repeating values (the square root is kept per value): each D is the new K's
+    rule = DampingRule("sqrt")
+    values = [A @ A.T + np.eye(6), 2.0 * (A @ A.T) + 3.0 * np.eye(6)]
+    for i in [0, 0, 1, 0, 1, 1]:
+        imp.K[:] = values[i]
+        imp.D[:] = 0.0
+        rule.derive(imp)
+        assert np.allclose(imp.D @ imp.D, 4 * values[i])
 
 
 def test_inertia_shaping_closed_loop(model, panda, rng):

@@ -72,18 +72,23 @@ def test_coriolis_matches_mujoco_bias(sim, model, panda, rng):
         assert np.abs(model.coriolis - c_mj).max() < 1e-5
 
 
+def _rate_along(model, name, q, dq, h):
+    """d/dt of the model output ``name`` moving along dq (a central difference); leaves the model at (q, dq)."""
+    model.update(q + h * dq, dq, 1)
+    ahead = getattr(model, name).copy()
+    model.update(q - h * dq, dq, 2)
+    behind = getattr(model, name).copy()
+    model.update(q, dq, 3)
+    return (ahead - behind) / (2 * h)
+
+
 def test_dJ_dq_against_finite_differences(model, panda, rng):
     for _ in range(10):
         q = random_joints(panda, rng)
         dq = rng.normal(size=7)
-        h = 1e-7
-        model.update(q + h * dq, dq, 1)
-        J1 = model.J.copy()
-        model.update(q - h * dq, dq, 2)
-        J0 = model.J.copy()
-        model.update(q, dq, 3)
+        dJ = _rate_along(model, "J", q, dq, 1e-7)
         model.dynamics()
-        assert np.abs((J1 - J0) / (2 * h) @ dq - model.dJ_dq).max() < 1e-6
+        assert np.abs(dJ @ dq - model.dJ_dq).max() < 1e-6
 
 
 def test_lambda_is_the_operational_space_inertia(model, panda, rng):
@@ -95,3 +100,32 @@ def test_lambda_is_the_operational_space_inertia(model, panda, rng):
     assert np.allclose(model.Lambda, L, rtol=1e-6, atol=1e-6)
     assert np.allclose(model.Minv_Jt, Minv @ model.J.T, atol=1e-9)
     assert np.allclose(model.M_inv, Minv, atol=1e-9)
+
+
+def test_the_coriolis_matrix_gives_C_dq_and_the_observers_C_transpose(model, panda, rng):
+    """C from the model's one Coriolis pass: C dq is the Coriolis torque, and C + C^T = dM/dt (what
+    the momentum observer's C^T dq relies on), against a central difference of M along dq."""
+    for _ in range(5):
+        q = random_joints(panda, rng)
+        dq = rng.normal(size=7)
+        dM = _rate_along(model, "M", q, dq, 1e-6)
+        assert np.allclose(model.C @ dq, model.coriolis, atol=1e-12)
+        assert np.abs(model.C + model.C.T - dM).max() < 1e-6
+
+
+def test_update_is_memoised_on_the_joint_values_without_stale_results(panda, rng):
+    """The memo skips only an evaluation at bitwise the same (q, dq): interleaved postures give what a
+    fresh model gives, and a new tick at the same joints still recomputes Lambda on first use."""
+    memo = RobotModel(panda)
+    qs = [(random_joints(panda, rng), rng.normal(size=7)) for _ in range(3)]
+    for seq, i in enumerate([0, 0, 1, 0, 2, 2, 1]):
+        q, dq = qs[i]
+        memo.update(q, dq, seq)
+        fresh = RobotModel(panda)
+        fresh.update(q.copy(), dq.copy(), seq)
+        assert not memo.dynamics_ready
+        memo.dynamics()
+        fresh.dynamics()
+        for name in ("M", "C", "coriolis", "gravity", "J", "O_T_EE", "twist", "Lambda", "dJ_dq"):
+            assert np.array_equal(getattr(memo, name), getattr(fresh, name)), name
+        assert np.array_equal(memo.link_positions(), fresh.link_positions())

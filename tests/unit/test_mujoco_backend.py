@@ -85,3 +85,55 @@ def test_inertia_mismatch_biases_the_estimate_like_a_real_model_error():
         peak.append(m)
     assert peak[0] < 0.2  # the exact model: (nearly) no phantom external torque while moving
     assert peak[1] > 2 * peak[0]
+
+
+def test_noise_drawn_in_blocks_is_the_generators_sequence_one_tick_at_a_time():
+    """The sensor noise comes from blocks of NOISE_BLOCK ticks: the same numbers, in the same order
+    (tau_J, q, dq per tick), as one draw per quantity per tick; a seeded reset restarts the sequence."""
+    from vilc.server.backends.mujoco import NOISE_BLOCK
+
+    std = {"tau_J_std": 0.2, "q_std": 1e-3, "dq_std": 1e-2}
+    h = Harness(mujoco={"seed": 5, "noise": std})
+    b = h.backend
+    ticks = NOISE_BLOCK + 40  # across a block boundary
+    b.reset(seed=9)  # the reset's own measurement draws the first tick of noise
+    draws = [b.state.tau_J - (b.d.actuator_force[b.act] + b.d.qfrc_gravcomp[b.vadr])]
+    for _ in range(ticks):
+        b.write(np.zeros(7))
+        s = b.read()
+        draws.append(s.tau_J - (b.d.actuator_force[b.act] + b.d.qfrc_gravcomp[b.vadr]))
+    ref = np.random.default_rng([5, 9])
+    expected = []
+    for _ in range(ticks + 1):
+        expected.append(0.2 * ref.standard_normal(7))
+        ref.standard_normal(7)  # q's noise of the tick
+        ref.standard_normal(7)  # dq's noise of the tick
+    np.testing.assert_allclose(np.array(draws), np.array(expected), rtol=0, atol=1e-12)
+    # and q's noise is the second draw of the tick, exactly
+    b.reset(seed=9)
+    ref = np.random.default_rng([5, 9])
+    ref.standard_normal(7)
+    np.testing.assert_allclose(b.state.q - b.d.qpos[b.qadr], 1e-3 * ref.standard_normal(7), rtol=0, atol=1e-15)
+
+
+def test_the_server_model_is_the_observers_and_is_computed_once_per_tick():
+    """With the fingers locked alike, the engine's model is the observer's own: the engine's update at
+    the measured (q, dq) finds everything computed in backend.read()."""
+    import pinocchio as pin
+
+    h = Harness()
+    assert h.model is h.backend.observer.model
+    assert h.backend.make_model(0.05) is not h.model  # other fingers: a model of its own
+    calls = []
+    real = pin.computeCoriolisMatrix
+
+    def counting(*args):
+        calls.append(1)
+        return real(*args)
+
+    pin.computeCoriolisMatrix = counting
+    try:
+        h.run(10)
+    finally:
+        pin.computeCoriolisMatrix = real
+    assert len(calls) == 10

@@ -109,3 +109,50 @@ def test_new_skill_is_not_rate_limited_against_the_previous(safety):
     imp.K[:] = np.diag([800.0] * 3 + [30.0] * 3)
     safety.limit_stiffness(imp)
     assert imp.K[0, 0] == 800.0
+
+
+def _full(rng, diag):
+    A = rng.normal(size=(6, 6)) * 30.0
+    K = np.diag(diag) + A @ A.T
+    K[:3, 3:] = K[3:, :3] = 0.0
+    return K
+
+
+def test_full_stiffness_and_damping_bounds_are_memoised_per_value(panda, rng):
+    """A full stiffness is decomposed once per new value: a sequence that repeats and changes values in
+    the same arrays gives, every tick, what a fresh safety layer gives, clip counts included."""
+    memo = Safety(panda, SafetyConfig(), 0.001)
+    hi = memo.k_hi[0]
+    values = [_full(rng, [hi + 500.0, 800, 800, 400, 50, 50]), _full(rng, [800.0] * 3 + [50.0] * 3),
+              _full(rng, [5.0, 800, 800, 50, 50, 0.0])]
+    imp = Impedance(diagonal=False)
+    for i in [0, 0, 1, 1, 0, 2, 2, 1]:
+        imp.K[:] = values[i]
+        imp.D[:] = 2.0 * values[i]
+        ref = Impedance(diagonal=False, K=imp.K.copy(), D=imp.D.copy())
+        fresh = Safety(panda, SafetyConfig(), 0.001)
+        before = memo.counts.copy()
+        for s, x in ((memo, imp), (fresh, ref)):
+            s.limit_stiffness(x)
+            s.limit_damping(x)
+        assert np.array_equal(imp.K, ref.K) and np.array_equal(imp.D, ref.D)
+        assert np.array_equal(memo.counts - before, fresh.counts)
+    assert _count(memo, "stiffness_bound") >= 3 and _count(memo, "damping_bound") >= 3  # clips were exercised
+
+
+def test_a_diagonal_damping_of_a_full_stiffness_is_clipped_like_its_eigenvalues(panda):
+    s = Safety(panda, SafetyConfig(), 0.001)
+    imp = Impedance(diagonal=False)
+    d = np.array([1e6, 5.0, 40.0, -1.0, 2.0, 1e5])
+    np.fill_diagonal(imp.D, d)
+    s.limit_damping(imp)
+    lo, hi = s.d_lo, s.d_hi
+    assert np.array_equal(imp.D, np.diag(np.clip(d, lo, hi)))
+    assert _count(s, "damping_bound") == 1
+    # the eigen path gives the same matrix
+    from vilc.server.safety import BlockClip
+
+    ref = np.diag(d)
+    BlockClip(lo[0], hi[0])(ref[:3, :3])
+    BlockClip(lo[3], hi[3])(ref[3:, 3:])
+    assert np.allclose(imp.D, ref, atol=1e-9)
