@@ -60,6 +60,7 @@ class RobotModel:
         self.J = np.zeros((6, n))
         self.Lambda = np.zeros((6, 6))
         self.Lambda_inv = np.zeros((6, 6))
+        self._Lambda_inv_diag = self.Lambda_inv.reshape(36)[::7]  # a writable view (flat[::7] is 4x slower)
         # Lambda, Lambda_inv, Minv_Jt and dJ_dq are valid after dynamics() in the same tick
         self.C = np.zeros((n, n))  # Coriolis matrix C(q, dq) (URDF model only; the momentum observer's C^T dq)
         self.coriolis = np.zeros(n)  # C(q, dq) dq [Nm]
@@ -133,7 +134,7 @@ class RobotModel:
         self.M_llt = eigenpy.LLT(self.M)
         self.Minv_Jt[:] = self.M_llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
         np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)
-        self.Lambda_inv.flat[::7] += LAMBDA_EPS
+        self._Lambda_inv_diag += LAMBDA_EPS
         self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)
         # the joint Jacobians' time variation is in data since compute()'s Coriolis pass
         dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)

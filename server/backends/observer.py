@@ -41,6 +41,7 @@ class MomentumObserver:
         self._tmp = np.zeros(n)
         self._Jtau = np.zeros(6)
         self._JJt = np.zeros((6, 6))
+        self._JJt_diag = self._JJt.reshape(36)[::7]  # a writable view of the diagonal
 
     def reset(self) -> None:
         self.r[:] = 0.0
@@ -72,6 +73,6 @@ class MomentumObserver:
         J = m.J
         JJt = self._JJt
         np.dot(J, J.T, out=JJt)
-        JJt.flat[::7] += WRENCH_DAMPING
+        self._JJt_diag += WRENCH_DAMPING
         np.dot(J, self.tau_ext_hat, out=self._Jtau)
         self.O_F_ext_hat_K[:] = eigenpy.LDLT(JJt).solve(self._Jtau)

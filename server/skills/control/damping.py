@@ -53,11 +53,11 @@ class DampingRule:
             return
         if imp.diagonal:
             k = np.maximum(imp.K.diagonal(), 0.0)
-            imp.D[:] = 0.0
+            imp.D.fill(0.0)
             if self.kind == "ratio":
-                np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(k * self._lam))
+                _set_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(k * self._lam))
             else:
-                np.fill_diagonal(imp.D, 2.0 * np.sqrt(k))
+                _set_diagonal(imp.D, 2.0 * np.sqrt(k))
             return
         if self.kind == "ratio":
             imp.D[:] = 0.0
@@ -70,3 +70,11 @@ class DampingRule:
                 np.matmul(v * (2.0 * np.sqrt(np.maximum(w, 0.0))), v.T, out=self._sqrt_D)
                 self._sqrt_key = key
             imp.D[:] = self._sqrt_D
+
+
+def _set_diagonal(M: np.ndarray, values: np.ndarray) -> None:
+    """np.fill_diagonal for the tick: through a strided view of a contiguous matrix (a third of the cost)."""
+    if M.flags.c_contiguous:
+        M.reshape(-1)[:: M.shape[1] + 1] = values
+    else:
+        np.fill_diagonal(M, values)
