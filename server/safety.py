@@ -36,6 +36,35 @@ _I = {name: i for i, name in enumerate(COUNTERS)}
 #: starts near zero can still rise (Theorem 1 assumes K_P positive definite)
 RISE_FLOOR = 10.0
 
+# Written for the 1 kHz tick: ``np.count_nonzero(mask)`` stands for ``mask.any()`` (a C call, where
+# ``ndarray.any`` goes through a Python wrapper: a third of the cost), the same answer for any input.
+_nz = np.count_nonzero
+
+
+class BlockClip:
+    """Clips the eigenvalues of a symmetric 3x3 block into [lo, hi], memoised on the block's bytes: a
+    full stiffness changes only when a stream message arrives, so its two decompositions are made once
+    per message, not once per tick (the same numbers either way)."""
+
+    def __init__(self, lo: float, hi: float) -> None:
+        self.lo, self.hi = float(lo), float(hi)
+        self._key: bytes | None = None
+        self._hit = False
+        self._clipped = np.zeros((3, 3))
+
+    def __call__(self, block: np.ndarray) -> bool:
+        """Clip ``block`` in place; True if anything changed."""
+        key = block.tobytes()
+        if key != self._key:
+            w, v = np.linalg.eigh(block)
+            self._hit = not (np.all(w >= self.lo) and np.all(w <= self.hi))
+            if self._hit:
+                np.matmul(v * np.clip(w, self.lo, self.hi), v.T, out=self._clipped)
+            self._key = key
+        if self._hit:
+            block[:] = self._clipped
+        return self._hit
+
 
 class Safety:
     def __init__(self, desc: RobotDescription, cfg: SafetyConfig, dt: float) -> None:
@@ -49,6 +78,8 @@ class Safety:
         self.k_hi = np.array([cfg.stiffness_translational[1]] * 3 + [cfg.stiffness_rotational[1]] * 3)
         self.d_lo = np.array([cfg.damping_translational[0]] * 3 + [cfg.damping_rotational[0]] * 3)
         self.d_hi = np.array([cfg.damping_translational[1]] * 3 + [cfg.damping_rotational[1]] * 3)
+        self._clip_K = (BlockClip(self.k_lo[0], self.k_hi[0]), BlockClip(self.k_lo[3], self.k_hi[3]))
+        self._clip_D = (BlockClip(self.d_lo[0], self.d_hi[0]), BlockClip(self.d_lo[3], self.d_hi[3]))
         self.q_soft_lo = desc.q_min + cfg.joint_position_margin
         self.q_soft_hi = desc.q_max - cfg.joint_position_margin
         self.dq_soft = desc.dq_max * cfg.joint_velocity_fraction
@@ -71,25 +102,16 @@ class Safety:
         self.floor = floor and rise_limited
         self._has_prev = False
 
-    @staticmethod
-    def _clip_block(block: np.ndarray, lo: float, hi: float) -> bool:
-        """Clip the eigenvalues of a symmetric 3x3 block into [lo, hi]; True if anything changed."""
-        w, v = np.linalg.eigh(block)
-        if np.all(w >= lo) and np.all(w <= hi):
-            return False
-        block[:] = (v * np.clip(w, lo, hi)) @ v.T
-        return True
-
     def limit_stiffness(self, imp: Impedance) -> None:
         K = imp.K
         if imp.diagonal:
             k = K.diagonal()
-            if (k < self.k_lo).any() or (k > self.k_hi).any():
+            if _nz(k < self.k_lo) or _nz(k > self.k_hi):
                 self.count("stiffness_bound")
                 np.fill_diagonal(K, np.clip(k, self.k_lo, self.k_hi))
         else:
-            hit = self._clip_block(K[:3, :3], self.k_lo[0], self.k_hi[0])
-            hit |= self._clip_block(K[3:, 3:], self.k_lo[3], self.k_hi[3])
+            hit = self._clip_K[0](K[:3, :3])
+            hit |= self._clip_K[1](K[3:, 3:])
             if hit:
                 self.count("stiffness_bound")
         if self.floor and self.alpha > 0:
@@ -107,7 +129,7 @@ class Safety:
         """On the translational axes (the learned ones); rotational stiffness is the skill's constant."""
         k = imp.K.diagonal()[:3]
         floor = self.stiffness_floor(imp.zeta[:3], imp.mass[:3])
-        if (k < floor).any():
+        if _nz(k < floor):
             self.count("stiffness_rate")
             for i in range(3):
                 imp.K[i, i] = max(imp.K[i, i], floor[i])
@@ -123,11 +145,11 @@ class Safety:
         K = imp.K
         k_prev = self.K_prev.diagonal()
         rise = K.diagonal() - k_prev
-        if (rise <= 0.0).all():  # constant or falling: nothing to limit
+        if _nz(rise <= 0.0) == rise.size:  # constant or falling: nothing to limit
             return
         allowed = self.rise_bound(k_prev, imp.zeta, imp.mass) * self.dt
         over = rise > allowed
-        if not over.any():
+        if not _nz(over):
             return
         self.count("stiffness_rate")
         if imp.diagonal:
@@ -139,14 +161,15 @@ class Safety:
 
     def limit_damping(self, imp: Impedance) -> None:
         D = imp.D
-        if imp.diagonal:
-            d = D.diagonal()
-            if (d < self.d_lo).any() or (d > self.d_hi).any():
+        d = D.diagonal()
+        # a diagonal damping (also the ratio rule's for a full stiffness) has its diagonal as eigenvalues
+        if imp.diagonal or np.count_nonzero(D) == np.count_nonzero(d):
+            if _nz(d < self.d_lo) or _nz(d > self.d_hi):
                 self.count("damping_bound")
                 np.fill_diagonal(D, np.clip(d, self.d_lo, self.d_hi))
         else:
-            hit = self._clip_block(D[:3, :3], self.d_lo[0], self.d_hi[0])
-            hit |= self._clip_block(D[3:, 3:], self.d_lo[3], self.d_hi[3])
+            hit = self._clip_D[0](D[:3, :3])
+            hit |= self._clip_D[1](D[3:, 3:])
             if hit:
                 self.count("damping_bound")
 
@@ -156,7 +179,7 @@ class Safety:
         cfg = self.cfg
         tmp = self._tmp
         # soft position limits: a spring back into the allowed range
-        if (q < self.q_soft_lo).any() or (q > self.q_soft_hi).any():
+        if _nz(q < self.q_soft_lo) or _nz(q > self.q_soft_hi):
             self.count("joint_position")
             np.subtract(self.q_soft_lo, q, out=tmp)
             np.maximum(tmp, 0.0, out=tmp)  # > 0 only below the soft lower limit
@@ -166,7 +189,7 @@ class Safety:
             tau += cfg.joint_position_stiffness * tmp
         # soft velocity limits: damping beyond the soft limit
         np.abs(dq, out=tmp)
-        if (tmp > self.dq_soft).any():
+        if _nz(tmp > self.dq_soft):
             self.count("joint_velocity")
             tmp -= self.dq_soft
             np.maximum(tmp, 0.0, out=tmp)
@@ -174,13 +197,13 @@ class Safety:
         # torque clamp
         lim = self.desc.tau_max
         np.abs(tau, out=tmp)
-        if (tmp > lim).any():
+        if _nz(tmp > lim):
             self.count("torque_clamp")
             np.clip(tau, -lim, lim, out=tau)
         # torque rate
         np.subtract(tau, self.tau_prev, out=tmp)
         np.abs(tmp, out=self._tmp2)
-        if (self._tmp2 > self._dtau).any():
+        if _nz(self._tmp2 > self._dtau):
             self.count("torque_rate")
             np.clip(tmp, -self._dtau, self._dtau, out=tmp)
             np.add(self.tau_prev, tmp, out=tau)

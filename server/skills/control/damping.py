@@ -25,6 +25,8 @@ class DampingRule:
         self.zeta = float(zeta)
         self.D = None if D is None else np.asarray(D, float)
         self._lam = np.ones(6)
+        self._sqrt_key: bytes | None = None  # the full stiffness whose square root _sqrt_D holds
+        self._sqrt_D = np.zeros((6, 6))
 
     def prepare(self, ctx: TickContext, imp: Impedance) -> None:
         """Phase 1: explicit damping, and the (zeta, mass) per axis for the rise-rate bound."""
@@ -51,15 +53,28 @@ class DampingRule:
             return
         if imp.diagonal:
             k = np.maximum(imp.K.diagonal(), 0.0)
-            imp.D[:] = 0.0
+            imp.D.fill(0.0)
             if self.kind == "ratio":
-                np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(k * self._lam))
+                _set_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(k * self._lam))
             else:
-                np.fill_diagonal(imp.D, 2.0 * np.sqrt(k))
+                _set_diagonal(imp.D, 2.0 * np.sqrt(k))
             return
         if self.kind == "ratio":
             imp.D[:] = 0.0
             np.fill_diagonal(imp.D, 2.0 * self.zeta * np.sqrt(np.maximum(imp.K.diagonal(), 0.0) * self._lam))
         else:
-            w, v = np.linalg.eigh(imp.K)
-            imp.D[:] = (v * (2.0 * np.sqrt(np.maximum(w, 0.0)))) @ v.T
+            # 2 K^(1/2): decomposed once per new stiffness (a stream message), not once per tick
+            key = imp.K.tobytes()
+            if key != self._sqrt_key:
+                w, v = np.linalg.eigh(imp.K)
+                np.matmul(v * (2.0 * np.sqrt(np.maximum(w, 0.0))), v.T, out=self._sqrt_D)
+                self._sqrt_key = key
+            imp.D[:] = self._sqrt_D
+
+
+def _set_diagonal(M: np.ndarray, values: np.ndarray) -> None:
+    """np.fill_diagonal for the tick: through a strided view of a contiguous matrix (a third of the cost)."""
+    if M.flags.c_contiguous:
+        M.reshape(-1)[:: M.shape[1] + 1] = values
+    else:
+        np.fill_diagonal(M, values)
