@@ -104,7 +104,7 @@ class Server:
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
-            robot=self.on_robot))
+            robot=self.on_robot), slack=self.loop.slack if config.clock == "realtime" else None)
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)

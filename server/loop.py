@@ -187,6 +187,11 @@ class Loop:
         self._running = True
         self._wait_end = 0
         self.state: RobotState | None = None
+        # Set between ticks. Network handlers wait for it before running Python (ServerTransport), so
+        # that a message arriving mid-tick takes the GIL after the tick, not from it (MuJoCo's step
+        # releases the GIL, and any waiting thread would take it there).
+        self.slack = threading.Event()
+        self.slack.set()
 
     # ------------------------------------------------------------------ commands between ticks
     def call_soon(self, fn: Callable[[], None]) -> None:
@@ -217,6 +222,7 @@ class Loop:
 
     def stop(self) -> None:
         self._running = False
+        self.slack.set()
         self.gate.release()
 
     # ------------------------------------------------------------------ run
@@ -231,9 +237,11 @@ class Loop:
         try:
             self.backend.control(self._tick, lambda: self._running, self._wait)
         finally:
+            self.slack.set()
             self.backend.stop()
 
     def _wait(self) -> None:
+        self.slack.set()
         self.notify()  # publishes the last tick's state: its command is already written
         self._run_after_tick()
         self._run_commands()
@@ -249,11 +257,14 @@ class Loop:
                 self.idle_clock.wait()
         else:
             self.clock.wait()
+        if not self.backend.paces_itself:  # the tick starts with the backend's read (a physics step)
+            self.slack.clear()
         now = time.perf_counter_ns()
         self.engine.period_ns = now - self._wait_end if self._wait_end else 0
         self._wait_end = now
 
     def _tick(self, state: RobotState) -> object:
+        self.slack.clear()  # a robot that paces the loop: its read was the wait, the tick starts here
         engine = self.engine
         now = time.perf_counter_ns()
         engine.backend_ns = now - self._wait_end if self._wait_end else 0

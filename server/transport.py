@@ -27,6 +27,7 @@ import zenoh
 from vilc.protocol import codec, common_pb2
 from vilc.protocol import keys as keys_mod
 from vilc.server.errors import Refusal
+from vilc.server.ratelimit import Admission, sender_of
 from vilc.server.telemetry import Telemetry
 
 log = logging.getLogger("vilc.server.transport")
@@ -36,6 +37,14 @@ MAX_PUBLISH_BACKLOG = 100
 #: stream messages kept between two takes (newest wins), and the shortest interval between takes
 STREAM_RING = 16
 STREAM_MIN_INTERVAL_S = 2e-4
+#: the longest a handler waits for the loop to be between ticks (a stalled loop must not stall replies)
+SLACK_WAIT_S = 0.005
+#: realtime: queries wait in a Zenoh-side ring per key (no GIL taken when one arrives) and one thread
+#: answers them between ticks, for at most QUERY_BUDGET_S per tick. A ring that overflows drops its
+#: oldest query, which Zenoh then closes unanswered: the rate limits keep the rings far from full.
+QUERY_RING = 256
+QUERY_BUDGET_S = 3e-4
+QUERY_IDLE_S = 0.002  # no tick for this long (start-up, a stalled robot): answer queries anyway
 
 
 @dataclass
@@ -52,10 +61,13 @@ class Handlers:
 
 
 class ServerTransport:
-    def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers) -> None:
+    def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers,
+                 slack: threading.Event | None = None) -> None:
         self.keys = keys
+        self._slack = slack  # set between the loop's ticks: handlers run Python only then
         self.telemetry = telemetry
         self.handlers = handlers
+        self.admission = Admission(keys.root)
         zenoh.init_log_from_env_or("error")
         allow_remote = os.environ.get("VILC_ALLOW_REMOTE") == "1"
         conf = keys_mod.session_config(listen=[listen], allow_remote=allow_remote)
@@ -74,29 +86,42 @@ class ServerTransport:
         # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
+        self._rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
+        self._tick_done = threading.Event()
+
+        def queryable(key: str, fn: Callable[[zenoh.Query], None]):
+            if slack is None:  # lockstep: no deadline to keep; answer on Zenoh's thread at once
+                return s.declare_queryable(key, direct(fn))
+            q = s.declare_queryable(key, zenoh.handlers.RingChannel(QUERY_RING))
+            self._rings.append((q.handler, fn))
+            return q
         # Stream messages go into a Rust-side ring (newest kept) and are taken by one thread: no GIL
         # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
         # than one the server does take (newest wins) and are counted by their sequence numbers.
         self._stream_sub = s.declare_subscriber(keys.stream, zenoh.handlers.RingChannel(STREAM_RING))
         self._stream_thread = threading.Thread(target=self._run_streams, name="vilc-streams", daemon=True)
         self._subs = [
-            s.declare_queryable(keys.skill, direct(self._on_skill)),
-            s.declare_queryable(keys.history, direct(self._on_history)),
-            s.declare_queryable(keys.info, direct(self._on_info)),
-            s.declare_queryable(keys.sim_all, direct(self._on_sim)),
+            queryable(keys.skill, self._on_skill),
+            queryable(keys.history, self._on_history),
+            queryable(keys.info, self._on_info),
+            queryable(keys.sim_all, self._on_sim),
         ]
         if handlers.robot is not None:
-            self._subs.append(s.declare_queryable(keys.robot_ops, direct(self._on_robot)))
+            self._subs.append(queryable(keys.robot_ops, self._on_robot))
+        self._query_thread = threading.Thread(target=self._run_queries, name="vilc-queries", daemon=True)
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
         self._stream_thread.start()
+        if self._rings:
+            self._query_thread.start()
 
     # ------------------------------------------------------------------ from the loop thread
     def publish_states(self) -> None:
         """Publish the state records written since the last call (the loop calls this between ticks),
         and wake the outbox for what the tick queued."""
         self._publish_states()
+        self._tick_done.set()
         if self._outbox:
             self._wake.set()
 
@@ -163,11 +188,47 @@ class ServerTransport:
             return
         self._reply(query, data)
 
+    def _between_ticks(self) -> None:
+        """Wait (the GIL released) until the loop is between two ticks; at most a few ticks' time."""
+        if self._slack is not None:
+            self._slack.wait(SLACK_WAIT_S)
+
+    def _admit(self, name: str, query: zenoh.Query) -> bool:
+        """Size and rate checks before anything is decoded; a refused query is answered here."""
+        self._between_ticks()
+        p = query.payload
+        refusal = self.admission.check(name, 0 if p is None else len(p), sender_of(query))
+        if refusal is None:
+            return True
+        try:
+            query.reply_err(refusal)
+        finally:
+            query.drop()
+        return False
+
     def _guard(self, what: str, fn: Callable[[], None]) -> None:
         try:
             fn()
         except Exception:  # a bug in a handler must not take the session down
             log.exception("handling %s", what)
+
+    def _run_queries(self) -> None:
+        """Realtime: after each tick, answer the queries waiting in the rings, one per key in turn."""
+        while not self._stop.is_set():
+            self._tick_done.wait(QUERY_IDLE_S)
+            self._tick_done.clear()
+            end = time.perf_counter() + QUERY_BUDGET_S
+            busy = True
+            while busy and time.perf_counter() < end:
+                busy = False
+                for ring, fn in self._rings:
+                    try:
+                        query = ring.try_recv()
+                    except zenoh.ZError:  # undeclared: shutting down
+                        return
+                    if query is not None:
+                        busy = True
+                        fn(query)
 
     def _run_streams(self) -> None:
         ring = self._stream_sub.handler
@@ -179,6 +240,7 @@ class ServerTransport:
                     sample = newer
             except zenoh.ZError:  # the subscriber was undeclared: shutting down
                 return
+            self._between_ticks()
             payload = self._payload(sample)
             self._guard("stream", lambda p=payload: self.handlers.stream(p))
             # at most one message per STREAM_MIN_INTERVAL_S: under a flood the ring fills meanwhile
@@ -190,27 +252,33 @@ class ServerTransport:
                 time.sleep(wait)
 
     def _on_skill(self, query: zenoh.Query) -> None:
-        self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))))
+        if self._admit("skill", query):
+            self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))))
 
     def _on_history(self, query: zenoh.Query) -> None:
         def replies() -> None:
             try:
                 parts = self.handlers.history(self._payload(query))
-                for data in parts:
+                for data in parts:  # each chunk is copied and encoded between two ticks
                     query.reply(query.key_expr, data)
+                    self._between_ticks()
             except Refusal as r:
                 query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
             finally:
                 query.drop()
 
-        self._guard("history", replies)
+        if self._admit("history", query):
+            self._guard("history", replies)
 
     def _on_info(self, query: zenoh.Query) -> None:
-        self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info))
+        if self._admit("info", query):
+            self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info))
 
     def _on_sim(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         op = key.rsplit("/", 1)[-1]
+        if not self._admit(f"sim/{op}", query):
+            return
         payload = self._payload(query)
 
         def reply(data: bytes) -> None:
@@ -219,6 +287,8 @@ class ServerTransport:
         self._guard("sim", lambda: self.handlers.sim(op, payload, reply))
 
     def _on_robot(self, query: zenoh.Query) -> None:
+        if not self._admit("robot", query):
+            return
         payload = self._payload(query)
 
         def reply(data: bytes) -> None:
@@ -235,6 +305,8 @@ class ServerTransport:
         except zenoh.ZError:
             pass
         self._stream_thread.join(timeout=2.0)
+        if self._query_thread.is_alive():
+            self._query_thread.join(timeout=2.0)
         try:
             self._alive.undeclare()
         except zenoh.ZError:

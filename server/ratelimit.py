@@ -1,0 +1,157 @@
+"""Admission control for the server's queryables: cheap checks before any decoding.
+
+Every query on ``skill``, ``history``, ``info``, ``robot`` and ``sim/<op>`` passes :meth:`Admission.check`
+first, on the thread that received it:
+
+* its payload's size against the largest message that key takes (:data:`vilc.protocol.codec.MAX_SIZE`),
+  read from Zenoh's buffer without copying it;
+* a token bucket per key, and one per key and sender where the query names its sender (the query's
+  attachment, e.g. a client id, or its source info), so that one flooding sender cannot take a key's
+  whole budget from the others.
+
+A refused query is answered at once with an error reply carrying a ``Refusal`` ("rate limit 100/s on key
+vilc/panda/info exceeded ...") — every query gets a reply, and refusing costs a few microseconds of the
+GIL, not a decode. Buckets refill continuously; a burst of ``burst`` queries passes at once.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from vilc.protocol import codec, common_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2
+
+
+@dataclass(frozen=True)
+class Limit:
+    rate: float  # [queries/s]
+    burst: float  # queries that may pass at once
+
+
+#: per key name (``sim/<op>`` by op). Generous for what clients do (a lockstep client steps thousands of
+#: times a second; a script submits a few skills a second), tight where a query is costly (render).
+DEFAULT_LIMITS: dict[str, Limit] = {
+    "skill": Limit(500.0, 200.0),
+    "history": Limit(50.0, 20.0),
+    "info": Limit(100.0, 50.0),
+    "robot": Limit(50.0, 20.0),
+    "sim/step": Limit(10_000.0, 1000.0),
+    "sim/release": Limit(1000.0, 100.0),
+    "sim/reset": Limit(200.0, 50.0),
+    "sim/render": Limit(10.0, 5.0),
+    "sim/apply_wrench": Limit(1000.0, 200.0),
+    "sim/clear_wrench": Limit(1000.0, 200.0),
+    "sim/body_pose": Limit(1000.0, 200.0),
+    "sim/set_body_pose": Limit(1000.0, 200.0),
+}
+#: a sender named by its query may use this fraction of a key's rate (and burst)
+PER_SENDER_FRACTION = 0.5
+#: senders remembered per key (least recently seen forgotten first): bounded memory under id rotation
+MAX_SENDERS = 256
+#: the request message of each key, whose size limit applies to its payload
+REQUEST_TYPES = {"skill": skill_pb2.SkillCommand, "history": state_pb2.HistoryRequest, "info": common_pb2.Refusal,
+                 "robot": robot_pb2.RobotRequest, "sim": sim_pb2.SimRequest}
+#: info takes no payload; anything larger than this is not a client's
+INFO_MAX_BYTES = 1024
+
+
+class TokenBucket:
+    """``rate`` tokens a second up to ``burst``; :meth:`take` spends one if there is one."""
+
+    __slots__ = ("rate", "burst", "tokens", "stamp")
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate = rate
+        self.burst = max(1.0, burst)
+        self.tokens = self.burst
+        self.stamp = time.monotonic()
+
+    def take(self, now: float, n: float = 1.0) -> bool:
+        self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
+        self.stamp = now
+        if self.tokens >= n:
+            self.tokens -= n
+            return True
+        return False
+
+
+def max_payload(name: str) -> int:
+    """The largest payload [bytes] the key ``name`` (``skill``, ``sim/reset``, ...) takes."""
+    if name == "info":
+        return INFO_MAX_BYTES
+    cls = REQUEST_TYPES["sim" if name.startswith("sim/") else name]
+    return codec.MAX_SIZE.get(cls, 1 << 20)
+
+
+def _refusal(field: str, reason: str) -> bytes:
+    return codec.encode(common_pb2.Refusal(field=field, reason=reason))
+
+
+class Admission:
+    """Decides, before decoding, whether a query is handled; counts what it refused."""
+
+    def __init__(self, root: str, limits: dict[str, Limit] | None = None) -> None:
+        self.root = root
+        self.limits = dict(DEFAULT_LIMITS if limits is None else limits)
+        self._keys = {name: _KeyState(f"{root}/{name}", lim) for name, lim in self.limits.items()}
+        self._lock = threading.Lock()
+        self.refused_rate = 0
+        self.refused_size = 0
+
+    def check(self, name: str, payload_len: int, sender: bytes = b"") -> bytes | None:
+        """None when a query on key ``name`` with a payload of ``payload_len`` bytes from ``sender`` (b"":
+        unnamed) may be handled; else the encoded Refusal to answer it with."""
+        limit = max_payload(name)
+        if payload_len > limit:
+            self.refused_size += 1
+            return _refusal("payload", f"{payload_len} bytes is over the {limit}-byte limit of {self.root}/{name}")
+        ks = self._keys.get(name)
+        if ks is None:
+            return None
+        now = time.monotonic()
+        with self._lock:
+            refusal = ks.admit(now, sender)
+        if refusal is not None:
+            self.refused_rate += 1
+        return refusal
+
+
+class _KeyState:
+    def __init__(self, key: str, limit: Limit) -> None:
+        self.limit = limit
+        self.bucket = TokenBucket(limit.rate, limit.burst)
+        self.senders: OrderedDict[bytes, TokenBucket] = OrderedDict()
+        self._refuse_key = _refusal("rate", f"rate limit {limit.rate:g}/s on key {key} exceeded; "
+                                            f"retry later (burst {limit.burst:g})")
+        self._refuse_sender = _refusal("rate", f"rate limit {limit.rate * PER_SENDER_FRACTION:g}/s per sender on "
+                                               f"key {key} exceeded; retry later")
+
+    def admit(self, now: float, sender: bytes) -> bytes | None:
+        """None if a token was taken, else the refusal (the sender's own budget first, then the key's)."""
+        if sender:
+            b = self.senders.get(sender)
+            if b is None:
+                b = self.senders[sender] = TokenBucket(self.limit.rate * PER_SENDER_FRACTION,
+                                                       self.limit.burst * PER_SENDER_FRACTION)
+                if len(self.senders) > MAX_SENDERS:
+                    self.senders.popitem(last=False)
+            else:
+                self.senders.move_to_end(sender)
+            if not b.take(now):
+                return self._refuse_sender
+        return None if self.bucket.take(now) else self._refuse_key
+
+
+def sender_of(query) -> bytes:
+    """Who sent a Zenoh query, as far as it says: its attachment (a client id), else its source info's
+    id; b"" for an unnamed query. Neither is authenticated: this is fairness among honest clients,
+    and the per-key bucket bounds what all senders together cost."""
+    att = query.attachment
+    if att is not None:
+        return att.to_bytes()[:64]
+    info = query.source_info
+    if info is not None and info.source_id is not None:
+        return str(info.source_id).encode()[:64]
+    return b""
