@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 
 from vilc.protocol import codec, common_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2
+from vilc.server.bounded import LRU
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ class _KeyState:
     def __init__(self, key: str, limit: Limit) -> None:
         self.limit = limit
         self.bucket = TokenBucket(limit.rate, limit.burst)
-        self.senders: OrderedDict[bytes, TokenBucket] = OrderedDict()
+        self.senders: LRU[bytes, TokenBucket] = LRU(MAX_SENDERS)
         self._refuse_key = _refusal("rate", f"rate limit {limit.rate:g}/s on key {key} exceeded; "
                                             f"retry later (burst {limit.burst:g})")
         self._refuse_sender = _refusal("rate", f"rate limit {limit.rate * PER_SENDER_FRACTION:g}/s per sender on "
@@ -131,14 +131,10 @@ class _KeyState:
     def admit(self, now: float, sender: bytes) -> bytes | None:
         """None if a token was taken, else the refusal (the sender's own budget first, then the key's)."""
         if sender:
-            b = self.senders.get(sender)
-            if b is None:
-                b = self.senders[sender] = TokenBucket(self.limit.rate * PER_SENDER_FRACTION,
-                                                       self.limit.burst * PER_SENDER_FRACTION)
-                if len(self.senders) > MAX_SENDERS:
-                    self.senders.popitem(last=False)
-            else:
-                self.senders.move_to_end(sender)
+            b = self.senders.get(sender, None)
+            if b is None:  # a forgotten sender starts again with a full bucket
+                b = TokenBucket(self.limit.rate * PER_SENDER_FRACTION, self.limit.burst * PER_SENDER_FRACTION)
+                self.senders.set(sender, b)
             if not b.take(now):
                 return self._refuse_sender
         return None if self.bucket.take(now) else self._refuse_key
