@@ -21,6 +21,8 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
+
 from vilc.protocol import codec, common_pb2, geometry, limits, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
@@ -97,6 +99,8 @@ class Server:
         self.telemetry = Telemetry(config.history_s, config.tick_s)
         self.build_ctx = build_mod.BuildContext(self.desc, config)
         self.notices = NoticeLimiter()
+        self._gripper_busy = threading.Lock()
+        self._gripper_op = ""
         self._render_slots = threading.BoundedSemaphore(limits.MAX_PENDING_RENDERS)
         self.stream_gate = StreamGate(config.stream_gate, lambda: (self.model.position.copy(), self.model.rotation.copy()))
         self.transport: ServerTransport | None = None
@@ -199,6 +203,11 @@ class Server:
         except codec.CodecError as exc:
             raise Refusal("payload", str(exc)) from None
         seconds = v.non_negative("seconds", req.seconds)  # beyond what is kept (even 1e308): all of it
+        start, end = self.telemetry.history_range(seconds, req.since_seq, req.until_seq, self.config.tick_s)
+        if end < start:  # nothing kept in that range: one empty batch, so that the query has its answer
+            return iter([codec.state_batch(np.zeros((0, codec.LAYOUT.size), dtype=np.uint8))])
+        if self.transport is not None:  # a budget of states per second: a query costs what it asks for
+            self.transport.admission.charge("history", end - start + 1)
         chunks = self.telemetry.history_chunks(seconds, req.since_seq, req.until_seq, self.config.tick_s,
                                                HISTORY_CHUNK)
         return (codec.state_batch(records) for records in chunks)
@@ -238,6 +247,12 @@ class Server:
             return answer(False, which, f"this server has no gripper (the {self.config.backend} backend "
                                         "found none); check that the Franka Hand is connected and configured in Desk")
         m = getattr(req, which)
+        # One gripper command at a time, as the Franka Hand takes them: a flood of commands would
+        # otherwise queue threads without bound and answer after the clients gave up.
+        if not self._gripper_busy.acquire(blocking=False):
+            return answer(False, which, f"the gripper is busy with {self._gripper_op}; send the next command "
+                                        "when it has ended (gripper calls block until then)")
+        self._gripper_op = which
 
         def run() -> None:
             try:
@@ -250,6 +265,8 @@ class Server:
             except Exception as exc:  # every query is answered
                 log.exception("gripper %s", which)
                 return answer(False, which, f"the gripper operation failed on the server: {type(exc).__name__}: {exc}")
+            finally:
+                self._gripper_busy.release()
             answer(r.ok, "" if r.ok else which, r.reason, r.width)
 
         threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 from vilc.protocol import codec, common_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2
 from vilc.server.bounded import LRU
+from vilc.server.errors import Refusal
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,9 @@ DEFAULT_LIMITS: dict[str, Limit] = {
     "sim/body_pose": Limit(1000.0, 200.0),
     "sim/set_body_pose": Limit(1000.0, 200.0),
 }
+#: what a query may cost beyond its count, per key: history in states sent (a whole 30 s ring is 30 000
+#: states, 52 MB); a client fetching its recent ticks every few seconds uses a few thousand a second
+DEFAULT_COSTS: dict[str, Limit] = {"history": Limit(30_000.0, 60_000.0)}
 #: a sender named by its query may use this fraction of a key's rate (and burst)
 PER_SENDER_FRACTION = 0.5
 #: senders remembered per key (least recently seen forgotten first): bounded memory under id rotation
@@ -96,6 +100,7 @@ class Admission:
         self.root = root
         self.limits = dict(DEFAULT_LIMITS if limits is None else limits)
         self._keys = {name: _KeyState(f"{root}/{name}", lim) for name, lim in self.limits.items()}
+        self._costs = {name: TokenBucket(lim.rate, lim.burst) for name, lim in DEFAULT_COSTS.items()}
         self._lock = threading.Lock()
         self.refused_rate = 0
         self.refused_size = 0
@@ -116,6 +121,23 @@ class Admission:
         if refusal is not None:
             self.refused_rate += 1
         return refusal
+
+
+    def charge(self, name: str, n: float) -> None:
+        """Spend ``n`` units of key ``name``'s cost budget (history: states); raise Refusal when it has
+        not that many left. A query larger than the whole burst is refused with what to ask instead."""
+        lim = DEFAULT_COSTS.get(name)
+        if lim is None:
+            return
+        if n > lim.burst:
+            raise Refusal("range", f"{n:.0f} states is more than the {lim.burst:.0f} one query of {self.root}/{name} "
+                                   "may ask for; ask in parts (since_seq, until_seq)")
+        with self._lock:
+            ok = self._costs[name].take(time.monotonic(), n)
+        if not ok:
+            self.refused_rate += 1
+            raise Refusal("rate", f"rate limit {lim.rate:.0f} states/s on key {self.root}/{name} exceeded "
+                                  f"({n:.0f} asked); retry later")
 
 
 class _KeyState:

@@ -86,14 +86,15 @@ class ServerTransport:
         # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
-        self._rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
-        self._tick_done = threading.Event()
+        # two groups, each answered by its own thread: a long history reply does not hold up a skill
+        self._rings: dict[str, list[tuple[object, Callable[[zenoh.Query], None]]]] = {"queries": [], "history": []}
+        self._tick_done = {group: threading.Event() for group in self._rings}
 
-        def queryable(key: str, fn: Callable[[zenoh.Query], None]):
+        def queryable(key: str, fn: Callable[[zenoh.Query], None], group: str = "queries"):
             if slack is None:  # lockstep: no deadline to keep; answer on Zenoh's thread at once
                 return s.declare_queryable(key, direct(fn))
             q = s.declare_queryable(key, zenoh.handlers.RingChannel(QUERY_RING))
-            self._rings.append((q.handler, fn))
+            self._rings[group].append((q.handler, fn))
             return q
         # Stream messages go into a Rust-side ring (newest kept) and are taken by one thread: no GIL
         # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
@@ -102,26 +103,28 @@ class ServerTransport:
         self._stream_thread = threading.Thread(target=self._run_streams, name="vilc-streams", daemon=True)
         self._subs = [
             queryable(keys.skill, self._on_skill),
-            queryable(keys.history, self._on_history),
+            queryable(keys.history, self._on_history, "history"),
             queryable(keys.info, self._on_info),
             queryable(keys.sim_all, self._on_sim),
         ]
         if handlers.robot is not None:
             self._subs.append(queryable(keys.robot_ops, self._on_robot))
-        self._query_thread = threading.Thread(target=self._run_queries, name="vilc-queries", daemon=True)
+        self._query_threads = [threading.Thread(target=self._run_queries, args=(group,), name=f"vilc-{group}", daemon=True)
+                               for group, rings in self._rings.items() if rings]
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
         self._stream_thread.start()
-        if self._rings:
-            self._query_thread.start()
+        for t in self._query_threads:
+            t.start()
 
     # ------------------------------------------------------------------ from the loop thread
     def publish_states(self) -> None:
         """Publish the state records written since the last call (the loop calls this between ticks),
         and wake the outbox for what the tick queued."""
         self._publish_states()
-        self._tick_done.set()
+        for done in self._tick_done.values():
+            done.set()
         if self._outbox:
             self._wake.set()
 
@@ -231,16 +234,17 @@ class ServerTransport:
             except Exception:
                 pass
 
-    def _run_queries(self) -> None:
-        """Realtime: after each tick, answer the queries waiting in the rings, one per key in turn."""
+    def _run_queries(self, group: str) -> None:
+        """Realtime: after each tick, answer the queries waiting in the group's rings, one per key in turn."""
+        rings, tick_done = self._rings[group], self._tick_done[group]
         while not self._stop.is_set():
-            self._tick_done.wait(QUERY_IDLE_S)
-            self._tick_done.clear()
+            tick_done.wait(QUERY_IDLE_S)
+            tick_done.clear()
             end = time.perf_counter() + QUERY_BUDGET_S
             busy = True
             while busy and time.perf_counter() < end:
                 busy = False
-                for ring, fn in self._rings:
+                for ring, fn in rings:
                     try:
                         query = ring.try_recv()
                     except zenoh.ZError:  # undeclared: shutting down
@@ -331,8 +335,8 @@ class ServerTransport:
         except zenoh.ZError:
             pass
         self._stream_thread.join(timeout=2.0)
-        if self._query_thread.is_alive():
-            self._query_thread.join(timeout=2.0)
+        for t in self._query_threads:
+            t.join(timeout=2.0)
         try:
             self._alive.undeclare()
         except zenoh.ZError:
