@@ -492,6 +492,10 @@ def markdown(results: dict) -> str:
         rows.append(_row("recorder's cost on tick p99", f"{t['without_recorder']['p99']:.0f} → {t['with_recorder']['p99']:.0f} µs "
                          f"({t['p99_added_us']:+.1f})", "≤ +10 µs", t["p99_added_us"] <= 10))
         rows.append(_row("history fetch, 10 s (10 000 states)", f"{r['history_fetch_10s_s'] * 1e3:.0f} ms", "", None))
+    if "fuzz" in results:
+        from vilc.tools import fuzz
+
+        rows += fuzz.markdown_rows(results["fuzz"], _row)
     if "libfranka" in results:
         r = results["libfranka"]
         if "skipped" in r:
@@ -507,7 +511,8 @@ def markdown(results: dict) -> str:
     return "\n".join(rows)
 
 
-def run(what: str, seconds: float, json_path: str | None, markdown_from: str | None = None) -> int:
+def run(what: str, seconds: float, json_path: str | None, markdown_from: str | None = None,
+        fuzz_messages: int = 100_000, seed: int = 0, fuzz_rate: float = 1000.0) -> int:
     if markdown_from:  # no measuring: the table of an earlier run's JSON
         results = json.loads(Path(markdown_from).read_text())
         print(markdown(results))
@@ -525,6 +530,11 @@ def run(what: str, seconds: float, json_path: str | None, markdown_from: str | N
         results["model"] = bench_model(min(seconds, 20.0))
     if what in ("record", "all"):
         results["record"] = bench_record(max(seconds, 60.0) if what == "all" else seconds)
+    if what in ("fuzz", "all"):  # hostile messages on every key while a client holds the arm
+        from vilc.tools import fuzz
+
+        results["fuzz"] = fuzz.run(fuzz_messages, seed=seed, rate_hz=fuzz_rate, hostile_window_s=min(seconds, 10.0),
+                                   log=lambda m: print(m, file=sys.stderr))
     if what in ("libfranka", "all"):  # skipped, with the reason, without pylibfranka and franky-sim
         results["libfranka"] = bench_libfranka(min(seconds, 20.0) if what == "all" else seconds)
     if what in ("inertia", "all"):  # lockstep, so not timed: a stability study of inertia shaping

@@ -21,10 +21,15 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run "
                        "(libfranka: the FR3 backend against franky-sim, in a private network namespace; inertia: when "
-                       "inertia shaping stays stable)")
-    b.add_argument("what", choices=["loop", "skills", "record", "model", "libfranka", "inertia", "all"], nargs="?", default="loop")
+                       "inertia shaping stays stable; fuzz: hostile messages on every key while a client holds the arm)")
+    b.add_argument("what", choices=["loop", "skills", "record", "model", "libfranka", "inertia", "fuzz", "all"], nargs="?",
+                   default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
+    b.add_argument("--messages", type=int, default=100_000, help="fuzz: hostile messages to send (default 100000)")
+    b.add_argument("--rate", type=float, default=1000.0, help="fuzz: messages a second (default 1000; 0: as fast as "
+                   "the server answers)")
+    b.add_argument("--seed", type=int, default=0, help="fuzz: the seed of the message sequence (default 0)")
     b.add_argument("--markdown-from", metavar="JSON", help="measure nothing: print the targets table of an earlier "
                    "run's --json file")
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
@@ -47,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "bench":
         from vilc.tools import bench
 
-        return bench.run(args.what, args.seconds, args.json_path, args.markdown_from)
+        return bench.run(args.what, args.seconds, args.json_path, args.markdown_from, fuzz_messages=args.messages,
+                         seed=args.seed, fuzz_rate=args.rate)
     return 2
 
 

@@ -50,7 +50,8 @@ INTS = {32: (0, 1, 2**31 - 1, 2**31, 2**32 - 1), 64: (0, 1, 2**31, 2**32, 2**53 
 SINTS = {32: (-(2**31), -1, 2**31 - 1), 64: (-(2**63), -1, 2**63 - 1)}
 HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 POSTURES = (HOME, (0.25, -0.6, 0.15, -2.2, 0.1, 1.7, 0.7))
-QUERY_TIMEOUT_S = 10.0
+#: longer than the slowest legitimate answer (a simulated gripper move gives up after 30 s)
+QUERY_TIMEOUT_S = 40.0
 #: at most this many queries of the fuzzer in flight (more would only queue in Zenoh)
 MAX_IN_FLIGHT = 256
 
@@ -451,6 +452,7 @@ class Stranger:
         self.unanswered = Counter()  # no reply, or only Zenoh's own timeout
         self.unanswered_examples: list[str] = []
         self.replies = 0
+        self.latency_s: list[float] = []  # query sent → its first reply (or refusal)
         self.bytes_sent = 0
         self._pending = 0
         self._done = threading.Condition(self._lock)
@@ -470,8 +472,12 @@ class Stranger:
         self._in_flight.acquire()
         got = {"ok": 0, "err": 0, "timeout": 0, "limited": 0}
         name = planned.key
+        t_sent = time.perf_counter()
+        first = []
 
         def on_reply(reply: zenoh.Reply) -> None:
+            if not first:
+                first.append(time.perf_counter() - t_sent)
             if reply.ok is not None:
                 got["ok"] += 1
                 if name == "sim/reset":  # its reply carries the first state after the reset
@@ -492,6 +498,7 @@ class Stranger:
                 self.replies += got["ok"] + got["err"]
                 if got["ok"] or got["err"]:
                     self.answered[name] += 1
+                    self.latency_s.append(first[0])
                     if got["err"]:
                         self.refused[name] += 1
                     if got["limited"]:
@@ -670,6 +677,8 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
         "refused": sum(stranger.refused.values()),
         "rate_limited": dict(stranger.rate_limited),
         "replies": stranger.replies,
+        "answer_latency_ms": {k: float(v) * 1e3 for k, v in zip(
+            ("p50", "p99", "max"), np.percentile(stranger.latency_s, [50, 99, 100]) if stranger.latency_s else [0] * 3)},
         "unanswered": sum(stranger.unanswered.values()),
         "unanswered_per_key": dict(stranger.unanswered),
         "unanswered_examples": stranger.unanswered_examples,

@@ -1,0 +1,73 @@
+"""Admission control before decoding: token buckets per key and per sender, payload sizes, history cost."""
+
+import pytest
+
+from vilc.protocol import codec, common_pb2, limits
+from vilc.server import ratelimit as rl
+from vilc.server.errors import Refusal
+
+
+def _reason(data: bytes) -> str:
+    return codec.decode(common_pb2.Refusal, data).reason
+
+
+def test_a_bucket_passes_its_burst_then_refills_at_its_rate():
+    b = rl.TokenBucket(rate=10.0, burst=3.0)
+    t = b.stamp
+    assert [b.take(t) for _ in range(4)] == [True, True, True, False]
+    assert not b.take(t + 0.05)  # half a token
+    assert b.take(t + 0.11)  # one more token after 1/rate
+    assert not b.take(t + 0.11)
+    assert [b.take(t + 100.0) for _ in range(4)] == [True, True, True, False]  # never more than the burst
+
+
+def test_a_key_is_refused_beyond_its_burst_with_the_limit_named():
+    adm = rl.Admission("vilc/panda")
+    burst = int(rl.DEFAULT_LIMITS["info"].burst)
+    answers = [adm.check("info", 0) for _ in range(burst + 5)]
+    assert all(a is None for a in answers[:burst])
+    refused = [a for a in answers[burst:] if a is not None]
+    assert len(refused) >= 4  # the bucket refills by 0.1 per ms meanwhile, at most one more passes
+    assert _reason(refused[0]).startswith("rate limit 100/s on key vilc/panda/info exceeded")
+    assert codec.decode(common_pb2.Refusal, refused[0]).field == "rate"
+    assert adm.refused_rate == len(refused)
+    assert adm.check("skill", 0) is None  # another key has its own bucket
+
+
+def test_a_flooding_sender_leaves_the_others_their_share():
+    adm = rl.Admission("vilc/panda")
+    share = int(rl.DEFAULT_LIMITS["history"].burst * rl.PER_SENDER_FRACTION)
+    flood = [adm.check("history", 0, b"attacker") for _ in range(share + 5)]
+    assert all(a is None for a in flood[:share])
+    assert "per sender" in _reason(flood[share])
+    assert adm.check("history", 0, b"honest") is None  # the key's bucket still has tokens for it
+
+
+def test_senders_are_remembered_within_a_bound():
+    adm = rl.Admission("vilc/panda", {"skill": rl.Limit(1e6, 1e6)})
+    for i in range(rl.MAX_SENDERS * 3):
+        adm.check("skill", 0, f"id{i}".encode())
+    assert len(adm._keys["skill"].senders) == rl.MAX_SENDERS
+
+
+def test_an_oversized_payload_is_refused_before_decoding():
+    adm = rl.Admission("vilc/panda")
+    assert adm.check("sim/reset", limits.MAX_BYTES_SIM_REQUEST) is None
+    big = adm.check("sim/reset", limits.MAX_BYTES_SIM_REQUEST + 1)
+    assert _reason(big) == f"{limits.MAX_BYTES_SIM_REQUEST + 1} bytes is over the {limits.MAX_BYTES_SIM_REQUEST}-byte " \
+                           "limit of vilc/panda/sim/reset"
+    assert adm.check("info", rl.INFO_MAX_BYTES + 1) is not None
+    assert adm.check("skill", limits.MAX_BYTES_SKILL_COMMAND + 1) is not None
+    assert adm.refused_size == 3
+
+
+def test_history_is_charged_by_the_states_it_asks_for():
+    adm = rl.Admission("vilc/panda")
+    cost = rl.DEFAULT_COSTS["history"]
+    with pytest.raises(Refusal, match="ask in parts"):
+        adm.charge("history", cost.burst + 1)
+    adm.charge("history", 30_000)
+    adm.charge("history", 30_000)  # the burst is two whole rings
+    with pytest.raises(Refusal, match="rate limit 30000 states/s on key vilc/panda/history exceeded"):
+        adm.charge("history", 30_000)
+    adm.charge("skill", 1e9)  # no cost budget on other keys
