@@ -19,7 +19,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import zenoh
@@ -86,15 +86,15 @@ class ServerTransport:
         # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
-        # two groups, each answered by its own thread: a long history reply does not hold up a skill
-        self._rings: dict[str, list[tuple[object, Callable[[zenoh.Query], None]]]] = {"queries": [], "history": []}
-        self._tick_done = {group: threading.Event() for group in self._rings}
+        self._rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
+        self._jobs: list[Iterator[None]] = []  # history replies in progress, one chunk per step
+        self._tick_done = threading.Event()
 
-        def queryable(key: str, fn: Callable[[zenoh.Query], None], group: str = "queries"):
+        def queryable(key: str, fn: Callable[[zenoh.Query], None]):
             if slack is None:  # lockstep: no deadline to keep; answer on Zenoh's thread at once
                 return s.declare_queryable(key, direct(fn))
             q = s.declare_queryable(key, zenoh.handlers.RingChannel(QUERY_RING))
-            self._rings[group].append((q.handler, fn))
+            self._rings.append((q.handler, fn))
             return q
         # Stream messages go into a Rust-side ring (newest kept) and are taken by one thread: no GIL
         # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
@@ -103,28 +103,26 @@ class ServerTransport:
         self._stream_thread = threading.Thread(target=self._run_streams, name="vilc-streams", daemon=True)
         self._subs = [
             queryable(keys.skill, self._on_skill),
-            queryable(keys.history, self._on_history, "history"),
+            queryable(keys.history, self._on_history),
             queryable(keys.info, self._on_info),
             queryable(keys.sim_all, self._on_sim),
         ]
         if handlers.robot is not None:
             self._subs.append(queryable(keys.robot_ops, self._on_robot))
-        self._query_threads = [threading.Thread(target=self._run_queries, args=(group,), name=f"vilc-{group}", daemon=True)
-                               for group, rings in self._rings.items() if rings]
+        self._query_thread = threading.Thread(target=self._run_queries, name="vilc-queries", daemon=True)
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
         self._stream_thread.start()
-        for t in self._query_threads:
-            t.start()
+        if self._rings:
+            self._query_thread.start()
 
     # ------------------------------------------------------------------ from the loop thread
     def publish_states(self) -> None:
         """Publish the state records written since the last call (the loop calls this between ticks),
         and wake the outbox for what the tick queued."""
         self._publish_states()
-        for done in self._tick_done.values():
-            done.set()
+        self._tick_done.set()
         if self._outbox:
             self._wake.set()
 
@@ -234,17 +232,17 @@ class ServerTransport:
             except Exception:
                 pass
 
-    def _run_queries(self, group: str) -> None:
-        """Realtime: after each tick, answer the queries waiting in the group's rings, one per key in turn."""
-        rings, tick_done = self._rings[group], self._tick_done[group]
+    def _run_queries(self) -> None:
+        """Realtime: after each tick, answer the queries waiting in the rings (one per key in turn) and
+        send one chunk of each history reply in progress, for at most QUERY_BUDGET_S."""
         while not self._stop.is_set():
-            tick_done.wait(QUERY_IDLE_S)
-            tick_done.clear()
+            self._tick_done.wait(QUERY_IDLE_S)
+            self._tick_done.clear()
             end = time.perf_counter() + QUERY_BUDGET_S
             busy = True
             while busy and time.perf_counter() < end:
                 busy = False
-                for ring, fn in rings:
+                for ring, fn in self._rings:
                     try:
                         query = ring.try_recv()
                     except zenoh.ZError:  # undeclared: shutting down
@@ -252,6 +250,10 @@ class ServerTransport:
                     if query is not None:
                         busy = True
                         fn(query)
+                for job in list(self._jobs):
+                    busy = True
+                    if next(job, StopIteration) is StopIteration:
+                        self._jobs.remove(job)
 
     def _run_streams(self) -> None:
         ring = self._stream_sub.handler
@@ -278,23 +280,29 @@ class ServerTransport:
         if self._admit("skill", query):
             self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query))), query)
 
-    def _on_history(self, query: zenoh.Query) -> None:
-        def replies() -> None:
-            try:
-                parts = self.handlers.history(self._payload(query))
-                for data in parts:  # each chunk is copied and encoded between two ticks
-                    query.reply(query.key_expr, data)
-                    self._between_ticks()
-            except Refusal as r:
-                query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
-            except Exception as exc:  # answered, even after some chunks: the client sees the error
-                log.exception("handling history")
-                self._reply_error(query, "history", exc)
-            finally:
-                query.drop()
+    def _history_reply(self, query: zenoh.Query) -> Iterator[None]:
+        """Answer a history query, one chunk per step (a generator that never raises)."""
+        try:
+            for data in self.handlers.history(self._payload(query)):
+                query.reply(query.key_expr, data)
+                yield
+        except Refusal as r:
+            query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
+        except Exception as exc:  # answered, even after some chunks: the client sees the error
+            log.exception("handling history")
+            self._reply_error(query, "history", exc)
+        finally:
+            query.drop()
 
-        if self._admit("history", query):
-            self._guard("history", replies)
+    def _on_history(self, query: zenoh.Query) -> None:
+        if not self._admit("history", query):
+            return
+        job = self._history_reply(query)
+        if self._rings:  # realtime: the query thread sends a chunk after each tick
+            self._jobs.append(job)
+        else:
+            for _ in job:
+                pass
 
     def _on_info(self, query: zenoh.Query) -> None:
         if self._admit("info", query):
@@ -335,8 +343,8 @@ class ServerTransport:
         except zenoh.ZError:
             pass
         self._stream_thread.join(timeout=2.0)
-        for t in self._query_threads:
-            t.join(timeout=2.0)
+        if self._query_thread.is_alive():
+            self._query_thread.join(timeout=2.0)
         try:
             self._alive.undeclare()
         except zenoh.ZError:
