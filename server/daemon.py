@@ -80,6 +80,37 @@ def make_backend(config: ServerConfig, desc: description_mod.RobotDescription) -
     return make_libfranka_backend(desc, config)
 
 
+def busy(queued: int, limit: int, what: str) -> None:
+    """Refuse a request when ``queued`` of its kind wait already (a flood must not grow the queue)."""
+    if queued >= limit:
+        raise Refusal("op", f"{queued} {what} are queued (the limit is {limit}); ask again when one has come back")
+
+
+def guarded(fn, what: str):
+    """``fn`` with its exceptions logged, for code that runs on the loop thread."""
+    def run() -> None:
+        try:
+            fn()
+        except Exception:
+            log.exception("%s failed", what)
+
+    return run
+
+
+def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod.RobotDescription) -> None:
+    """Every gripper number finite and within the hand's range (a NaN speed once broke the simulator)."""
+    if which not in ("gripper_move", "gripper_grasp"):
+        return
+    m = getattr(req, which)
+    max_w = desc.gripper_max_width
+    v.in_range(f"{which}.width", m.width, 0.0, max_w, " m", name="width")
+    v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True, name="speed")
+    if which == "gripper_grasp":
+        v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True, name="force")
+        for eps in ("epsilon_inner", "epsilon_outer"):
+            v.in_range(f"{which}.{eps}", getattr(m, eps), 0.0, max_w, " m", name=eps)
+
+
 class Server:
     """Everything of one robot's server, wired; :meth:`run` blocks in the loop."""
 
@@ -231,15 +262,25 @@ class Server:
         backend = self.backend
         if which == "recover":
             def do_recover() -> None:
+                try:
+                    recover()
+                except Exception as exc:  # every query is answered
+                    log.exception("recover")
+                    answer(False, "recover", f"failed on the server: {type(exc).__name__}: {exc}")
+
+            def recover() -> None:
                 faulted = bool(getattr(backend, "fault", ""))
                 reason = backend.recover()
                 if faulted and not reason:
                     self.engine.reset(backend.state)  # hold where the arm is now, not where it was
                 answer(not reason, "" if not reason else "recover", reason)
 
+            if self.loop.pending_commands >= limits.MAX_LOOP_COMMANDS:
+                return answer(False, "recover", f"{limits.MAX_LOOP_COMMANDS} operations are queued for the loop; "
+                                                "ask again when one has come back")
             return self.loop.call_soon(do_recover)
         try:
-            self._check_gripper(which, req)
+            check_gripper(which, req, self.desc)
         except Refusal as r:
             return answer(False, r.field, r.reason)
         gripper = backend.gripper
@@ -270,19 +311,6 @@ class Server:
             answer(r.ok, "" if r.ok else which, r.reason, r.width)
 
         threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()
-
-    def _check_gripper(self, which: str, req: robot_pb2.RobotRequest) -> None:
-        """Every gripper number finite and within the hand's range (a NaN speed once broke the simulator)."""
-        if which not in ("gripper_move", "gripper_grasp"):
-            return
-        m = getattr(req, which)
-        max_w = self.desc.gripper_max_width
-        v.in_range(f"{which}.width", m.width, 0.0, max_w, " m")
-        v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True)
-        if which == "gripper_grasp":
-            v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True)
-            v.in_range(f"{which}.epsilon_inner", m.epsilon_inner, 0.0, max_w, " m")
-            v.in_range(f"{which}.epsilon_outer", m.epsilon_outer, 0.0, max_w, " m")
 
     def on_sim(self, op: str, payload: bytes, reply) -> None:
         def refuse(field: str, reason: str) -> None:
@@ -328,6 +356,7 @@ class Server:
                     reply(codec.encode(sim_pb2.SimReply(ok=False, field=op, reason=f"failed on the server: "
                                                                                   f"{type(exc).__name__}: {exc}")))
 
+            busy(self.loop.pending_commands, limits.MAX_LOOP_COMMANDS, "simulator operations")
             self.loop.call_soon(run)
 
         if op == "step":
@@ -337,6 +366,7 @@ class Server:
                 raise Refusal("ticks", f"{m.ticks} is outside [1, {MAX_STEP_TICKS}]")
             if len(m.sync) > limits.MAX_STEP_SYNC:
                 raise Refusal("sync", f"names {len(m.sync)} stream messages; the limit is {limits.MAX_STEP_SYNC}")
+            busy(self.loop.gate.pending, limits.MAX_PENDING_STEPS, "steps")
             sync = [(s.sender, s.seq) for s in m.sync]
             before = None
             if m.HasField("apply_wrench"):
@@ -345,7 +375,9 @@ class Server:
                 backend.body_id(frame, "apply_wrench.frame")
                 duration = v.duration("apply_wrench.duration", m.apply_wrench.duration)
                 before = lambda: backend.apply_wrench(w, frame, duration)  # noqa: E731
-            self.loop.gate.request(m.ticks, sync, lambda: reply(self._state_reply()), before)
+            # both run on the loop thread inside the clock's gate: whatever they raise stays here
+            self.loop.gate.request(m.ticks, sync, guarded(lambda: reply(self._state_reply()), "sim/step reply"),
+                                   guarded(before, "sim/step wrench") if before is not None else None)
             return
         if op == "release":
             self.loop.gate.release()
@@ -420,7 +452,11 @@ class Server:
                     return
                 reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
 
-            on_loop(snapshot)
+            try:
+                on_loop(snapshot)
+            except Refusal:
+                self._render_slots.release()
+                raise
             threading.Thread(target=render, name="vilc-render", daemon=True).start()
             return None
         raise Refusal("op", f"unknown sim op {op}")  # pragma: no cover

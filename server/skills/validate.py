@@ -45,12 +45,13 @@ def at_most(field: str, value: float, upper: float, unit: str = "") -> float:
     return v
 
 
-def in_range(field: str, value: float, lower: float, upper: float, unit: str = "", *, open_lower: bool = False) -> float:
-    """A finite number in [lower, upper] (or (lower, upper] with ``open_lower``)."""
+def in_range(field: str, value: float, lower: float, upper: float, unit: str = "", *, open_lower: bool = False,
+             name: str = "") -> float:
+    """A finite number in [lower, upper] (or (lower, upper] with ``open_lower``); ``name`` opens the reason."""
     v = finite_number(field, value)
     if not (v > lower if open_lower else v >= lower) or not v <= upper:
         lo = "(" if open_lower else "["
-        raise Refusal(field, f"{v:g}{unit} is outside {lo}{lower:g}, {upper:g}]{unit}")
+        raise Refusal(field, f"{name + ' ' if name else ''}{v:g}{unit} is outside {lo}{lower:g}, {upper:g}]{unit}")
     return v
 
 
@@ -70,7 +71,7 @@ def name(field: str, text: str) -> str:
 
 
 def norm_at_most(field: str, values: np.ndarray, upper: float, unit: str) -> None:
-    n = math.sqrt(float(values @ values))
+    n = math.hypot(*values.tolist())  # scaled: no overflow for 1e308
     if not n <= upper:
         raise Refusal(field, f"its norm {n:g} {unit} is above the limit {upper:g} {unit}")
 
@@ -134,7 +135,7 @@ def vector(field: str, values: Sequence[float], n: int | tuple[int, ...], *, low
 def quaternion(field: str, values: Sequence[float]) -> np.ndarray:
     """A unit quaternion (w, x, y, z); refused unless its norm is 1 within 1e-3; returned normalised."""
     q = vector(field, values, 4)
-    norm = math.sqrt(float(q @ q))
+    norm = math.hypot(*q.tolist())
     if not abs(norm - 1.0) <= UNIT_QUATERNION_TOLERANCE:
         raise Refusal(field, f"is not a unit quaternion (norm {norm:.6g}); send (w, x, y, z) with norm 1")
     return q / norm
@@ -151,8 +152,8 @@ def pose(field: str, msg) -> tuple[np.ndarray, np.ndarray]:
 
 def matrix6(field: str, values: Sequence[float]) -> tuple[np.ndarray, bool]:
     """A 6x6 impedance matrix from 6 (diagonal) or 36 (row-major, symmetric positive semi-definite)
-    values, each >= 0 on the diagonal. Returns (matrix, is_diagonal)."""
-    a = vector(field, values, (6, 36))
+    values, each >= 0 on the diagonal and within limits.MAX_IMPEDANCE. Returns (matrix, is_diagonal)."""
+    a = vector(field, values, (6, 36), lower=-limits.MAX_IMPEDANCE, upper=limits.MAX_IMPEDANCE)
     if a.size == 6:
         bad = np.flatnonzero(~(a >= 0))
         if bad.size:
