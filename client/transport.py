@@ -60,6 +60,8 @@ class ClientTransport:
                 entry = _sessions[connect] = [session, 0]
             entry[1] += 1
         self.session: zenoh.Session = entry[0]
+        # names this client to the server's per-sender rate limits (not an authentication)
+        self._sender = str(self.session.zid()).encode()
         self._declared: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
@@ -104,7 +106,7 @@ class ClientTransport:
 
     def query(self, key: str, payload: bytes | None, timeout: float) -> bytes:
         """One reply's bytes. An error reply raises the Refused it carries; no reply raises Timeout."""
-        replies = self.session.get(key, payload=payload, timeout=timeout)
+        replies = self.session.get(key, payload=payload, timeout=timeout, attachment=self._sender)
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
@@ -115,11 +117,12 @@ class ClientTransport:
     def query_start(self, key: str, payload: bytes | None, timeout: float) -> "PendingQuery":
         """Send a query and return at once; :meth:`PendingQuery.poll` gives its reply when it is there
         (for a client that must keep stepping a lockstep simulation while it waits)."""
-        return PendingQuery(self, key, self.session.get(key, payload=payload, timeout=timeout), timeout)
+        return PendingQuery(self, key, self.session.get(key, payload=payload, timeout=timeout,
+                                                        attachment=self._sender), timeout)
 
     def query_all(self, key: str, payload: bytes | None, timeout: float) -> list[bytes]:
         """Every reply's bytes (a reply split in parts), in arrival order; an error reply raises Refused."""
-        replies = self.session.get(key, payload=payload, timeout=timeout,
+        replies = self.session.get(key, payload=payload, timeout=timeout, attachment=self._sender,
                                    consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE))
         out = []
         got_final = False

@@ -5,9 +5,9 @@ first, on the thread that received it:
 
 * its payload's size against the largest message that key takes (:data:`vilc.protocol.codec.MAX_SIZE`),
   read from Zenoh's buffer without copying it;
-* a token bucket per key, and one per key and sender where the query names its sender (the query's
-  attachment, e.g. a client id, or its source info), so that one flooding sender cannot take a key's
-  whole budget from the others.
+* a token bucket per key, and one per key and sender (the query's attachment — the vilc client attaches
+  its Zenoh session id — or its source info; queries that name no sender share one), so that one
+  flooding sender cannot take more than a share of a key's budget from the others.
 
 A refused query is answered at once with an error reply carrying a ``Refusal`` ("rate limit 100/s on key
 vilc/panda/info exceeded ...") — every query gets a reply, and refusing costs a few microseconds of the
@@ -148,17 +148,18 @@ class _KeyState:
         self._refuse_key = _refusal("rate", f"rate limit {limit.rate:g}/s on key {key} exceeded; "
                                             f"retry later (burst {limit.burst:g})")
         self._refuse_sender = _refusal("rate", f"rate limit {limit.rate * PER_SENDER_FRACTION:g}/s per sender on "
-                                               f"key {key} exceeded; retry later")
+                                               f"key {key} exceeded; retry later (a query names its sender by its "
+                                               "attachment)")
 
     def admit(self, now: float, sender: bytes) -> bytes | None:
-        """None if a token was taken, else the refusal (the sender's own budget first, then the key's)."""
-        if sender:
-            b = self.senders.get(sender, None)
-            if b is None:  # a forgotten sender starts again with a full bucket
-                b = TokenBucket(self.limit.rate * PER_SENDER_FRACTION, self.limit.burst * PER_SENDER_FRACTION)
-                self.senders.set(sender, b)
-            if not b.take(now):
-                return self._refuse_sender
+        """None if a token was taken, else the refusal (the sender's own budget first, then the key's).
+        ``sender`` b"": the queries that name no sender, as one."""
+        b = self.senders.get(sender, None)
+        if b is None:  # a forgotten sender starts again with a full bucket
+            b = TokenBucket(self.limit.rate * PER_SENDER_FRACTION, self.limit.burst * PER_SENDER_FRACTION)
+            self.senders.set(sender, b)
+        if not b.take(now):
+            return self._refuse_sender
         return None if self.bucket.take(now) else self._refuse_key
 
 

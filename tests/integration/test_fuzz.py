@@ -45,6 +45,8 @@ def test_ten_thousand_hostile_messages_on_every_key():
     assert (lim["torque_limit"], lim["torque_rate_limit"], lim["joint_limit"]) == (0, 0, 0), detail
     assert r["rss"]["growth_mib"] <= RSS_BOUND_MIB, detail
     assert r["commander"]["skills"] >= 4  # the client kept commanding throughout
+    # the client names itself, so the anonymous flood on the history key left it its own share
+    assert r["history_fetch_retries"] == 0
 
 
 @pytest.fixture(scope="module")
@@ -79,9 +81,10 @@ def test_a_burst_of_info_queries_is_answered_and_the_excess_refused_with_the_lim
     assert all(len(a) == 1 for a in answers)  # every one answered, once
     ok = [a for (a,) in answers if a[0] == "ok"]
     refused = [codec.decode(common_pb2.Refusal, b) for kind, b in (a for (a,) in answers) if kind == "err"]
-    assert 50 <= len(ok) < 200  # the burst (50) and what refilled meanwhile (100/s)
+    # queries that name no sender share half the key's budget: a burst of 25, and 50/s refilled meanwhile
+    assert 25 <= len(ok) < 150
     assert len(ok) + len(refused) == 400
-    assert refused[0].reason.startswith("rate limit 100/s on key vilc/panda/info exceeded")
+    assert refused[0].reason.startswith("rate limit 50/s per sender on key vilc/panda/info exceeded")
     assert s.alive()
 
 
@@ -100,7 +103,7 @@ def test_a_burst_of_history_queries_is_answered_and_the_excess_refused(server):
     assert all(answers)  # every query answered
     served = [a for a in answers if a[-1][0] == "ok"]
     refused = [codec.decode(common_pb2.Refusal, a[-1][1]).reason for a in answers if a[-1][0] == "err"]
-    assert len(served) >= 20 and refused  # the key's burst passes, the rest is refused
+    assert len(served) >= 10 and refused  # the sender's share of the key's burst passes, the rest is refused
     assert all(r.startswith("rate limit ") and "on key vilc/panda/history exceeded" in r for r in refused), refused
     assert all(codec.state_batch_records(b).shape[0] > 0 for a in served for _, b in a)
 

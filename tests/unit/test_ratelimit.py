@@ -24,7 +24,8 @@ def test_a_bucket_passes_its_burst_then_refills_at_its_rate():
 def test_a_key_is_refused_beyond_its_burst_with_the_limit_named():
     adm = rl.Admission("vilc/panda")
     burst = int(rl.DEFAULT_LIMITS["info"].burst)
-    answers = [adm.check("info", 0) for _ in range(burst + 5)]
+    # three senders, each within its share: the key's own bucket refuses
+    answers = [adm.check("info", 0, b"abc"[i % 3:i % 3 + 1]) for i in range(burst + 5)]
     assert all(a is None for a in answers[:burst])
     refused = [a for a in answers[burst:] if a is not None]
     assert len(refused) >= 4  # the bucket refills by 0.1 per ms meanwhile, at most one more passes
@@ -41,6 +42,7 @@ def test_a_flooding_sender_leaves_the_others_their_share():
     assert all(a is None for a in flood[:share])
     assert "per sender" in _reason(flood[share])
     assert adm.check("history", 0, b"honest") is None  # the key's bucket still has tokens for it
+    assert adm.check("history", 0) is None  # and for the queries that name no sender, as one
 
 
 def test_senders_are_remembered_within_a_bound():
