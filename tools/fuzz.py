@@ -135,7 +135,9 @@ def valid_message(key: str, rng: random.Random, skill_id: int) -> Message:
             m.q.extend(_joints(rng))
         m.seed = rng.getrandbits(8)
     elif op == "apply_wrench":
-        m.wrench.extend([20.0 * (rng.random() - 0.5) for _ in range(6)])
+        # within what the arm can hold (joint 7: 12 Nm): past it a push beats the motors and the joint
+        # limit breaks by physics, not by the server (the hostile variants go far beyond, and are refused)
+        m.wrench.extend([20.0 * (rng.random() - 0.5) for _ in range(3)] + [2.0 * (rng.random() - 0.5) for _ in range(3)])
         m.duration = 0.05 * rng.random()
         m.frame = rng.choice(("", "ee", "panda_link5"))
     elif op in ("body_pose", "set_body_pose"):
@@ -330,6 +332,7 @@ class HistoryCheck:
     _last: tuple | None = None  # (seq, tau_c) of the previous chunk's last tick
     #: consecutive ticks whose tau_c differ by more than the rate limit allows
     _rate_candidates: list = field(default_factory=list)
+    examples: list = field(default_factory=list)  # the first ticks outside a joint limit
 
     def feed(self, cols: dict[str, np.ndarray]) -> None:
         seq = cols["seq"].astype(np.int64)
@@ -345,6 +348,10 @@ class HistoryCheck:
         over_q = np.maximum(lim.q_min - q, q - lim.q_max)
         bad_q = ~np.isfinite(q).all(axis=1) | (over_q > 0).any(axis=1)
         self.joint_limit += int(bad_q.sum())
+        for i in np.flatnonzero(bad_q)[: max(0, 10 - len(self.examples))]:
+            j = int(np.nanargmax(over_q[i]))
+            self.examples.append({"seq": int(seq[i]), "joint": j + 1, "q": float(q[i, j]), "over_rad": float(over_q[i, j]),
+                                  "skill_id": int(cols["skill_id"][i]), "tau_c": float(tau[i, j])})
         if self._last is not None:
             seq = np.concatenate([[self._last[0]], seq])
             tau = np.concatenate([self._last[1][None], tau])
@@ -368,7 +375,7 @@ class HistoryCheck:
         self.worst["dtau_over_nm"] = max(over, default=0.0)
         return {"ticks": self.ticks, "missing_ticks": self.missing, "torque_limit": self.torque,
                 "torque_rate_limit": self.torque_rate, "joint_limit": self.joint_limit,
-                "simulator_resets": len(self.reset_seqs), "worst": self.worst}
+                "simulator_resets": len(self.reset_seqs), "worst": self.worst, "joint_limit_examples": self.examples}
 
 
 class HistoryReader:
@@ -457,6 +464,19 @@ class Stranger:
         self._pending = 0
         self._done = threading.Condition(self._lock)
         self._pubs: dict[str, zenoh.Publisher] = {}
+        # the skills the server accepted, by id (the last 2000): what a limit violation ran under
+        self.accepted: dict[int, str] = {}
+
+        def on_status(sample: zenoh.Sample) -> None:
+            try:
+                upd = codec.decode(skill_pb2.StatusUpdate, sample.payload.to_bytes())
+            except codec.CodecError:
+                return
+            if upd.WhichOneof("update") == "accepted":
+                self.accepted[upd.accepted.skill_id] = str(upd.accepted.request)[:600]
+                if len(self.accepted) > 2000:
+                    del self.accepted[next(iter(self.accepted))]
+        self._status_sub = self.session.declare_subscriber(self.keys.status, zenoh.handlers.Callback(on_status))
 
     def send(self, planned: Planned, payload: bytes) -> None:
         key = f"{self.root}/{planned.key}"
@@ -584,7 +604,7 @@ def loop_window(reader: HistoryReader, seconds: float, work=None) -> dict:
 
 def run(messages: int = 100_000, seed: int = 0, rate_hz: float = 1000.0, hostile_window_s: float = 10.0,
         rss_bound_mib: float = 64.0, endpoint: str | None = None, server_pid: int | None = None,
-        warmup: int = 2000, log=print) -> dict:
+        warmup: int = 2000, clock: str = "realtime", log=print) -> dict:
     """The fuzz run: a server of its own (or ``endpoint`` with ``server_pid``), a commanding client, and
     ``messages`` hostile messages at ``rate_hz``; with ``hostile_window_s`` > 0 first the loop's rate
     and deadline misses without hostile traffic, with 1 000 hostile messages a second, and with 1 000
@@ -593,7 +613,7 @@ def run(messages: int = 100_000, seed: int = 0, rate_hz: float = 1000.0, hostile
 
     server = None
     if endpoint is None:
-        server = EmbeddedServer(clock="realtime", seed=seed)
+        server = EmbeddedServer(clock=clock, seed=seed)
         endpoint, server_pid = server.endpoint, server.proc.pid
     try:
         return _run(endpoint, server_pid, server, messages, seed, rate_hz, hostile_window_s, rss_bound_mib, warmup, log)
@@ -689,6 +709,8 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
         "commander": {"skills": commander.skills, "interrupted": dict(commander.interrupted)},
         "wall_s": time.monotonic() - t_start,
     })
+    for ex in out["limits"]["joint_limit_examples"]:
+        ex["skill"] = stranger.accepted.get(ex["skill_id"], "")
     if "end_kib" in rss and rss.get("after_warmup_kib"):
         rss["growth_mib"] = (rss["end_kib"] - rss["after_warmup_kib"]) / 1024
         rss["max_kib"] = max(samples)
