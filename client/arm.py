@@ -528,7 +528,15 @@ class Arm:
     def history_records(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0) -> np.ndarray:
         """Encoded States kept by the server (its ring buffer, default 30 s), oldest first, (N, size) uint8."""
         req = state_pb2.HistoryRequest(seconds=seconds, since_seq=since_seq, until_seq=until_seq)
-        parts = self._t.query_all(self.keys.history, codec.encode(req), QUERY_TIMEOUT_S)
+        deadline = time.monotonic() + QUERY_TIMEOUT_S
+        while True:
+            try:
+                parts = self._t.query_all(self.keys.history, codec.encode(req), QUERY_TIMEOUT_S)
+                break
+            except Refused as exc:  # the server's rate limit: its budget refills; ask again shortly
+                if exc.field != "rate" or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
         try:
             chunks = [codec.state_batch_records(p, what="history reply") for p in parts]
         except codec.CodecError as exc:

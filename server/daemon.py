@@ -227,8 +227,9 @@ class Server:
         # only now "arrived": a lockstep step that waits for this message must find it offered
         self.engine.inbox.arrived(msg.sender, msg.seq)
 
-    def on_history(self, payload: bytes):
-        """StateBatch replies of at most HISTORY_CHUNK states each, oldest first (an iterator)."""
+    def on_history(self, payload: bytes, sender: bytes = b""):
+        """StateBatch replies of at most HISTORY_CHUNK states each, oldest first (an iterator); ``sender``
+        (the query's, see vilc.server.ratelimit) pays for the states from its share of the budget."""
         try:
             req = codec.decode(state_pb2.HistoryRequest, payload, what="history query")
         except codec.CodecError as exc:
@@ -238,7 +239,7 @@ class Server:
         if end < start:  # nothing kept in that range: one empty batch, so that the query has its answer
             return iter([codec.state_batch(np.zeros((0, codec.LAYOUT.size), dtype=np.uint8))])
         if self.transport is not None:  # a budget of states per second: a query costs what it asks for
-            self.transport.admission.charge("history", end - start + 1)
+            self.transport.admission.charge("history", end - start + 1, sender)
         chunks = self.telemetry.history_chunks(seconds, req.since_seq, req.until_seq, self.config.tick_s,
                                                HISTORY_CHUNK)
         return (codec.state_batch(records) for records in chunks)

@@ -47,9 +47,10 @@ DEFAULT_LIMITS: dict[str, Limit] = {
     "sim/body_pose": Limit(1000.0, 200.0),
     "sim/set_body_pose": Limit(1000.0, 200.0),
 }
-#: what a query may cost beyond its count, per key: history in states sent (a whole 30 s ring is 30 000
-#: states, 52 MB); a client fetching its recent ticks every few seconds uses a few thousand a second
-DEFAULT_COSTS: dict[str, Limit] = {"history": Limit(30_000.0, 60_000.0)}
+#: what a query may cost beyond its count, per key (a sender gets PER_SENDER_FRACTION of it): history
+#: in states sent. A whole 30 s ring is 30 000 states (52 MB, which one sender may fetch at once); a
+#: client that fetches its recent ticks every few seconds uses about a thousand a second
+DEFAULT_COSTS: dict[str, tuple[Limit, str]] = {"history": (Limit(12_000.0, 60_000.0), "states")}
 #: a sender named by its query may use this fraction of a key's rate (and burst)
 PER_SENDER_FRACTION = 0.5
 #: senders remembered per key (least recently seen forgotten first): bounded memory under id rotation
@@ -62,7 +63,7 @@ INFO_MAX_BYTES = 1024
 
 
 class TokenBucket:
-    """``rate`` tokens a second up to ``burst``; :meth:`take` spends one if there is one."""
+    """``rate`` tokens a second up to ``burst``; :meth:`take` spends ``n`` if there are that many."""
 
     __slots__ = ("rate", "burst", "tokens", "stamp")
 
@@ -73,8 +74,9 @@ class TokenBucket:
         self.stamp = time.monotonic()
 
     def take(self, now: float, n: float = 1.0) -> bool:
-        self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
-        self.stamp = now
+        if now > self.stamp:  # (a ``now`` read before the bucket was made is not a refill backwards)
+            self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
+            self.stamp = now
         if self.tokens >= n:
             self.tokens -= n
             return True
@@ -100,7 +102,7 @@ class Admission:
         self.root = root
         self.limits = dict(DEFAULT_LIMITS if limits is None else limits)
         self._keys = {name: _KeyState(f"{root}/{name}", lim) for name, lim in self.limits.items()}
-        self._costs = {name: TokenBucket(lim.rate, lim.burst) for name, lim in DEFAULT_COSTS.items()}
+        self._costs = {name: _KeyState(f"{root}/{name}", lim, unit) for name, (lim, unit) in DEFAULT_COSTS.items()}
         self._lock = threading.Lock()
         self.refused_rate = 0
         self.refused_size = 0
@@ -123,44 +125,47 @@ class Admission:
         return refusal
 
 
-    def charge(self, name: str, n: float) -> None:
-        """Spend ``n`` units of key ``name``'s cost budget (history: states); raise Refusal when it has
-        not that many left. A query larger than the whole burst is refused with what to ask instead."""
-        lim = DEFAULT_COSTS.get(name)
-        if lim is None:
+    def charge(self, name: str, n: float, sender: bytes = b"") -> None:
+        """Spend ``n`` units of key ``name``'s cost budget (history: states), the sender's share first;
+        raise Refusal when there are not that many left. A query beyond what a sender may ever spend at
+        once is refused with what to ask instead."""
+        ks = self._costs.get(name)
+        if ks is None:
             return
-        if n > lim.burst:
-            raise Refusal("range", f"{n:.0f} states is more than the {lim.burst:.0f} one query of {self.root}/{name} "
-                                   "may ask for; ask in parts (since_seq, until_seq)")
+        most = ks.limit.burst * PER_SENDER_FRACTION
+        if n > most:
+            raise Refusal("range", f"{n:.0f} {ks.unit} is more than one query of {self.root}/{name} may ask for "
+                                   f"({most:.0f}); ask in parts (since_seq, until_seq)")
         with self._lock:
-            ok = self._costs[name].take(time.monotonic(), n)
-        if not ok:
+            refusal = ks.admit(time.monotonic(), sender, n)
+        if refusal is not None:
             self.refused_rate += 1
-            raise Refusal("rate", f"rate limit {lim.rate:.0f} states/s on key {self.root}/{name} exceeded "
-                                  f"({n:.0f} asked); retry later")
+            raise Refusal("rate", f"{codec.decode(common_pb2.Refusal, refusal).reason} ({n:.0f} asked)")
 
 
 class _KeyState:
-    def __init__(self, key: str, limit: Limit) -> None:
+    def __init__(self, key: str, limit: Limit, unit: str = "") -> None:
         self.limit = limit
+        self.unit = unit
+        per = f" {unit}/s" if unit else "/s"
         self.bucket = TokenBucket(limit.rate, limit.burst)
         self.senders: LRU[bytes, TokenBucket] = LRU(MAX_SENDERS)
-        self._refuse_key = _refusal("rate", f"rate limit {limit.rate:g}/s on key {key} exceeded; "
+        self._refuse_key = _refusal("rate", f"rate limit {limit.rate:g}{per} on key {key} exceeded; "
                                             f"retry later (burst {limit.burst:g})")
-        self._refuse_sender = _refusal("rate", f"rate limit {limit.rate * PER_SENDER_FRACTION:g}/s per sender on "
+        self._refuse_sender = _refusal("rate", f"rate limit {limit.rate * PER_SENDER_FRACTION:g}{per} per sender on "
                                                f"key {key} exceeded; retry later (a query names its sender by its "
                                                "attachment)")
 
-    def admit(self, now: float, sender: bytes) -> bytes | None:
+    def admit(self, now: float, sender: bytes, n: float = 1.0) -> bytes | None:
         """None if a token was taken, else the refusal (the sender's own budget first, then the key's).
         ``sender`` b"": the queries that name no sender, as one."""
         b = self.senders.get(sender, None)
         if b is None:  # a forgotten sender starts again with a full bucket
             b = TokenBucket(self.limit.rate * PER_SENDER_FRACTION, self.limit.burst * PER_SENDER_FRACTION)
             self.senders.set(sender, b)
-        if not b.take(now):
+        if not b.take(now, n):
             return self._refuse_sender
-        return None if self.bucket.take(now) else self._refuse_key
+        return None if self.bucket.take(now, n) else self._refuse_key
 
 
 def sender_of(query) -> bytes:

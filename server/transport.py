@@ -1,7 +1,11 @@
 """The only Zenoh code of the server.
 
-* Callbacks run on Zenoh's threads; they decode, validate and hand over — they never block and
-  never wait for the loop (a blocked callback would hold up every other message on the link).
+* Callbacks run on Zenoh's threads; they decode, validate and hand over — they never block on the
+  loop's work, and wait at most for the current tick to end (a blocked callback would hold up every
+  other message on the link). On the realtime clock, queries wait in Zenoh-side rings (no GIL taken
+  when they arrive) and one thread answers them after each tick; streams come through a ring too.
+* Every query passes :class:`~vilc.server.ratelimit.Admission` first (size, rate per key and sender):
+  what it refuses is answered at once with a Refusal naming the limit.
 * Each tick's state record is published by the loop thread itself, *after* the tick's command was
   written, in the slack before the next slot (:meth:`ServerTransport.publish_states`): a Zenoh put
   costs tens of microseconds, which the tick does not pay, and no other thread has to take the GIL
@@ -54,7 +58,7 @@ class Handlers:
 
     skill: Callable[[bytes], bytes]
     stream: Callable[[bytes], None]
-    history: Callable[[bytes], Iterable[bytes]]  # one reply per item
+    history: Callable[[bytes, bytes], Iterable[bytes]]  # (payload, sender) → one reply per item
     info: Callable[[], bytes]
     sim: Callable[[str, bytes, Callable[[bytes], None]], None]
     robot: Callable[[bytes, Callable[[bytes], None]], None] | None = None  # recover, gripper (replies later)
@@ -190,13 +194,13 @@ class ServerTransport:
         self._reply(query, data)
 
     def _between_ticks(self) -> None:
-        """Wait (the GIL released) until the loop is between two ticks; at most a few ticks' time."""
+        """Wait (the GIL released) until the loop is between two ticks; at most a few ticks' time
+        (a stream message that arrived mid-tick is validated after it, for the next tick)."""
         if self._slack is not None:
             self._slack.wait(SLACK_WAIT_S)
 
     def _admit(self, name: str, query: zenoh.Query) -> bool:
         """Size and rate checks before anything is decoded; a refused query is answered here."""
-        self._between_ticks()
         p = query.payload
         refusal = self.admission.check(name, 0 if p is None else len(p), sender_of(query))
         if refusal is None:
@@ -283,7 +287,7 @@ class ServerTransport:
     def _history_reply(self, query: zenoh.Query) -> Iterator[None]:
         """Answer a history query, one chunk per step (a generator that never raises)."""
         try:
-            for data in self.handlers.history(self._payload(query)):
+            for data in self.handlers.history(self._payload(query), sender_of(query)):
                 query.reply(query.key_expr, data)
                 yield
         except Refusal as r:

@@ -63,13 +63,17 @@ def test_an_oversized_payload_is_refused_before_decoding():
     assert adm.refused_size == 3
 
 
-def test_history_is_charged_by_the_states_it_asks_for():
+def test_history_is_charged_by_the_states_it_asks_for_from_the_senders_share():
     adm = rl.Admission("vilc/panda")
-    cost = rl.DEFAULT_COSTS["history"]
+    cost, unit = rl.DEFAULT_COSTS["history"]
+    share = cost.burst * rl.PER_SENDER_FRACTION
+    assert share >= 30_000  # one sender may fetch a whole 30 s ring at once
     with pytest.raises(Refusal, match="ask in parts"):
-        adm.charge("history", cost.burst + 1)
-    adm.charge("history", 30_000)
-    adm.charge("history", 30_000)  # the burst is two whole rings
-    with pytest.raises(Refusal, match="rate limit 30000 states/s on key vilc/panda/history exceeded"):
-        adm.charge("history", 30_000)
+        adm.charge("history", share + 1, b"a")
+    adm.charge("history", share, b"a")
+    with pytest.raises(Refusal, match=f"rate limit 6000 states/s per sender on key vilc/panda/history exceeded"):
+        adm.charge("history", 1000, b"a")
+    adm.charge("history", share, b"b")  # another sender has its own share...
+    with pytest.raises(Refusal, match="rate limit 12000 states/s on key vilc/panda/history exceeded"):
+        adm.charge("history", 1000, b"c")  # ...and the key's whole budget is spent now
     adm.charge("skill", 1e9)  # no cost budget on other keys
