@@ -1,7 +1,11 @@
 """The only Zenoh code of the server.
 
-* Callbacks run on Zenoh's threads; they decode, validate and hand over — they never block and
-  never wait for the loop (a blocked callback would hold up every other message on the link).
+* Callbacks run on Zenoh's threads; they decode, validate and hand over — they never block on the
+  loop's work, and wait at most for the current tick to end (a blocked callback would hold up every
+  other message on the link). On the realtime clock, queries wait in Zenoh-side rings (no GIL taken
+  when they arrive) and one thread answers them after each tick; streams come through a ring too.
+* Every query passes :class:`~vilc.server.ratelimit.Admission` first (size, rate per key and sender):
+  what it refuses is answered at once with a Refusal naming the limit.
 * Each tick's state record is published by the loop thread itself, *after* the tick's command was
   written, in the slack before the next slot (:meth:`ServerTransport.publish_states`): a Zenoh put
   costs tens of microseconds, which the tick does not pay, and no other thread has to take the GIL
@@ -18,7 +22,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import zenoh
@@ -28,6 +32,7 @@ from vilc.protocol import keys as keys_mod
 from vilc.protocol import session as session_mod
 from vilc.server.config import NetworkConfig
 from vilc.server.errors import Refusal
+from vilc.server.ratelimit import Admission, sender_of
 from vilc.server.telemetry import Telemetry
 
 log = logging.getLogger("vilc.server.transport")
@@ -37,6 +42,14 @@ MAX_PUBLISH_BACKLOG = 100
 #: stream messages kept between two takes (newest wins), and the shortest interval between takes
 STREAM_RING = 16
 STREAM_MIN_INTERVAL_S = 2e-4
+#: the longest a handler waits for the loop to be between ticks (a stalled loop must not stall replies)
+SLACK_WAIT_S = 0.005
+#: realtime: queries wait in a Zenoh-side ring per key (no GIL taken when one arrives) and one thread
+#: answers them between ticks, for at most QUERY_BUDGET_S per tick. A ring that overflows drops its
+#: oldest query, which Zenoh then closes unanswered: the rate limits keep the rings far from full.
+QUERY_RING = 256
+QUERY_BUDGET_S = 3e-4
+QUERY_IDLE_S = 0.002  # no tick for this long (start-up, a stalled robot): answer queries anyway
 
 
 @dataclass
@@ -51,7 +64,7 @@ class Handlers:
 
     skill: Callable[[bytes, str | None], bytes]
     stream: Callable[[bytes, str | None], None]
-    history: Callable[[bytes], Iterable[bytes]]  # one reply per item
+    history: Callable[[bytes, bytes], Iterable[bytes]]  # (payload, sender) → one reply per item
     info: Callable[[], bytes]
     sim: Callable[[str, bytes, Callable[[bytes], None], str | None], None]
     lease: Callable[[bytes, str | None], bytes]  # take / release the commander lease
@@ -78,10 +91,12 @@ def server_session_config(keys: keys_mod.Keys, listen: str, network: NetworkConf
 
 class ServerTransport:
     def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers,
-                 network: NetworkConfig | None = None) -> None:
+                 network: NetworkConfig | None = None, slack: threading.Event | None = None) -> None:
         self.keys = keys
+        self._slack = slack  # set between the loop's ticks: handlers run Python only then
         self.telemetry = telemetry
         self.handlers = handlers
+        self.admission = Admission(keys.root)
         zenoh.init_log_from_env_or("error")
         self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(server_session_config(keys, listen, network))))
         self._outbox: deque[Callable[[], None]] = deque()
@@ -98,32 +113,46 @@ class ServerTransport:
         # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
+        self._rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
+        self._jobs: list[Iterator[None]] = []  # history replies in progress, one chunk per step
+        self._tick_done = threading.Event()
+
+        def queryable(key: str, fn: Callable[[zenoh.Query], None]):
+            if slack is None:  # lockstep: no deadline to keep; answer on Zenoh's thread at once
+                return s.declare_queryable(key, direct(fn))
+            q = s.declare_queryable(key, zenoh.handlers.RingChannel(QUERY_RING))
+            self._rings.append((q.handler, fn))
+            return q
         # Stream messages go into a Rust-side ring (newest kept) and are taken by one thread: no GIL
         # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
         # than one the server does take (newest wins) and are counted by their sequence numbers.
         self._stream_sub = s.declare_subscriber(keys.stream, zenoh.handlers.RingChannel(STREAM_RING))
         self._stream_thread = threading.Thread(target=self._run_streams, name="vilc-streams", daemon=True)
         self._subs = [
-            s.declare_queryable(keys.skill, direct(self._on_skill)),
-            s.declare_queryable(keys.history, direct(self._on_history)),
-            s.declare_queryable(keys.info, direct(self._on_info)),
-            s.declare_queryable(keys.sim_all, direct(self._on_sim)),
-            s.declare_queryable(keys.lease, direct(self._on_lease)),
+            queryable(keys.skill, self._on_skill),
+            queryable(keys.history, self._on_history),
+            queryable(keys.info, self._on_info),
+            queryable(keys.sim_all, self._on_sim),
+            queryable(keys.lease, self._on_lease),
             s.liveliness().declare_subscriber(keys.lease_all, direct(self._on_token), history=True),
             s.info.declare_link_events_listener(direct(self._on_link)),
         ]
         if handlers.robot is not None:
-            self._subs.append(s.declare_queryable(keys.robot_ops, direct(self._on_robot)))
+            self._subs.append(queryable(keys.robot_ops, self._on_robot))
+        self._query_thread = threading.Thread(target=self._run_queries, name="vilc-queries", daemon=True)
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
         self._stream_thread.start()
+        if self._rings:
+            self._query_thread.start()
 
     # ------------------------------------------------------------------ from the loop thread
     def publish_states(self) -> None:
         """Publish the state records written since the last call (the loop calls this between ticks),
         and wake the outbox for what the tick queued."""
         self._publish_states()
+        self._tick_done.set()
         if self._outbox:
             self._wake.set()
 
@@ -204,6 +233,24 @@ class ServerTransport:
             return
         self._reply(query, data)
 
+    def _between_ticks(self) -> None:
+        """Wait (the GIL released) until the loop is between two ticks; at most a few ticks' time
+        (a stream message that arrived mid-tick is validated after it, for the next tick)."""
+        if self._slack is not None:
+            self._slack.wait(SLACK_WAIT_S)
+
+    def _admit(self, name: str, query: zenoh.Query) -> bool:
+        """Size and rate checks before anything is decoded; a refused query is answered here."""
+        p = query.payload
+        refusal = self.admission.check(name, 0 if p is None else len(p), sender_of(query))
+        if refusal is None:
+            return True
+        try:
+            query.reply_err(refusal)
+        finally:
+            query.drop()
+        return False
+
     def _guard(self, what: str, fn: Callable[[], None], query: zenoh.Query | None = None,
                answered: Callable[[], bool] = lambda: False) -> None:
         """Run a handler; if it raises, log it and — for a query not ``answered()`` yet — reply with a
@@ -229,6 +276,29 @@ class ServerTransport:
             except Exception:
                 pass
 
+    def _run_queries(self) -> None:
+        """Realtime: after each tick, answer the queries waiting in the rings (one per key in turn) and
+        send one chunk of each history reply in progress, for at most QUERY_BUDGET_S."""
+        while not self._stop.is_set():
+            self._tick_done.wait(QUERY_IDLE_S)
+            self._tick_done.clear()
+            end = time.perf_counter() + QUERY_BUDGET_S
+            busy = True
+            while busy and time.perf_counter() < end:
+                busy = False
+                for ring, fn in self._rings:
+                    try:
+                        query = ring.try_recv()
+                    except zenoh.ZError:  # undeclared: shutting down
+                        return
+                    if query is not None:
+                        busy = True
+                        fn(query)
+                for job in list(self._jobs):
+                    busy = True
+                    if next(job, StopIteration) is StopIteration:
+                        self._jobs.remove(job)
+
     def _run_streams(self) -> None:
         ring = self._stream_sub.handler
         last = 0.0
@@ -239,6 +309,7 @@ class ServerTransport:
                     sample = newer
             except zenoh.ZError:  # the subscriber was undeclared: shutting down
                 return
+            self._between_ticks()
             payload, client = self._payload(sample), self._client(sample)
             self._guard("stream", lambda: self.handlers.stream(payload, client))
             # at most one message per STREAM_MIN_INTERVAL_S: under a flood the ring fills meanwhile
@@ -250,12 +321,14 @@ class ServerTransport:
                 time.sleep(wait)
 
     def _on_skill(self, query: zenoh.Query) -> None:
-        self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query), self._client(query))),
-                    query)
+        if self._admit("skill", query):
+            self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query),
+                                                                                 self._client(query))), query)
 
     def _on_lease(self, query: zenoh.Query) -> None:
-        self._guard("lease", lambda: self._reply(query, self.handlers.lease(self._payload(query), self._client(query))),
-                    query)
+        if self._admit("lease", query):
+            self._guard("lease", lambda: self._reply(query, self.handlers.lease(self._payload(query),
+                                                                                 self._client(query))), query)
 
     def _on_link(self, event) -> None:
         if event.kind != zenoh.SampleKind.DELETE:
@@ -269,24 +342,33 @@ class ServerTransport:
         if client is not None:
             self._guard("lease token", lambda: self.handlers.token(client, sample.kind == zenoh.SampleKind.PUT))
 
-    def _on_history(self, query: zenoh.Query) -> None:
-        def replies() -> None:
-            try:
-                parts = self.handlers.history(self._payload(query))
-                for data in parts:
-                    query.reply(query.key_expr, data)
-            except Refusal as r:
-                query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
-            except Exception as exc:  # answered, even after some chunks: the client sees the error
-                log.exception("handling history")
-                self._reply_error(query, "history", exc)
-            finally:
-                query.drop()
+    def _history_reply(self, query: zenoh.Query) -> Iterator[None]:
+        """Answer a history query, one chunk per step (a generator that never raises)."""
+        try:
+            for data in self.handlers.history(self._payload(query), sender_of(query)):
+                query.reply(query.key_expr, data)
+                yield
+        except Refusal as r:
+            query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
+        except Exception as exc:  # answered, even after some chunks: the client sees the error
+            log.exception("handling history")
+            self._reply_error(query, "history", exc)
+        finally:
+            query.drop()
 
-        self._guard("history", replies)
+    def _on_history(self, query: zenoh.Query) -> None:
+        if not self._admit("history", query):
+            return
+        job = self._history_reply(query)
+        if self._rings:  # realtime: the query thread sends a chunk after each tick
+            self._jobs.append(job)
+        else:
+            for _ in job:
+                pass
 
     def _on_info(self, query: zenoh.Query) -> None:
-        self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info), query)
+        if self._admit("info", query):
+            self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info), query)
 
     def _deferred(self, query: zenoh.Query) -> tuple[Callable[[bytes], None], Callable[[], bool]]:
         """A reply function for a handler that answers later (from the outbox), and whether it did."""
@@ -301,12 +383,16 @@ class ServerTransport:
     def _on_sim(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         op = key.rsplit("/", 1)[-1]
+        if not self._admit(f"sim/{op}", query):
+            return
         payload = self._payload(query)
         reply, answered = self._deferred(query)
         client = self._client(query)
         self._guard("sim", lambda: self.handlers.sim(op, payload, reply, client), query, answered)
 
     def _on_robot(self, query: zenoh.Query) -> None:
+        if not self._admit("robot", query):
+            return
         payload = self._payload(query)
         reply, answered = self._deferred(query)
         client = self._client(query)
@@ -321,6 +407,8 @@ class ServerTransport:
         except zenoh.ZError:
             pass
         self._stream_thread.join(timeout=2.0)
+        if self._query_thread.is_alive():
+            self._query_thread.join(timeout=2.0)
         try:
             self._alive.undeclare()
         except zenoh.ZError:

@@ -604,6 +604,10 @@ def markdown(results: dict) -> str:
                          f"({r['deadline_miss_ratio']:.2f}×) in "
                          f"{v['seconds']:.0f} s each; each viewer got {min(r['viewer_states_per_s']):.0f}–"
                          f"{max(r['viewer_states_per_s']):.0f} states/s", "≤ 1.1×", r["deadline_miss_ratio"] <= 1.1))
+    if "fuzz" in results:
+        from vilc.tools import fuzz
+
+        rows += fuzz.markdown_rows(results["fuzz"], _row)
     if "libfranka" in results:
         r = results["libfranka"]
         if "skipped" in r:
@@ -623,7 +627,8 @@ def markdown(results: dict) -> str:
     return "\n".join(rows)
 
 
-def run(what: str, seconds: float, json_path: str | None, markdown_from: str | None = None) -> int:
+def run(what: str, seconds: float, json_path: str | None, markdown_from: str | None = None,
+        fuzz_messages: int = 100_000, seed: int = 0, fuzz_rate: float = 1000.0) -> int:
     if markdown_from:  # no measuring: the table of an earlier run's JSON
         results = json.loads(Path(markdown_from).read_text())
         print(markdown(results))
@@ -643,6 +648,11 @@ def run(what: str, seconds: float, json_path: str | None, markdown_from: str | N
         results["record"] = bench_record(max(seconds, 60.0) if what == "all" else seconds)
     if what in ("router", "all"):
         results["router"] = bench_router(min(seconds, 10.0) if what == "all" else seconds)
+    if what in ("fuzz", "all"):  # hostile messages on every key while a client holds the arm
+        from vilc.tools import fuzz
+
+        results["fuzz"] = fuzz.run(fuzz_messages, seed=seed, rate_hz=fuzz_rate, hostile_window_s=min(seconds, 10.0),
+                                   log=lambda m: print(m, file=sys.stderr))
     if what in ("libfranka", "all"):  # skipped, with the reason, without pylibfranka and franky-sim
         results["libfranka"] = bench_libfranka(min(seconds, 20.0) if what == "all" else seconds)
     if what in ("faults", "all"):

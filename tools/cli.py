@@ -22,11 +22,16 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run "
                        "(libfranka: the FR3 backend against franky-sim, in a private network namespace; inertia: when "
                        "inertia shaping stays stable; router: through the Control PC's router over TLS; faults: how "
-                       "fast a dead client or server is noticed)")
-    b.add_argument("what", choices=["loop", "skills", "record", "model", "router", "libfranka", "inertia", "faults", "all"],
-                   nargs="?", default="loop")
+                       "fast a dead client or server is noticed; fuzz: hostile messages on every key while a client "
+                       "holds the arm)")
+    b.add_argument("what", choices=["loop", "skills", "record", "model", "router", "libfranka", "inertia", "faults",
+                                    "fuzz", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
+    b.add_argument("--messages", type=int, default=100_000, help="fuzz: hostile messages to send (default 100000)")
+    b.add_argument("--rate", type=float, default=1000.0, help="fuzz: messages a second (default 1000; 0: as fast as "
+                   "the server answers)")
+    b.add_argument("--seed", type=int, default=0, help="fuzz: the seed of the message sequence (default 0)")
     b.add_argument("--markdown-from", metavar="JSON", help="measure nothing: print the targets table of an earlier "
                    "run's --json file")
     c = sub.add_parser("certs", help="a lab's certificates for two machines: the CA, the Control PC's, and commander / "
@@ -64,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "bench":
         from vilc.tools import bench
 
-        return bench.run(args.what, args.seconds, args.json_path, args.markdown_from)
+        return bench.run(args.what, args.seconds, args.json_path, args.markdown_from, fuzz_messages=args.messages,
+                         seed=args.seed, fuzz_rate=args.rate)
     return 2
 
 
