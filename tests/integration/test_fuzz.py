@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 
@@ -59,8 +60,9 @@ def server():
         session.close()
 
 
-def _ask(session, key: str, payload: bytes, n: int = 1, timeout: float = 10.0) -> list[list[tuple[str, bytes]]]:
-    """``n`` queries sent at once; each one's replies as (ok|err, bytes)."""
+def _ask(session, key: str, payload: bytes, n: int = 1, timeout: float = 10.0,
+         attachment: bytes | None = None) -> list[list[tuple[str, bytes]]]:
+    """``n`` queries sent at once (as the client ``attachment`` names); each one's replies as (ok|err, bytes)."""
     answers: list[list] = [[] for _ in range(n)]
     done = threading.Semaphore(0)
     for i in range(n):
@@ -68,7 +70,7 @@ def _ask(session, key: str, payload: bytes, n: int = 1, timeout: float = 10.0) -
             ok = reply.ok is not None
             answers[i].append(("ok" if ok else "err", (reply.ok if ok else reply.err).payload.to_bytes()))
         session.get(key, payload=payload, timeout=timeout, handler=zenoh.handlers.Callback(on_reply, done.release),
-                    consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE))
+                    consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE), attachment=attachment)
     for _ in range(n):
         assert done.acquire(timeout=timeout + 5)
     return answers
@@ -111,19 +113,24 @@ def test_a_burst_of_history_queries_is_answered_and_the_excess_refused(server):
 @pytest.mark.realtime
 def test_a_second_gripper_command_while_one_runs_is_refused_as_busy(server):
     s, session, k = server
+    # a commanding client: its id on every request, its lease token held (as vilc.client does)
+    me = keys.make_client_id("fuzz-test", os.getpid(), str(session.zid()))
+    token = session.liveliness().declare_token(k.lease_token(me))
+    me = me.encode()
     far = codec.encode(robot_pb2.RobotRequest(gripper_move=robot_pb2.GripperMove(width=0.0, speed=0.05)))
     near = codec.encode(robot_pb2.RobotRequest(gripper_move=robot_pb2.GripperMove(width=0.08, speed=0.05)))
     first: list = []
     done = threading.Event()
-    session.get(k.robot_ops, payload=far, timeout=30.0,
+    session.get(k.robot_ops, payload=far, timeout=30.0, attachment=me,
                 handler=zenoh.handlers.Callback(lambda r: first.append(r.ok.payload.to_bytes()), done.set))
     time.sleep(0.3)  # the first move is under way (0.08 m at 0.05 m/s takes over a second)
-    (second,) = _ask(session, k.robot_ops, near)
+    (second,) = _ask(session, k.robot_ops, near, attachment=me)
     reply = codec.decode(robot_pb2.RobotReply, second[0][1])
     assert not reply.ok and "busy with gripper_move" in reply.reason, reply
     assert done.wait(35.0) and first
     assert codec.decode(robot_pb2.RobotReply, first[0]).ok
-    (third,) = _ask(session, k.robot_ops, near, timeout=30.0)  # free again once it ended
+    (third,) = _ask(session, k.robot_ops, near, timeout=30.0, attachment=me)  # free again once it ended
     assert codec.decode(robot_pb2.RobotReply, third[0][1]).ok
     assert s.alive()
     assert np.isfinite(codec.decode(robot_pb2.RobotReply, third[0][1]).gripper_width)
+    token.undeclare()

@@ -1,17 +1,27 @@
-"""The tick keeps no memory: over 1 000 in-process ticks of the joint-impedance hold (the server's
-idle state) nothing allocated in a tick survives it, and the tick's temporaries stay small."""
+"""The tick keeps no memory: over 2 000 in-process ticks of the joint-impedance hold (the server's
+idle state) what survives them is less than one byte a tick (a leak of a single float per tick would be
+16 000 bytes; what does stay is one small object eigenpy sometimes keeps, 66 bytes, once), and the tick's
+temporaries stay small.
+
+Measured in a fresh interpreter: tracemalloc sees every thread, and threads that earlier tests left
+running (a Zenoh callback, a timer) would allocate in the server's code meanwhile."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import tracemalloc
 from pathlib import Path
 
-from tests.unit.harness import Harness
+ROOT = Path(__file__).resolve().parents[2]
+SERVER = str(ROOT / "server")
+TICKS = 2000
 
-SERVER = str(Path(__file__).resolve().parents[2] / "server")
 
+def measure() -> dict:
+    from tests.unit.harness import Harness
 
-def test_a_thousand_joint_hold_ticks_keep_no_allocation():
     h = Harness()
     h.run(300)  # warm: first-use caches, the noise block, lazily built arrays
     tracemalloc.start(1)
@@ -20,13 +30,26 @@ def test_a_thousand_joint_hold_ticks_keep_no_allocation():
         before = tracemalloc.take_snapshot()
         start, _ = tracemalloc.get_traced_memory()
         tracemalloc.reset_peak()
-        h.run(1000)
+        h.run(TICKS)
         after = tracemalloc.take_snapshot()
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
     server = tracemalloc.Filter(True, SERVER + "/*")
-    kept = sum(d.size_diff for d in after.filter_traces([server]).compare_to(before.filter_traces([server]), "lineno"))
-    assert kept <= 0, f"{kept} bytes allocated by the server's code stayed after 1000 ticks"
+    diffs = after.filter_traces([server]).compare_to(before.filter_traces([server]), "lineno")
+    return {"kept": sum(d.size_diff for d in diffs), "peak_rise": peak - start,
+            "where": [str(d) for d in diffs if d.size_diff > 0][:5]}
+
+
+def test_two_thousand_joint_hold_ticks_keep_no_allocation():
+    out = subprocess.run([sys.executable, "-m", "tests.unit.test_tick_memory"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["kept"] < TICKS, f"{r['kept']} bytes allocated by the server's code stayed after {TICKS} ticks: {r['where']}"
     # one tick's temporaries (pinocchio's and eigenpy's result arrays, small keys), not a growing buffer
-    assert peak - start < 32 * 1024, f"the ticks' peak rose {peak - start} bytes above the start"
+    assert r["peak_rise"] < 32 * 1024, f"the ticks' peak rose {r['peak_rise']} bytes above the start"
+
+
+if __name__ == "__main__":
+    print(json.dumps(measure()))
