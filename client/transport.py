@@ -1,4 +1,4 @@
-"""The only Zenoh code of the client. One session per endpoint and process, shared by every
+"""The only Zenoh code of the client. One session per endpoint, certificate folder and process, shared by every
 :class:`~vilc.client.Arm`, :class:`~vilc.client.Sim` and recorder that uses it."""
 
 from __future__ import annotations
