@@ -129,13 +129,17 @@ def _variable_stream(arm: Arm, stop: threading.Event, sent: list, rate_hz: float
                 time.sleep(delay)
 
 
-def stream_latency(cols: dict[str, np.ndarray], sent: list) -> dict:
-    """Send → first tick that used the message: that tick's wall time minus the send time [us]."""
+def stream_latencies(cols: dict[str, np.ndarray], sent: list) -> np.ndarray:
+    """Send → first tick that used the message: that tick's wall time minus the send time [us], per message used."""
     seqs = cols["stream_seq"].astype(np.int64)
     first = {}
     for i in np.flatnonzero(np.diff(seqs, prepend=-1) != 0):
         first.setdefault(int(seqs[i]), float(cols["wall_time"][i]))
-    lat = np.array([(first[s] - t) * 1e6 for s, t in sent if s in first])
+    return np.array([(first[s] - t) * 1e6 for s, t in sent if s in first])
+
+
+def stream_latency(cols: dict[str, np.ndarray], sent: list) -> dict:
+    lat = stream_latencies(cols, sent)
     return {"messages": len(sent), "used": int(lat.size), "latency_us": _pct(lat)}
 
 
@@ -441,11 +445,22 @@ def bench_libfranka(seconds: float = 15.0) -> dict:
     return _bench_libfranka_in_netns(cmd, seconds)
 
 
-def _stream_latency_run(arm: Arm, seconds: float) -> dict:
-    """A variable-impedance stream from ``arm`` for ``seconds``: its send → first-use latency."""
-    sent: list = []
-    cols = collect(arm, seconds, lambda a, stop: _variable_stream(a, stop, sent))
-    return stream_latency(cols, sent)
+def _stream_latency_rounds(arms: dict[str, Arm], seconds: float, rounds: int = 3) -> dict[str, dict]:
+    """A variable-impedance stream from each of ``arms`` in turn, ``rounds`` times, ``seconds`` in all per arm
+    (alternating, so that the machine's drifting load falls on each alike): each one's send → first-use latency."""
+    lat: dict[str, list] = {name: [] for name in arms}
+    sent_n = dict.fromkeys(arms, 0)
+    for _ in range(rounds):
+        for name, arm in arms.items():
+            sent: list = []
+            cols = collect(arm, seconds / rounds, lambda a, stop: _variable_stream(a, stop, sent))
+            lat[name].append(stream_latencies(cols, sent))
+            sent_n[name] += len(sent)
+    out = {}
+    for name, parts in lat.items():
+        x = np.concatenate(parts)
+        out[name] = {"messages": sent_n[name], "used": int(x.size), "latency_us": _pct(x)}
+    return out
 
 
 def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
@@ -474,8 +489,8 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
             direct = Arm(connect=server.endpoint)
             routed = Arm(connect=tls_ep, tls=lab / "commander-bench")
             time.sleep(0.5)
-            out["stream_direct"] = _stream_latency_run(direct, seconds)
-            out["stream_router_tls"] = _stream_latency_run(routed, seconds)
+            lat = _stream_latency_rounds({"stream_direct": direct, "stream_router_tls": routed}, seconds)
+            out.update(lat)
             routed.close()
             out["ticks_no_viewers"] = _ticks_and_publish(direct, seconds)
             proc = subprocess.Popen([sys.executable, "-m", "vilc.tools.bench", "viewers", tls_ep, str(lab / "viewer-bench"),
