@@ -492,7 +492,8 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
             lat = _stream_latency_rounds({"stream_direct": direct, "stream_router_tls": routed}, seconds)
             out.update(lat)
             routed.close()
-            out["ticks_no_viewers"] = _ticks_and_publish(direct, seconds)
+            pid = server.proc.pid
+            out["ticks_no_viewers"] = _ticks_and_publish(direct, seconds, pid)
             proc = subprocess.Popen([sys.executable, "-m", "vilc.tools.bench", "viewers", tls_ep, str(lab / "viewer-bench"),
                                      str(viewers)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             try:
@@ -500,11 +501,11 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
                 if not ready.startswith("ready"):
                     raise RuntimeError(f"the viewer sessions did not open: {ready!r}")
                 time.sleep(0.5)
-                out["ticks_with_viewers"] = _ticks_and_publish(direct, seconds)
+                out["ticks_with_viewers"] = _ticks_and_publish(direct, seconds, pid)
             finally:
                 counts, _ = proc.communicate("\n", timeout=30)  # stdin closed: the viewers print their counts
             out["viewer_states_per_s"] = json.loads(counts.strip().splitlines()[-1])["states_per_s"]
-            out["ticks_no_viewers_after"] = _ticks_and_publish(direct, seconds)
+            out["ticks_no_viewers_after"] = _ticks_and_publish(direct, seconds, pid)
             direct.close()
     # the baseline is the mean of the runs before and after the viewers: the machine's load drifts
     before, busy, after = out["ticks_no_viewers"], out["ticks_with_viewers"], out["ticks_no_viewers_after"]
@@ -516,10 +517,20 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
     return out
 
 
-def _ticks_and_publish(arm: Arm, seconds: float) -> dict:
-    """Joint moves for ``seconds``: the tick statistics and the loop thread's cost of publishing each state."""
+def _ticks_and_publish(arm: Arm, seconds: float, pid: int) -> dict:
+    """Joint moves for ``seconds``: the tick statistics, the loop thread's cost of publishing each state, and
+    the server process's CPU time per second of wall time (all its threads: the loop, Zenoh's routing and
+    encryption) — a figure the machine's other load hardly changes."""
+    cpu0, t0 = _cpu_seconds(pid), time.monotonic()
     cols = collect(arm, seconds, _moves)
-    return {**tick_stats(cols), "publish_us": _pct(cols["publish_ns"].astype(float) / 1e3)}
+    cpu = (_cpu_seconds(pid) - cpu0) / (time.monotonic() - t0)
+    return {**tick_stats(cols), "publish_us": _pct(cols["publish_ns"].astype(float) / 1e3), "server_cpu": cpu}
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (/proc/<pid>/stat, Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _viewers_main(endpoint: str, tls_dir: str, n: int) -> int:
@@ -619,6 +630,9 @@ def markdown(results: dict) -> str:
                          f"({r['deadline_miss_ratio']:.2f}×) in "
                          f"{v['seconds']:.0f} s each; each viewer got {min(r['viewer_states_per_s']):.0f}–"
                          f"{max(r['viewer_states_per_s']):.0f} states/s", "≤ 1.1×", r["deadline_miss_ratio"] <= 1.1))
+        if "server_cpu" in v:
+            rows.append(_row(f"server process CPU with {r['viewers']} viewers over the router vs none (before / after)",
+                             f"{v['server_cpu']:.2f} vs {b['server_cpu']:.2f} / {a['server_cpu']:.2f} cores", "", None))
     if "libfranka" in results:
         r = results["libfranka"]
         if "skipped" in r:
