@@ -473,7 +473,9 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
     The viewers are Zenoh client sessions in one separate process at the lowest priority (nice 19: they
     stand in for other machines), each counting its states in a trivial callback, so that what is
     measured is the router's fan-out and encryption, not the viewers' decoding. ``publish_us`` is the
-    loop thread's own cost of publishing a state (in the slack after the tick, not in its compute)."""
+    loop thread's own cost of publishing a state (in the slack after the tick, not in its compute). The
+    same viewers are measured once more through ``vilc router`` beside the server (the alternative
+    layout), where the server publishes to one face whatever the number of viewers."""
     from vilc.tools import certs
 
     out: dict = {"viewers": viewers}
@@ -484,6 +486,7 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
         certs.make_client(lab, "viewer", "bench")
         from vilc.tools.embedded import free_port
 
+        out["put_cost_us"] = router_put_cost(lab, viewers)
         tls_ep = f"tls/127.0.0.1:{free_port()}"
         with EmbeddedServer(clock="realtime", extra=["--router", "--tls-dir", str(lab / "server"), "--listen", tls_ep]) as server:
             direct = Arm(connect=server.endpoint)
@@ -494,17 +497,21 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
             routed.close()
             pid = server.proc.pid
             out["ticks_no_viewers"] = _ticks_and_publish(direct, seconds, pid)
-            proc = subprocess.Popen([sys.executable, "-m", "vilc.tools.bench", "viewers", tls_ep, str(lab / "viewer-bench"),
-                                     str(viewers)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            out["ticks_with_viewers"], out["viewer_states_per_s"] = _with_viewers(
+                direct, seconds, pid, tls_ep, lab / "viewer-bench", viewers)
+            # the same viewers through a router of its own beside the server (vilc router)
+            side_ep = f"tls/127.0.0.1:{free_port()}"
+            router = subprocess.Popen([sys.executable, "-m", "vilc.tools.cli", "router", "--tls-dir", str(lab / "server"),
+                                       "--listen", side_ep, "--connect", server.endpoint], stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True)
             try:
-                ready = proc.stdout.readline()
-                if not ready.startswith("ready"):
-                    raise RuntimeError(f"the viewer sessions did not open: {ready!r}")
-                time.sleep(0.5)
-                out["ticks_with_viewers"] = _ticks_and_publish(direct, seconds, pid)
+                if not router.stdout.readline().startswith("vilc router ready"):
+                    raise RuntimeError("vilc router did not start")
+                out["ticks_with_viewers_standalone_router"], out["viewer_states_per_s_standalone_router"] = (
+                    _with_viewers(direct, seconds, pid, side_ep, lab / "viewer-bench", viewers))
             finally:
-                counts, _ = proc.communicate("\n", timeout=30)  # stdin closed: the viewers print their counts
-            out["viewer_states_per_s"] = json.loads(counts.strip().splitlines()[-1])["states_per_s"]
+                router.terminate()
+                router.wait(10)
             out["ticks_no_viewers_after"] = _ticks_and_publish(direct, seconds, pid)
             direct.close()
     # the baseline is the mean of the runs before and after the viewers: the machine's load drifts
@@ -515,6 +522,85 @@ def bench_router(seconds: float = 10.0, viewers: int = 8) -> dict:
     out["deadline_miss_ratio"] = (busy["deadline_misses"] / base_misses) if base_misses else (
         0.0 if busy["deadline_misses"] == 0 else float("inf"))
     return out
+
+
+def router_put_cost(lab: Path, viewers: int = 8, n: int = 3000) -> dict:
+    """What one state put costs the publishing thread [us] (min / p50 / p90 of ``n`` puts of 600 bytes, one
+    every 0.5 ms — a min-of-N figure the machine's load hardly moves): on a router session with no
+    subscriber and with ``viewers`` TLS viewers, and on a peer session behind ``vilc router`` with the same
+    viewers. ``lab``: a ``vilc certs`` folder whose server certificate names 127.0.0.1."""
+    import zenoh
+
+    from vilc.protocol import session
+    from vilc.protocol.keys import Keys
+    from vilc.tools.embedded import free_port
+
+    key = Keys("panda").state
+    payload = bytes(600)  # about one state record
+
+    def cost(pub) -> dict:
+        ts = []
+        for _ in range(n):
+            t0 = time.perf_counter_ns()
+            pub.put(payload)
+            ts.append(time.perf_counter_ns() - t0)
+            time.sleep(0.0005)
+        x = np.sort(np.array(ts, dtype=float)) / 1e3
+        return {"min": float(x[0]), "p50": float(np.percentile(x, 50)), "p90": float(np.percentile(x, 90))}
+
+    def publisher(conf: dict):
+        s = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        return s, s.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
+                                      priority=zenoh.Priority.REAL_TIME, express=True)
+
+    def viewers_on(endpoint: str) -> subprocess.Popen:
+        proc = subprocess.Popen([sys.executable, "-m", "vilc.tools.bench", "viewers", endpoint, str(lab / "viewer-bench"),
+                                 str(viewers)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        if not proc.stdout.readline().startswith("ready"):
+            raise RuntimeError("the viewer sessions did not open")
+        time.sleep(1.0)  # their subscriptions reach the publisher
+        return proc
+
+    out: dict = {}
+    tls_ep = f"tls/127.0.0.1:{free_port()}"
+    s, pub = publisher(session.session_config(listen=[f"tcp/127.0.0.1:{free_port()}", tls_ep], mode="router",
+                                              tls=session.TlsFiles.from_dir(lab / "server"), robot="panda"))
+    out["router_no_viewers"] = cost(pub)
+    proc = viewers_on(tls_ep)
+    out["router_viewers"] = cost(pub)
+    proc.communicate("\n", timeout=30)
+    s.close()
+    local, tls_ep = f"tcp/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
+    s, pub = publisher(session.session_config(listen=[local]))
+    router = subprocess.Popen([sys.executable, "-m", "vilc.tools.cli", "router", "--tls-dir", str(lab / "server"),
+                               "--listen", tls_ep, "--connect", local], stdout=subprocess.PIPE, text=True)
+    try:
+        if not router.stdout.readline().startswith("vilc router ready"):
+            raise RuntimeError("vilc router did not start")
+        proc = viewers_on(tls_ep)
+        out["beside_router_viewers"] = cost(pub)
+        proc.communicate("\n", timeout=30)
+    finally:
+        router.terminate()
+        router.wait(10)
+        s.close()
+    return out
+
+
+def _with_viewers(arm: Arm, seconds: float, pid: int, endpoint: str, tls_dir: Path, n: int) -> tuple[dict, list]:
+    """:func:`_ticks_and_publish` while ``n`` viewer sessions (another process) subscribe through ``endpoint``;
+    also returns the states per second each viewer got."""
+    proc = subprocess.Popen([sys.executable, "-m", "vilc.tools.bench", "viewers", endpoint, str(tls_dir), str(n)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        ready = proc.stdout.readline()
+        if not ready.startswith("ready"):
+            raise RuntimeError(f"the viewer sessions did not open: {ready!r}")
+        time.sleep(0.5)
+        ticks = _ticks_and_publish(arm, seconds, pid)
+    finally:
+        counts, _ = proc.communicate("\n", timeout=30)  # stdin closed: the viewers print their counts
+    return ticks, json.loads(counts.strip().splitlines()[-1])["states_per_s"]
 
 
 def _ticks_and_publish(arm: Arm, seconds: float, pid: int) -> dict:
@@ -630,6 +716,21 @@ def markdown(results: dict) -> str:
                          f"({r['deadline_miss_ratio']:.2f}×) in "
                          f"{v['seconds']:.0f} s each; each viewer got {min(r['viewer_states_per_s']):.0f}–"
                          f"{max(r['viewer_states_per_s']):.0f} states/s", "≤ 1.1×", r["deadline_miss_ratio"] <= 1.1))
+        pc = r.get("put_cost_us")
+        if pc is not None:
+            rows.append(_row(f"one state put on the publishing thread (min / p50): router session with no viewer / "
+                             f"with {r['viewers']} TLS viewers / peer behind vilc router with {r['viewers']}",
+                             " / ".join(f"{pc[k]['min']:.1f}, {pc[k]['p50']:.0f}" for k in
+                                        ("router_no_viewers", "router_viewers", "beside_router_viewers")) + " µs", "", None))
+        st = r.get("ticks_with_viewers_standalone_router")
+        if st is not None:
+            rows.append(_row(f"publish cost on the loop thread (p50 / p99): none / {r['viewers']} viewers via the server's "
+                             "router / via vilc router beside it",
+                             f"{b['publish_us']['p50']:.0f} / {b['publish_us']['p99']:.0f}, {v['publish_us']['p50']:.0f} / "
+                             f"{v['publish_us']['p99']:.0f}, {st['publish_us']['p50']:.0f} / {st['publish_us']['p99']:.0f} µs",
+                             "", None))
+            rows.append(_row(f"tick compute p99 / deadline misses with {r['viewers']} viewers via vilc router beside the "
+                             "server", f"{st['compute_us']['p99']:.0f} µs / {st['deadline_misses']}", "", None))
         if "server_cpu" in v:
             rows.append(_row(f"server process CPU with {r['viewers']} viewers over the router vs none (before / after)",
                              f"{v['server_cpu']:.2f} vs {b['server_cpu']:.2f} / {a['server_cpu']:.2f} cores", "", None))

@@ -38,6 +38,15 @@ def main(argv: list[str] | None = None) -> int:
                    "FOLDER/viewer-NAME/ (repeatable)")
     c.add_argument("--days", type=int, default=825, help="validity of the new certificates (default 825 days)")
     c.add_argument("--force", action="store_true", help="replace certificate folders that exist")
+    rt = sub.add_parser("router", help="the Control PC's Zenoh router as a process beside vilc-server (the primary "
+                        "way is vilc-server --router; docs/two_machines.md)")
+    rt.add_argument("--listen", action="append", default=[], help="network endpoint, e.g. tls/10.0.0.1:7447 (repeatable)")
+    rt.add_argument("--connect", action="append", default=[], help="the server's loopback endpoint (default "
+                    "tcp/127.0.0.1:7447)")
+    rt.add_argument("--tls-dir", help="the Control PC's certificate folder (vilc certs DIR --host ...: DIR/server)")
+    rt.add_argument("--robot", default="panda", help="the robot whose keys the access control names")
+    rt.add_argument("--insecure", action="store_true", help="allow a network endpoint without TLS (warned)")
+    rt.add_argument("--link-lease-ms", type=int, help="Zenoh's link lease [ms] (default 1000)")
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
                    add_help=False)
     if argv is None:
@@ -59,6 +68,11 @@ def main(argv: list[str] | None = None) -> int:
         from vilc.tools import certs
 
         return certs.run(args.folder, args.host, args.commander, args.viewer, args.days, args.force)
+    if args.command == "router":
+        from vilc.tools import router
+
+        return router.run(args.tls_dir, args.listen, args.connect or ["tcp/127.0.0.1:7447"], args.robot, args.insecure,
+                          args.link_lease_ms)
     if args.command == "bench":
         from vilc.tools import bench
 

@@ -77,3 +77,46 @@ def test_a_viewer_records_a_commanders_stream_through_the_router(router, tmp_pat
     mine = rec.stream["seq"][rec.stream["sender"] == sender]
     # stream messages are best effort (dropped rather than queued under load, newest wins): most of them, in order
     assert len(mine) >= 10 and set(mine) <= set(range(1, 21)) and list(mine) == sorted(set(mine)), list(mine)
+
+
+@pytest.mark.timeout(120)
+def test_vilc_router_beside_the_server(tmp_path, monkeypatch):
+    """The alternative layout: ``vilc router`` in a process of its own, connected to a plain loopback server."""
+    import subprocess
+    import sys
+
+    monkeypatch.setattr(arm_mod, "QUERY_TIMEOUT_S", 3.0)
+    certs.make_server(tmp_path, ["127.0.0.1"])
+    certs.make_client(tmp_path, "commander", "alice")
+    certs.make_client(tmp_path, "viewer", "bob")
+    tls = f"tls/127.0.0.1:{free_port()}"
+    with EmbeddedServer(clock="lockstep") as server:
+        router = subprocess.Popen([sys.executable, "-m", "vilc.tools.cli", "router", "--tls-dir", str(tmp_path / "server"),
+                                   "--listen", tls, "--connect", server.endpoint], stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True)
+        try:
+            assert router.stdout.readline().startswith("vilc router ready")
+            with Arm(connect=tls, tls=tmp_path / "commander-alice") as cmd:
+                assert cmd.goto_joints(TARGET, duration=0.5).state == "done"
+            with Arm(connect=tls, tls=tmp_path / "viewer-bob") as view:
+                with pytest.raises(Timeout, match="may be a viewer"):
+                    view.goto_joints(HOME, duration=0.5)
+        finally:
+            router.terminate()
+            router.wait(10)
+        assert router.returncode == 0
+
+
+def test_vilc_router_refuses_what_it_cannot_serve(tmp_path):
+    from vilc.tools import router
+
+    with pytest.raises(ValueError, match="listen"):
+        router.router_config(None, [], ["tcp/127.0.0.1:7447"], "panda")
+    with pytest.raises(ValueError, match="not on the loopback interface: the router sits beside"):
+        router.router_config(None, ["tls/127.0.0.1:7448"], ["tcp/10.0.0.1:7447"], "panda")
+    with pytest.raises(ValueError, match="needs the lab's certificates"):
+        router.router_config(None, ["tls/10.0.0.1:7448"], ["tcp/127.0.0.1:7447"], "panda")
+    certs.make_server(tmp_path, ["10.0.0.1"])
+    conf = router.router_config(str(tmp_path / "server"), ["tls/10.0.0.1:7448"], ["tcp/127.0.0.1:7447"], "panda")
+    assert conf["mode"] == "router" and conf["access_control"]["default_permission"] == "deny"
+    assert conf["connect"]["retry"]["period_max_ms"] == 1000
