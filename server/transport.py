@@ -60,7 +60,9 @@ def server_session_config(keys: keys_mod.Keys, listen: str, network: NetworkConf
     The router is the server's own session, not a process beside it: one process to start, the access
     control guards the very session that hosts the queryables (the server's own traffic is local to the
     router, never filtered, never one hop further), and the routing itself runs on Zenoh's threads, not
-    the loop's (``vilc bench router`` measures what 8 viewers cost the tick)."""
+    the loop's. Each state put is routed to every subscriber's link, though: with many viewers run
+    ``vilc router`` beside a plain loopback server instead (vilc.tools.router; ``vilc bench router``
+    measures both)."""
     net = network or NetworkConfig()
     tls = session_mod.TlsFiles.from_dir(net.tls_dir) if net.tls_dir else None
     return session_mod.session_config(
