@@ -146,8 +146,8 @@ def test_a_viewer_reads_state_but_its_commands_are_dropped(lab):
         seen = {{"cmd": [], "view": []}}
         lease = cmd.keys.lease
         for who, arm in (("cmd", cmd), ("view", view)):
-            arm.transport.session.liveliness().declare_subscriber(
-                lease + "/**", lambda sample, who=who: seen[who].append(str(sample.key_expr)))
+            arm.transport.session.liveliness().declare_subscriber(  # history: also tokens declared before it
+                lease + "/**", lambda sample, who=who: seen[who].append(str(sample.key_expr)), history=True)
         tokens = [cmd.transport.session.liveliness().declare_token(lease + "/alice"),
                   view.transport.session.liveliness().declare_token(lease + "/bob")]
         time.sleep(1.0)
