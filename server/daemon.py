@@ -33,7 +33,7 @@ from vilc.server.model import RobotModel
 from vilc.server.skills import build as build_mod
 from vilc.server.skills import validate as v
 from vilc.server.skills.engine import Engine
-from vilc.server.streams import NoticeLimiter, StreamGate, to_sample
+from vilc.server.streams import NoticeLimiter, StreamGate, notice_key, to_sample
 from vilc.server.telemetry import Telemetry
 from vilc.server.transport import Handlers, ServerTransport
 
@@ -211,7 +211,7 @@ class Server:
         except (Refusal, codec.CodecError) as exc:
             self.engine.inbox.refused += 1
             field, reason = (exc.field, exc.reason) if isinstance(exc, Refusal) else ("payload", str(exc))
-            if self.transport is not None and self.notices.allow(field + reason[:40]):
+            if self.transport is not None and self.notices.allow(notice_key(field, reason)):
                 notice = skill_pb2.StreamNotice(skill_id=msg.skill_id if msg else 0, sender=msg.sender if msg else 0,
                                                 seq=msg.seq if msg else 0, field=field, reason=reason,
                                                 refused_total=self.engine.inbox.refused & limits.UINT32_MAX)

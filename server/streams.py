@@ -14,6 +14,7 @@ layer clips it and counts the clip.
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Callable
 
@@ -160,6 +161,15 @@ def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, desc: RobotDescription
     if gate is not None and s.position is not None:
         gate.accepted(skill.id, s.position, s.rotation)
     return s
+
+
+_NUMBERS = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf")
+
+
+def notice_key(field: str, reason: str) -> str:
+    """What a notice is rate-limited by: the field and the reason with its numbers left out, so that a
+    flood of messages that differ only in their values (a seq, a position) counts as one reason."""
+    return field + "|" + _NUMBERS.sub("#", reason)[:80]
 
 
 class NoticeLimiter:

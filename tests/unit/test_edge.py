@@ -22,7 +22,7 @@ from vilc.server.daemon import check_gripper, guarded, refuse_if_full
 from vilc.server.errors import Refusal
 from vilc.server.skills import build, validate as v
 from vilc.server.skills.engine import Inbox
-from vilc.server.streams import NoticeLimiter, StreamGate, rotation_angle, to_sample
+from vilc.server.streams import NoticeLimiter, StreamGate, notice_key, rotation_angle, to_sample
 from vilc.server.telemetry import Telemetry
 from vilc.server.transport import ServerTransport
 
@@ -327,6 +327,17 @@ def test_per_sender_and_per_reason_state_stays_under_its_cap():
     assert len(limiter) == limits.MAX_NOTICE_KEYS
     assert inbox.seen(20_000, 1) and not inbox.seen(1, 1)  # the least recently heard went first
     assert not limiter.allow("pose.position20000")  # the newest reasons are still rate-limited
+
+
+def test_refusals_that_differ_only_in_their_numbers_share_one_notice_budget():
+    limiter = NoticeLimiter()
+    keys = {notice_key("seq", f"{seq} is not above {seq + 7}, the last one accepted from sender 1f")
+            for seq in range(1, 5000)}
+    assert len(keys) == 1
+    assert [limiter.allow(k) for k in sorted(keys) * 3] == [True, False, False]
+    assert notice_key("pose.position", "[0.1, -2e-3, nan] is outside the skill's virtual walls") == \
+        notice_key("pose.position", "[0.4, 5, 1e+308] is outside the skill's virtual walls")
+    assert notice_key("q[3]", "x") != notice_key("q[4]", "x")  # the field is part of the key
 
 
 # ------------------------------------------------------------------------------ 8. the pending handover
