@@ -265,6 +265,41 @@ def test_to_sample_returns_a_finite_sample_or_refuses(msg, skill, mode):
         assert np.linalg.norm(sample.position - ARM[0]) <= 0.1 + 1e-9
 
 
+def _pose_stream_request() -> skill_pb2.SkillRequest:
+    return skill_pb2.SkillRequest(pose_stream=skill_pb2.PoseStream(velocity_feedforward=True),
+                                  cartesian_impedance=skill_pb2.CartesianImpedance(stiffness=[500] * 6, variable=True))
+
+
+@pytest.fixture(scope="module")
+def harness():
+    """An in-process engine (MuJoCo backend, no network)."""
+    from tests.unit.harness import Harness
+
+    return Harness()
+
+
+@FAST
+@given(messages(stream_pb2.StreamTarget.DESCRIPTOR), st.sampled_from([0, 1, (1 << 32) - 1, (1 << 63), (1 << 64) - 1]))
+def test_whatever_stream_message_arrives_the_tick_never_raises(harness, msg, seq):
+    """The probe's crash class: a value the edge accepted that the tick (telemetry included) cannot store."""
+    h = harness
+    if h.engine.current.id == 0:  # none yet, or a hostile sample ended the last one: stream to a new one
+        h.submit(_pose_stream_request())
+        h.run(1)
+    msg.skill_id = h.engine.current.id
+    msg.seq = msg.seq or seq
+    inbox = h.engine.inbox
+    gate = StreamGate(config_mod.StreamGateConfig(), lambda: (h.model.position.copy(), h.model.rotation.copy()))
+    try:
+        inbox.offer(to_sample(msg, h.engine.stream_target(msg.skill_id), PANDA, inbox, gate))
+    except Refusal:
+        inbox.refused += 1
+    inbox.arrived(msg.sender, msg.seq)
+    h.run(3)  # raises if the tick cannot take it
+    cols = codec.state_columns(h.telemetry.history(seconds=0.003))
+    assert np.all(np.isfinite(cols["tau_c"])) and np.all(np.abs(cols["tau_c"]) <= PANDA.tau_max + 1e-9)
+
+
 @pytest.mark.parametrize("cls", [sim_pb2.SimRequest, state_pb2.HistoryRequest])
 def test_the_descriptor_strategy_reaches_every_field(cls):
     """A guard on the strategy itself: each field of the request types gets set in some example."""
