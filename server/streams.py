@@ -45,7 +45,7 @@ def present_fields(msg: stream_pb2.StreamTarget) -> list[str]:
 
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """The angle [rad] of the rotation from ``R_a`` to ``R_b``, in [0, pi]."""
-    c = (float(R_a.ravel() @ R_b.ravel()) - 1.0) / 2.0  # (trace(R_a^T R_b) - 1) / 2
+    c = (float(np.vdot(R_a, R_b)) - 1.0) / 2.0  # (trace(R_a^T R_b) - 1) / 2
     return math.acos(max(-1.0, min(1.0, c)))
 
 
@@ -54,13 +54,15 @@ def clip_pose(p_ref: np.ndarray, R_ref: np.ndarray, p: np.ndarray, R: np.ndarray
     """``(p, R)`` moved toward ``(p_ref, R_ref)`` until within ``max_m`` [m] and ``max_rad`` [rad]
     of it (along the straight line and the geodesic); and whether each part was clipped."""
     d = p - p_ref
-    dist = math.sqrt(float(d @ d))
-    clip_p = dist > max_m
+    dist2 = float(d @ d)
+    clip_p = dist2 > max_m * max_m
     if clip_p:
-        p = p_ref + d * (max_m / dist)
-    angle = rotation_angle(R_ref, R)
-    clip_r = angle > max_rad
+        p = p_ref + d * (max_m / math.sqrt(dist2))
+    # cos(angle) below cos(max_rad) means beyond it: no acos unless needed
+    cos_angle = (float(np.vdot(R_ref, R)) - 1.0) / 2.0
+    clip_r = cos_angle < math.cos(max_rad)
     if clip_r:
+        angle = rotation_angle(R_ref, R)
         R = R_ref @ pin.exp3(pin.log3(R_ref.T @ R) * (max_rad / angle))
     return p, R, clip_p, clip_r
 
