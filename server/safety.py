@@ -88,6 +88,11 @@ class Safety:
         self.rise_limited = False  # set per skill by the engine: True for varying stiffness
         self.floor = False  # and the learned-impedance guard's condition-1 floor
         self._has_prev = False
+        # Theorem 1's per-axis terms depend only on (zeta, mass): constant for the sqrt rule, so computed
+        # once per new value rather than every tick (the same numbers)
+        self._axes_key: bytes | None = None
+        self._floor = np.zeros(3)
+        self._damping_term = np.zeros(6)
         self._tmp = np.zeros(desc.dof)
         self._tmp2 = np.zeros(desc.dof)
 
@@ -125,10 +130,19 @@ class Safety:
         """Theorem 1's condition 1, alpha K_M <= K_D with d = 2 zeta sqrt(m k): k >= alpha² m / (4 zeta²)."""
         return self.alpha**2 * mass / (4.0 * zeta**2)
 
+    def _axis_terms(self, zeta: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(condition 1's floor (3,), zeta alpha sqrt(m) (6,)) for the impedance's (6,) zeta and mass."""
+        key = zeta.tobytes() + mass.tobytes()
+        if key != self._axes_key:
+            self._floor[:] = self.stiffness_floor(zeta[:3], mass[:3])
+            self._damping_term[:] = zeta * self.alpha * np.sqrt(mass)
+            self._axes_key = key
+        return self._floor, self._damping_term
+
     def _limit_floor(self, imp: Impedance) -> None:
         """On the translational axes (the learned ones); rotational stiffness is the skill's constant."""
         k = imp.K.diagonal()[:3]
-        floor = self.stiffness_floor(imp.zeta[:3], imp.mass[:3])
+        floor, _ = self._axis_terms(imp.zeta, imp.mass)
         if _nz(k < floor):
             self.count("stiffness_rate")
             for i in range(3):
@@ -136,10 +150,13 @@ class Safety:
 
     def rise_bound(self, k: np.ndarray, zeta: np.ndarray, mass: np.ndarray) -> np.ndarray:
         """Theorem 1's largest allowed dk/dt per axis [stiffness unit / s]."""
+        return self._rise_bound(k, zeta * self.alpha * np.sqrt(mass))
+
+    def _rise_bound(self, k: np.ndarray, damping_term: np.ndarray) -> np.ndarray:
+        """:meth:`rise_bound` with its zeta alpha sqrt(m) given."""
         k = np.maximum(k, RISE_FLOOR)
-        a = self.alpha
         sk = np.sqrt(k)
-        return 2.0 * a * sk ** 3 / (sk + zeta * a * np.sqrt(mass))
+        return 2.0 * self.alpha * sk ** 3 / (sk + damping_term)
 
     def _limit_rise(self, imp: Impedance) -> None:
         K = imp.K
@@ -147,7 +164,7 @@ class Safety:
         rise = K.diagonal() - k_prev
         if _nz(rise <= 0.0) == rise.size:  # constant or falling: nothing to limit
             return
-        allowed = self.rise_bound(k_prev, imp.zeta, imp.mass) * self.dt
+        allowed = self._rise_bound(k_prev, self._axis_terms(imp.zeta, imp.mass)[1]) * self.dt
         over = rise > allowed
         if not _nz(over):
             return

@@ -156,3 +156,27 @@ def test_a_diagonal_damping_of_a_full_stiffness_is_clipped_like_its_eigenvalues(
     BlockClip(lo[0], hi[0])(ref[:3, :3])
     BlockClip(lo[3], hi[3])(ref[3:, 3:])
     assert np.allclose(imp.D, ref, atol=1e-9)
+
+
+def test_the_rise_limit_follows_a_changing_apparent_mass_tick_by_tick(panda):
+    """Theorem 1's per-axis terms are kept per (zeta, mass) value: with the mass changing every other tick
+    (the ratio rule's Lambda) each tick's limited stiffness is k_prev + rise_bound(k_prev, zeta, m) dt."""
+    s = Safety(panda, SafetyConfig(), 0.001)
+    s.new_skill(rise_limited=True, floor=True)
+    imp = Impedance()
+    k_prev = None
+    for i in range(40):
+        imp.K[:] = np.diag([150.0 if i == 0 else 1500.0] * 3 + [30.0] * 3)
+        imp.zeta[:] = 0.7
+        imp.mass[:] = [2.0, 3.0, 4.0, 0.1, 0.1, 0.1] if (i // 2) % 2 else [5.0, 1.0, 2.0, 0.2, 0.2, 0.2]
+        s.limit_stiffness(imp)
+        k = imp.K.diagonal().copy()
+        if k_prev is not None:
+            bound = s.rise_bound(k_prev, imp.zeta, imp.mass) * 0.001
+            expected = np.where(np.diag([1500.0] * 3 + [30.0] * 3).diagonal() - k_prev > bound, k_prev + bound,
+                                [1500.0] * 3 + [30.0] * 3)
+            np.testing.assert_array_equal(k, expected)
+        else:  # the first tick: condition 1's floor for these masses raises the 150 N/m asked for
+            np.testing.assert_array_equal(k[:3], np.maximum(150.0, s.stiffness_floor(imp.zeta[:3], imp.mass[:3])))
+        k_prev = k
+    assert _count(s, "stiffness_rate") >= 5  # the limit (and the floor) acted on several ticks
