@@ -122,9 +122,12 @@ class MujocoBackend(Backend):
             delta = self._grip_goal - self.gripper_target
             self.gripper_target = self._grip_goal if abs(delta) <= step else self.gripper_target + np.sign(delta) * step
         d.ctrl[self.grip_act] = self.gripper_target
-        for _ in range(self.substeps):
-            self._apply_wrench()
-            mujoco.mj_step(m, d)
+        if self.wrench is None:
+            mujoco.mj_step(m, d, nstep=self.substeps)  # one call for the sub-steps (MuJoCo loops them itself)
+        else:
+            for _ in range(self.substeps):  # the wrench's application point moves with its body
+                self._apply_wrench()
+                mujoco.mj_step(m, d)
         self.time += self.tick_s
         if self.wrench is not None and self.time >= self.wrench.until - 1e-12:
             self.wrench = None
