@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vilc.client import poses
-from vilc.client.errors import ProtocolError, ServerGone, SkillFailed, Timeout, refusal
+from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.stream import ImpedanceStream, JointStreamHandle, TorqueStream
 from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls

@@ -104,20 +104,12 @@ class Keys:
         return f"{self.root}/alive"
 
     @property
-    def lease(self) -> str:
-        """Prefix of the commanding client's liveliness token ``lease/<client-id>``."""
-        return f"{self.root}/lease"
-
-    @property
-    def lease_all(self) -> str:
-        return f"{self.root}/lease/**"
-
-    @property
     def robot_ops(self) -> str:
         return f"{self.root}/robot"
 
     @property
     def lease(self) -> str:
+        """The lease queryable (take, release); commanders' tokens live under it, ``lease/<client-id>``."""
         return f"{self.root}/lease"
 
     @property

@@ -36,9 +36,9 @@ MODES = ("peer", "client", "router")
 SECURE_PROTOCOLS = ("tls", "quic")
 #: locators whose address is a filesystem path (always local)
 LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe")
-#: a reliable message (a status, a reply) that cannot be queued toward a peer for this long closes that peer's
-#: link [µs]: a dead or stalled client must not hold up the router's reliable traffic (and the server's outbox
-#: behind it) for long; as long as the link lease, so a live client is cut only when it would lose it anyway
+#: router and client modes: a reliable message (a query's reply) that cannot be queued toward a peer for this
+#: long closes that peer's link [µs]: a dead or stalled workstation must not hold up the router's reliable
+#: traffic for long; as long as the link lease, so a live client is cut only when it would lose it anyway
 BLOCK_CLOSE_US = 1_000_000
 
 #: Zenoh's link lease (announced to the other side, which judges this side by it) and keep-alives per
@@ -309,8 +309,7 @@ def session_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] 
         "transport": {"link": {"tx": {"queue": {
             "size": {"control": 2, "real_time": 16, "interactive_high": 2, "interactive_low": 2, "data_high": 2,
                      "data": 4, "data_low": 2, "background": 2},
-            "congestion_control": {"drop": {"wait_before_drop": 50, "max_wait_before_drop_fragments": 50000},
-                                   "block": {"wait_before_close": BLOCK_CLOSE_US}},
+            "congestion_control": {"drop": {"wait_before_drop": 50, "max_wait_before_drop_fragments": 50000}},
         }}}},
     }
     link = conf["transport"]["link"]
@@ -320,6 +319,8 @@ def session_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] 
         if not 100 <= int(link_lease_ms) <= 600_000:
             raise ValueError(f"link_lease_ms: {link_lease_ms} is outside [100, 600000] ms")
         link["tx"].update(lease=int(link_lease_ms), keep_alive=KEEP_ALIVE)
+    if mode != "peer":  # across machines: a dead peer's full queue must not hold reliable traffic for long
+        link["tx"]["queue"]["congestion_control"]["block"] = {"wait_before_close": BLOCK_CLOSE_US}
     if mode == "client":
         # one attempt, bounded: a client pointed at nothing fails in open_timeout_ms, not 10 s later
         conf["connect"].update(timeout_ms=int(open_timeout_ms), exit_on_failure=True)

@@ -110,8 +110,12 @@ class ServerTransport:
         s = self.session
         self.pub_state = s.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP,
                                              priority=zenoh.Priority.REAL_TIME, express=True)
-        self.pub_status = s.declare_publisher(keys.status, congestion_control=zenoh.CongestionControl.BLOCK,
-                                              reliability=zenoh.Reliability.RELIABLE)
+        # Statuses are reliable but never block: a put that waits for a dead client's full queue stalls the
+        # router (and every other client's link) until that client's link is closed. They have a priority
+        # of their own, so no bulk reply (history) or state burst fills the queue they wait in: only a
+        # client that reads nothing at all misses one.
+        self.pub_status = s.declare_publisher(keys.status, congestion_control=zenoh.CongestionControl.DROP,
+                                              priority=zenoh.Priority.DATA_HIGH, reliability=zenoh.Reliability.RELIABLE)
         # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
