@@ -109,7 +109,11 @@ class Arm:
         self._t = ClientTransport(connect, robot, tls=tls, insecure=insecure)
         self.keys = self._t.keys
         self._cond = threading.Condition()
+        # the newest state: its seq, and the message — decoded only when read (``_raw`` until then), so a
+        # 1 kHz stream (several kHz in lockstep) costs a byte compare per state, not a protobuf decode
         self._latest: state_pb2.State | None = None
+        self._raw: bytes | None = None
+        self._seq: int | None = None
         self._latest_wall = 0.0
         self._cache: ArmState | None = None
         self._results: dict[int, SkillResult] = {}
@@ -132,23 +136,45 @@ class Arm:
 
     # ------------------------------------------------------------------ subscriptions
     def _on_state(self, payload: bytes) -> None:
-        try:
-            msg = codec.decode(state_pb2.State, payload, what="state")
-        except codec.CodecError:
-            self.bad_messages += 1
+        seq = codec.state_seq(payload)
+        if seq is None:  # not the server's fixed layout: decode it now (it may not be a State at all)
+            try:
+                msg = codec.decode(state_pb2.State, payload, what="state")
+            except codec.CodecError:
+                self.bad_messages += 1
+                return
+            self.accept_state(msg)
             return
-        self.accept_state(msg)
+        with self._cond:
+            if self._newer(seq):
+                self._raw, self._seq = payload, seq
+            self._cond.notify_all()
 
     def accept_state(self, msg: state_pb2.State) -> None:
         """Take a state that arrived another way (a lockstep step's reply) if it is the newest."""
         with self._cond:
-            if (self._latest is None or msg.seq >= self._latest.seq or msg.seq + 1000 < self._latest.seq
-                    or self._restarted):
-                self._latest = msg
-                self._restarted = False
-                self._latest_wall = time.monotonic()
-                self._cache = None
+            if self._newer(msg.seq):
+                self._latest, self._raw, self._seq = msg, None, msg.seq
             self._cond.notify_all()
+
+    def _newer(self, seq: int) -> bool:
+        """Under the lock: whether a state ``seq`` is the newest; if so the cached reading is dropped."""
+        if not (self._seq is None or seq >= self._seq or seq + 1000 < self._seq or self._restarted):
+            return False
+        self._restarted = False
+        self._latest_wall = time.monotonic()
+        self._cache = None
+        return True
+
+    def _message(self) -> state_pb2.State:
+        """Under the lock: the newest State, decoded now if it arrived as bytes."""
+        if self._raw is not None:
+            try:
+                self._latest = codec.decode(state_pb2.State, self._raw, what="state")
+            except codec.CodecError:  # a stranger's bytes that look like ours: keep the last good state
+                self.bad_messages += 1
+            self._raw = None
+        return self._latest
 
     def _on_status(self, payload: bytes) -> None:
         try:
@@ -188,7 +214,7 @@ class Arm:
 
     def _wait_first_state(self, start: float, timeout: float, connect_timeout: float) -> None:
         with self._cond:
-            while self._latest is None:
+            while self._seq is None:
                 waited = time.monotonic() - start
                 lonely = waited >= connect_timeout and not self._t.connected()
                 if waited >= timeout or lonely:
@@ -246,7 +272,7 @@ class Arm:
         """The newest state (non-blocking)."""
         with self._cond:
             if self._cache is None:
-                self._cache = ArmState.from_message(self._latest)
+                self._cache = ArmState.from_message(self._message())
             return self._cache
 
     def get_joints(self) -> np.ndarray:
@@ -261,14 +287,14 @@ class Arm:
         """Block until a state with ``seq >= min_seq`` arrived."""
         deadline = time.monotonic() + timeout
         with self._cond:
-            while self._latest.seq < min_seq:
+            while self._seq < min_seq:
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise Timeout(f"no state with seq >= {min_seq} within {timeout:g} s (newest {self._latest.seq})")
+                    raise Timeout(f"no state with seq >= {min_seq} within {timeout:g} s (newest {self._seq})")
                 if self.stepper is not None:
                     self._cond.release()
                     try:
-                        self.stepper.step(max(1, min(100, min_seq - self._latest.seq)))
+                        self.stepper.step(max(1, min(100, min_seq - self._seq)))
                     finally:
                         self._cond.acquire()
                 else:

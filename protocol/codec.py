@@ -301,6 +301,18 @@ def states_to_records(states: list[state_pb2.State]) -> np.ndarray:
     return out
 
 
+_SEQ_OFFSET = LAYOUT.slots["seq"].offset
+_SEQ_PREFIX = LAYOUT.template[:_SEQ_OFFSET]  # the version and the tags before seq: the same in every record
+
+
+def state_seq(data: bytes) -> int | None:
+    """The ``seq`` of an encoded State in this side's fixed layout, read without decoding it (a client can
+    keep the newest of a 1 kHz stream and decode only what it reads); None for any other bytes."""
+    if len(data) != LAYOUT.size or data[:_SEQ_OFFSET] != _SEQ_PREFIX:
+        return None
+    return int.from_bytes(data[_SEQ_OFFSET:_SEQ_OFFSET + 8], "little")
+
+
 def record_seqs(records: np.ndarray) -> np.ndarray:
     """The ``seq`` of each encoded State in an (N, size) uint8 array, shape (N,)."""
     slot = LAYOUT.slots["seq"]

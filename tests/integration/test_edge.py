@@ -182,14 +182,14 @@ def test_every_skill_query_from_racing_clients_is_answered(rig):
     goto = skill_pb2.SkillCommand(start=skill_pb2.SkillRequest(
         min_jerk_joints=skill_pb2.MinJerkJoints(q_goal=HOME, duration=1.0), joint_impedance=skill_pb2.JointImpedance()))
     failures: list[BaseException] = []
-    answered = [0]
+    answered: list[int] = []  # appended to (atomic); `answered[0] += 1` from three threads loses counts
 
     def client(k: int) -> None:
         for i in range(60):
             cmd = goto if i % 3 == 0 else skill_pb2.SkillCommand(stop=skill_pb2.StopSkill(skill_id=i + k))
             try:
                 codec.decode(skill_pb2.SkillReply, arm.transport.query(arm.keys.skill, codec.encode(cmd), 10.0))
-                answered[0] += 1
+                answered.append(i)
             except Timeout as exc:
                 failures.append(exc)
 
@@ -199,7 +199,7 @@ def test_every_skill_query_from_racing_clients_is_answered(rig):
     for t in threads:
         t.join()
     arm.stop_skill()
-    assert not failures and answered[0] == 180
+    assert not failures and len(answered) == 180
 
 
 @pytest.mark.timeout(180)

@@ -120,3 +120,14 @@ def test_generated_code_is_not_stale():
     from vilc.protocol import regen
 
     assert regen.main(["--check"]) == 0, "generated *_pb2.py are stale: run python -m vilc.protocol.regen"
+
+
+def test_state_seq_is_read_without_decoding_and_only_from_our_layout():
+    enc = codec.StateEncoder()
+    enc.seq[0] = 123456789012
+    data = enc.tobytes()
+    assert codec.state_seq(data) == 123456789012 == state_pb2.State.FromString(data).seq
+    assert codec.state_seq(data[:-1]) is None  # truncated
+    assert codec.state_seq(b"\x00" + data[1:]) is None  # another version byte
+    foreign = state_pb2.State(seq=5, q=[0.0] * 7)
+    assert codec.state_seq(codec.encode(foreign)) is None  # a State in another layout: the caller decodes it
