@@ -41,7 +41,7 @@ log = logging.getLogger("vilc.server.transport")
 MAX_PUBLISH_BACKLOG = 100
 #: stream messages kept between two takes (newest wins), and the shortest interval between takes
 STREAM_RING = 16
-STREAM_MIN_INTERVAL_S = 2e-4
+STREAM_MIN_INTERVAL_S = 5e-4  # two per tick at most: the tick takes one (newest wins)
 #: the longest a handler waits for the loop to be between ticks (a stalled loop must not stall replies)
 SLACK_WAIT_S = 0.005
 #: realtime: queries wait in a Zenoh-side ring per key (no GIL taken when one arrives) and one thread
