@@ -32,20 +32,21 @@ class Limit:
 
 
 #: per key name (``sim/<op>`` by op). Generous for what clients do (a lockstep client steps thousands of
-#: times a second; a script submits a few skills a second), tight where a query is costly (render).
+#: times a second, a test submits a hundred skills at once), tight where a query is costly (render).
+#: They bound floods; what keeps a flood's handling off the tick is that it runs between ticks.
 DEFAULT_LIMITS: dict[str, Limit] = {
-    "skill": Limit(500.0, 200.0),
-    "history": Limit(50.0, 20.0),
-    "info": Limit(100.0, 50.0),
-    "robot": Limit(50.0, 20.0),
-    "sim/step": Limit(10_000.0, 1000.0),
-    "sim/release": Limit(1000.0, 100.0),
-    "sim/reset": Limit(200.0, 50.0),
-    "sim/render": Limit(10.0, 5.0),
-    "sim/apply_wrench": Limit(1000.0, 200.0),
-    "sim/clear_wrench": Limit(1000.0, 200.0),
-    "sim/body_pose": Limit(1000.0, 200.0),
-    "sim/set_body_pose": Limit(1000.0, 200.0),
+    "skill": Limit(2000.0, 1000.0),
+    "history": Limit(200.0, 100.0),
+    "info": Limit(400.0, 200.0),
+    "robot": Limit(100.0, 50.0),
+    "sim/step": Limit(10_000.0, 2000.0),
+    "sim/release": Limit(2000.0, 500.0),
+    "sim/reset": Limit(1000.0, 200.0),
+    "sim/render": Limit(20.0, 10.0),
+    "sim/apply_wrench": Limit(2000.0, 500.0),
+    "sim/clear_wrench": Limit(2000.0, 500.0),
+    "sim/body_pose": Limit(2000.0, 500.0),
+    "sim/set_body_pose": Limit(2000.0, 500.0),
 }
 #: what a query may cost beyond its count, per key (a sender gets PER_SENDER_FRACTION of it): history
 #: in states sent. A whole 30 s ring is 30 000 states (52 MB, which one sender may fetch at once); a

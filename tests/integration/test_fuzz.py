@@ -77,14 +77,14 @@ def _ask(session, key: str, payload: bytes, n: int = 1, timeout: float = 10.0) -
 @pytest.mark.realtime
 def test_a_burst_of_info_queries_is_answered_and_the_excess_refused_with_the_limit(server):
     s, session, k = server
-    answers = _ask(session, k.info, b"", n=400)
+    answers = _ask(session, k.info, b"", n=1000)
     assert all(len(a) == 1 for a in answers)  # every one answered, once
     ok = [a for (a,) in answers if a[0] == "ok"]
     refused = [codec.decode(common_pb2.Refusal, b) for kind, b in (a for (a,) in answers) if kind == "err"]
-    # queries that name no sender share half the key's budget: a burst of 25, and 50/s refilled meanwhile
-    assert 25 <= len(ok) < 150
-    assert len(ok) + len(refused) == 400
-    assert refused[0].reason.startswith("rate limit 50/s per sender on key vilc/panda/info exceeded")
+    # queries that name no sender share half the key's budget: a burst of 100, and 200/s refilled meanwhile
+    assert 100 <= len(ok) < 600
+    assert len(ok) + len(refused) == 1000
+    assert refused[0].reason.startswith("rate limit 200/s per sender on key vilc/panda/info exceeded")
     assert s.alive()
 
 
@@ -99,11 +99,11 @@ def test_an_empty_history_range_gets_an_empty_batch(server):
 @pytest.mark.realtime
 def test_a_burst_of_history_queries_is_answered_and_the_excess_refused(server):
     _, session, k = server
-    answers = _ask(session, k.history, codec.encode(state_pb2.HistoryRequest(seconds=2.0)), n=60, timeout=30.0)
+    answers = _ask(session, k.history, codec.encode(state_pb2.HistoryRequest(seconds=2.0)), n=150, timeout=30.0)
     assert all(answers)  # every query answered
     served = [a for a in answers if a[-1][0] == "ok"]
     refused = [codec.decode(common_pb2.Refusal, a[-1][1]).reason for a in answers if a[-1][0] == "err"]
-    assert len(served) >= 10 and refused  # the sender's share of the key's burst passes, the rest is refused
+    assert len(served) >= 15 and refused  # the sender's share of the budgets passes, the rest is refused
     assert all(r.startswith("rate limit ") and "on key vilc/panda/history exceeded" in r for r in refused), refused
     assert all(codec.state_batch_records(b).shape[0] > 0 for a in served for _, b in a)
 

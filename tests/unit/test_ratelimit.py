@@ -28,8 +28,8 @@ def test_a_key_is_refused_beyond_its_burst_with_the_limit_named():
     answers = [adm.check("info", 0, b"abc"[i % 3:i % 3 + 1]) for i in range(burst + 5)]
     assert all(a is None for a in answers[:burst])
     refused = [a for a in answers[burst:] if a is not None]
-    assert len(refused) >= 4  # the bucket refills by 0.1 per ms meanwhile, at most one more passes
-    assert _reason(refused[0]).startswith("rate limit 100/s on key vilc/panda/info exceeded")
+    assert len(refused) >= 3  # the bucket refills by 0.4 per ms meanwhile, at most two more pass
+    assert _reason(refused[0]).startswith("rate limit 400/s on key vilc/panda/info exceeded")
     assert codec.decode(common_pb2.Refusal, refused[0]).field == "rate"
     assert adm.refused_rate == len(refused)
     assert adm.check("skill", 0) is None  # another key has its own bucket
