@@ -6,6 +6,7 @@ the target gate and the Cartesian law's error clip."""
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 import types
@@ -17,7 +18,7 @@ import pytest
 from tests.unit.harness import Harness
 from vilc.protocol import codec, common_pb2, geometry, limits, model_pb2, robot_pb2, skill_pb2, stream_pb2
 from vilc.server import config as config_mod
-from vilc.server.daemon import busy, check_gripper, guarded
+from vilc.server.daemon import check_gripper, guarded, refuse_if_full
 from vilc.server.errors import Refusal
 from vilc.server.skills import build, validate as v
 from vilc.server.skills.engine import Inbox
@@ -278,12 +279,41 @@ def test_a_handler_that_raises_still_answers_its_query_with_a_refusal():
 
 
 def test_loop_work_is_queued_up_to_a_limit_and_cannot_raise_into_the_loop():
-    busy(limits.MAX_PENDING_STEPS - 1, limits.MAX_PENDING_STEPS, "steps")
-    r = _refusal(lambda: busy(limits.MAX_PENDING_STEPS, limits.MAX_PENDING_STEPS, "steps"))
+    refuse_if_full(limits.MAX_PENDING_STEPS - 1, limits.MAX_PENDING_STEPS, "steps")
+    r = _refusal(lambda: refuse_if_full(limits.MAX_PENDING_STEPS, limits.MAX_PENDING_STEPS, "steps"))
     assert r.field == "op" and f"the limit is {limits.MAX_PENDING_STEPS}" in r.reason
     ran = []
     guarded(lambda: (ran.append(1), 1 / 0), "a reply")()  # logged, not raised
     assert ran == [1]
+
+
+# ------------------------------------------------------------------------------ 6. nothing slow on the loop thread
+@pytest.mark.timeout(120)
+def test_pictures_are_drawn_in_another_process_and_the_loop_only_copies_joints(monkeypatch):
+    import mujoco
+
+    h = Harness()
+
+    def no_gl_here(*a, **kw):  # creating a GL context held the GIL (and so the loop) for up to 0.6 s
+        raise AssertionError("a renderer was created in the server's process")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl_here)
+    times = []
+    for _ in range(200):
+        t0 = time.perf_counter_ns()
+        snap = h.backend.snapshot_for_render()  # the only part on the loop thread
+        times.append(time.perf_counter_ns() - t0)
+    assert min(times) < 50_000  # [ns]: a copy of three small arrays, not of MjData
+    try:
+        png = h.backend.render(32, 24, "front", snap)
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+        with pytest.raises(Refusal, match="no camera 'nope'"):
+            h.backend.render(32, 24, "nope", snap)
+        worker = h.backend._renderer
+        assert worker._proc.pid != os.getpid() and worker._proc.poll() is None
+    finally:
+        h.backend.stop()
+    assert worker._proc is None  # stopped with the backend
 
 
 # ------------------------------------------------------------------------------ 7. bounded memory
@@ -371,6 +401,18 @@ def test_the_gate_in_refuse_mode_names_the_field_and_the_limit():
     gate.accepted(1, np.array([0.05, 0, 0]), np.eye(3))
     r = _refusal(lambda: gate.check(1, np.array([0.05, 0.09, 0]), np.eye(3), inbox))
     assert r.field == "pose.position" and "stream_gate.max_jump_m) is 0.05 m" in r.reason and inbox.jump == 1
+
+
+def test_the_gate_and_the_error_clip_are_configured_and_checked():
+    cfg = config_mod.load(overrides=[{"stream_gate": {"mode": "refuse", "max_jump_m": 0.02},
+                                      "safety": {"max_position_error": 0.05}}])
+    assert (cfg.stream_gate.mode, cfg.stream_gate.max_jump_m, cfg.safety.max_position_error) == ("refuse", 0.02, 0.05)
+    assert build.max_pose_error(build.BuildContext(None, cfg)) == (0.05, 0.5)
+    for bad, match in (({"stream_gate": {"mode": "ignore"}}, "clip, refuse"),
+                       ({"stream_gate": {"max_lead_rad": 0.0}}, "must be > 0"),
+                       ({"safety": {"max_rotation_error": 4.0}}, "must be <= pi")):
+        with pytest.raises(config_mod.ConfigError, match=match):
+            config_mod.load(overrides=[bad])
 
 
 def test_an_old_seq_is_refused_per_sender_and_counted():
