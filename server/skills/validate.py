@@ -102,11 +102,11 @@ def twist(field: str, values: Sequence[float]) -> np.ndarray:
 def vector(field: str, values: Sequence[float], n: int | tuple[int, ...], *, lower: float | None = None,
            upper: float | None = None) -> np.ndarray:
     """A finite float vector of length ``n`` (or one of the lengths in ``n``), optionally bounded."""
-    vals = list(values)
     sizes = (n,) if isinstance(n, int) else n
-    if len(vals) not in sizes:
+    if len(values) not in sizes:  # before any copy: a hostile 100 000 values took 2 ms of GIL to list
         want = " or ".join(str(s) for s in sizes)
-        raise Refusal(field, f"has {len(vals)} values; expected {want}")
+        raise Refusal(field, f"has {len(values)} values; expected {want}")
+    vals = list(values)
     if len(vals) <= 64:  # stream messages: plain Python is several times faster than numpy here
         for i, x in enumerate(vals):
             x = float(x)

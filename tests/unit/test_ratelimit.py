@@ -77,3 +77,18 @@ def test_history_is_charged_by_the_states_it_asks_for_from_the_senders_share():
     with pytest.raises(Refusal, match="rate limit 12000 states/s on key vilc/panda/history exceeded"):
         adm.charge("history", 1000, b"c")  # ...and the key's whole budget is spent now
     adm.charge("skill", 1e9)  # no cost budget on other keys
+
+
+def test_a_vector_of_the_wrong_length_is_refused_before_it_is_copied():
+    """A hostile repeated field of 100 000 values cost 2 ms of GIL to list before its length was checked."""
+    from vilc.server.skills import validate
+
+    class Huge:  # a repeated field that must not be walked
+        def __len__(self):
+            return 100_000
+
+        def __iter__(self):
+            raise AssertionError("iterated before the length check")
+
+    with pytest.raises(Refusal, match="has 100000 values; expected 7"):
+        validate.vector("q", Huge(), 7)
