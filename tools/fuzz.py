@@ -586,40 +586,37 @@ def flood(stranger: Stranger, gen: Generator, arm: Arm, n: int, rate_hz: float, 
     return time.perf_counter() - t0
 
 
-def loop_window(reader: HistoryReader, seconds: float, work=None) -> dict:
-    """The loop's rate and deadline misses over ``seconds`` (while ``work(seconds)`` runs, if given)."""
+def cpu_s(pid: int) -> float:
+    """CPU time [s] the process used so far (user + system, /proc/<pid>/stat)."""
+    import os
+
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def loop_window(reader: HistoryReader, seconds: float, work=None, pid: int | None = None) -> dict:
+    """The loop's rate and deadline misses over ``seconds`` (while ``work(seconds)`` runs, if given),
+    with the CPU the server (``pid``) and this process used meanwhile and the machine's load: on a
+    shared machine the figures mean little without them."""
+    import os
+
     reader.fetch()
     seq0 = reader.next_seq - 1
     misses0 = reader.deadline_misses[-1][1] if reader.deadline_misses else 0
     t0 = reader.deadline_misses[-1][2] if reader.deadline_misses else time.time()
+    c0, own0, w0 = (cpu_s(pid) if pid else 0.0), time.process_time(), time.monotonic()
     if work is None:
         time.sleep(seconds)
     else:
         work(seconds)
+    wall = time.monotonic() - w0
+    c1, own1 = (cpu_s(pid) if pid else 0.0), time.process_time()
     reader.fetch()
     seq1, misses1, t1 = reader.deadline_misses[-1]
     return {"seconds": t1 - t0, "ticks": seq1 - seq0, "rate_hz": (seq1 - seq0) / (t1 - t0),
-            "deadline_misses": misses1 - misses0}
-
-
-def run(messages: int = 100_000, seed: int = 0, rate_hz: float = 1000.0, hostile_window_s: float = 10.0,
-        rss_bound_mib: float = 64.0, endpoint: str | None = None, server_pid: int | None = None,
-        warmup: int = 2000, clock: str = "realtime", log=print) -> dict:
-    """The fuzz run: a server of its own (or ``endpoint`` with ``server_pid``), a commanding client, and
-    ``messages`` hostile messages at ``rate_hz``; with ``hostile_window_s`` > 0 first the loop's rate
-    and deadline misses without hostile traffic, with 1 000 hostile messages a second, and with 1 000
-    info queries a second, each for that long. Returns the figures (see :func:`markdown_rows`)."""
-    from vilc.tools.embedded import EmbeddedServer
-
-    server = None
-    if endpoint is None:
-        server = EmbeddedServer(clock=clock, seed=seed)
-        endpoint, server_pid = server.endpoint, server.proc.pid
-    try:
-        return _run(endpoint, server_pid, server, messages, seed, rate_hz, hostile_window_s, rss_bound_mib, warmup, log)
-    finally:
-        if server is not None:
-            server.stop()
+            "deadline_misses": misses1 - misses0, "server_cpu": (c1 - c0) / wall, "client_cpu": (own1 - own0) / wall,
+            "load_average": os.getloadavg()[0]}
 
 
 class ServerDied(RuntimeError):
@@ -654,13 +651,13 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
         time.sleep(1.0)
         if window_s > 0:
             log(f"fuzz: the loop without hostile traffic, {window_s:g} s")
-            out["loop_quiet"] = loop_window(reader, window_s)
+            out["loop_quiet"] = loop_window(reader, window_s, pid=pid)
             log(f"fuzz: the loop under 1000 hostile messages/s, {window_s:g} s")
             out["loop_hostile"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, Generator(seed + 1), arm, int(1000 * s), 1000.0, on_tick=tick))
+                stranger, Generator(seed + 1), arm, int(1000 * s), 1000.0, on_tick=tick), pid=pid)
             log(f"fuzz: the loop under 1000 info queries/s, {window_s:g} s")
             out["loop_info"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick))
+                stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick), pid=pid)
             stranger.wait_all(QUERY_TIMEOUT_S + 5)
         # warm-up: the first messages allocate what the server keeps (caches, pools); growth counts after
         flood(stranger, gen, arm, min(warmup, messages), rate_hz, on_tick=tick)
@@ -729,12 +726,13 @@ def markdown_rows(r: dict, row) -> list[str]:
         base = max(q["deadline_misses"], 1)
         for label, w in (("1000 hostile messages/s", h), ("1000 info queries/s", i)):
             ratio = w["deadline_misses"] / base
+            load = f"; machine load {q.get('load_average', 0):.1f} / {w.get('load_average', 0):.1f}" if "load_average" in w else ""
             rows.append(row(f"loop under {label} vs none (rate, deadline misses)",
                             f"{w['rate_hz']:.0f} vs {q['rate_hz']:.0f} Hz, {w['deadline_misses']} vs "
-                            f"{q['deadline_misses']} ({ratio:.2f}×) in {w['seconds']:.0f} s each",
+                            f"{q['deadline_misses']} ({ratio:.2f}×) in {w['seconds']:.0f} / {q['seconds']:.0f} s{load}",
                             "≥ 990 Hz, ≤ 1.5×", w["rate_hz"] >= 990 and ratio <= 1.5))
     lim = r["limits"]
-    rows.append(row("fuzz: messages sent, replies, unanswered, crashes",
+    rows.append(row("fuzz: messages sent (loop windows included), answered, unanswered, crashes",
                     f"{r['messages']} sent ({r['queries']} queries), {r['answered']} answered "
                     f"({r['refused']} refused), {r['unanswered']} unanswered, {r['crashes']} crashes",
                     "0 unanswered, 0 crashes", r["unanswered"] == 0 and r["crashes"] == 0))
