@@ -619,6 +619,26 @@ def loop_window(reader: HistoryReader, seconds: float, work=None, pid: int | Non
             "load_average": os.getloadavg()[0]}
 
 
+def run(messages: int = 100_000, seed: int = 0, rate_hz: float = 1000.0, hostile_window_s: float = 10.0,
+        rss_bound_mib: float = 64.0, endpoint: str | None = None, server_pid: int | None = None,
+        warmup: int = 2000, clock: str = "realtime", log=print) -> dict:
+    """The fuzz run: a server of its own (or ``endpoint`` with ``server_pid``), a commanding client, and
+    ``messages`` hostile messages at ``rate_hz``; with ``hostile_window_s`` > 0 first the loop's rate
+    and deadline misses without hostile traffic, with 1 000 hostile messages a second, and with 1 000
+    info queries a second, each for that long. Returns the figures (see :func:`markdown_rows`)."""
+    from vilc.tools.embedded import EmbeddedServer
+
+    server = None
+    if endpoint is None:
+        server = EmbeddedServer(clock=clock, seed=seed)
+        endpoint, server_pid = server.endpoint, server.proc.pid
+    try:
+        return _run(endpoint, server_pid, server, messages, seed, rate_hz, hostile_window_s, rss_bound_mib, warmup, log)
+    finally:
+        if server is not None:
+            server.stop()
+
+
 class ServerDied(RuntimeError):
     pass
 
