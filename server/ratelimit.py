@@ -18,7 +18,10 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+
+import zenoh
 
 from vilc.protocol import codec, common_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2
 from vilc.server.bounded import LRU
@@ -167,6 +170,63 @@ class _KeyState:
         if not b.take(now, n):
             return self._refuse_sender
         return None if self.bucket.take(now, n) else self._refuse_key
+
+
+#: realtime: queries wait in a Zenoh-side ring per key and one thread answers them after each tick, for
+#: at most QUERY_BUDGET_S. A ring that overflows drops its oldest query, which Zenoh then closes
+#: unanswered: the rate limits keep the rings far from full.
+QUERY_RING = 256
+QUERY_BUDGET_S = 3e-4
+QUERY_IDLE_S = 0.002  # no tick for this long (start-up, a stalled robot): answer queries anyway
+
+
+class QueryPump:
+    """Answers queries between the loop's ticks: nothing runs Python when a query arrives (it waits in
+    a Rust-side ring), and the one thread that answers wakes when a tick has ended
+    (:attr:`tick_done`, set by the loop thread), so its GIL time falls in the loop's slack."""
+
+    def __init__(self) -> None:
+        self.rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
+        self.jobs: list[Iterator[None]] = []  # replies in progress (history), one part per round
+        self.tick_done = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vilc-queries", daemon=True)
+
+    def add(self, session: zenoh.Session, key: str, fn: Callable[[zenoh.Query], None]):
+        """Declare a queryable on ``key`` whose queries ``fn`` answers from this pump's thread."""
+        q = session.declare_queryable(key, zenoh.handlers.RingChannel(QUERY_RING))
+        self.rings.append((q.handler, fn))
+        return q
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.tick_done.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.tick_done.wait(QUERY_IDLE_S)
+            self.tick_done.clear()
+            end = time.perf_counter() + QUERY_BUDGET_S
+            busy = True
+            while busy and time.perf_counter() < end:
+                busy = False
+                for ring, fn in self.rings:  # one query per key in turn
+                    try:
+                        query = ring.try_recv()
+                    except zenoh.ZError:  # undeclared: shutting down
+                        return
+                    if query is not None:
+                        busy = True
+                        fn(query)
+                for job in list(self.jobs):
+                    busy = True
+                    if next(job, StopIteration) is StopIteration:
+                        self.jobs.remove(job)
 
 
 def sender_of(query) -> bytes:

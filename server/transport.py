@@ -31,7 +31,7 @@ import zenoh
 from vilc.protocol import codec, common_pb2
 from vilc.protocol import keys as keys_mod
 from vilc.server.errors import Refusal
-from vilc.server.ratelimit import Admission, sender_of
+from vilc.server.ratelimit import Admission, QueryPump, sender_of
 from vilc.server.telemetry import Telemetry
 
 log = logging.getLogger("vilc.server.transport")
@@ -43,12 +43,6 @@ STREAM_RING = 16
 STREAM_MIN_INTERVAL_S = 2e-4
 #: the longest a handler waits for the loop to be between ticks (a stalled loop must not stall replies)
 SLACK_WAIT_S = 0.005
-#: realtime: queries wait in a Zenoh-side ring per key (no GIL taken when one arrives) and one thread
-#: answers them between ticks, for at most QUERY_BUDGET_S per tick. A ring that overflows drops its
-#: oldest query, which Zenoh then closes unanswered: the rate limits keep the rings far from full.
-QUERY_RING = 256
-QUERY_BUDGET_S = 3e-4
-QUERY_IDLE_S = 0.002  # no tick for this long (start-up, a stalled robot): answer queries anyway
 
 
 @dataclass
@@ -90,16 +84,13 @@ class ServerTransport:
         # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
-        self._rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
-        self._jobs: list[Iterator[None]] = []  # history replies in progress, one chunk per step
-        self._tick_done = threading.Event()
+        # realtime: queries wait in Zenoh-side rings, answered after each tick (lockstep: at once)
+        self._pump = QueryPump() if slack is not None else None
 
         def queryable(key: str, fn: Callable[[zenoh.Query], None]):
-            if slack is None:  # lockstep: no deadline to keep; answer on Zenoh's thread at once
+            if self._pump is None:
                 return s.declare_queryable(key, direct(fn))
-            q = s.declare_queryable(key, zenoh.handlers.RingChannel(QUERY_RING))
-            self._rings.append((q.handler, fn))
-            return q
+            return self._pump.add(s, key, fn)
         # Stream messages go into a Rust-side ring (newest kept) and are taken by one thread: no GIL
         # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
         # than one the server does take (newest wins) and are counted by their sequence numbers.
@@ -113,20 +104,20 @@ class ServerTransport:
         ]
         if handlers.robot is not None:
             self._subs.append(queryable(keys.robot_ops, self._on_robot))
-        self._query_thread = threading.Thread(target=self._run_queries, name="vilc-queries", daemon=True)
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
         self._stream_thread.start()
-        if self._rings:
-            self._query_thread.start()
+        if self._pump is not None:
+            self._pump.start()
 
     # ------------------------------------------------------------------ from the loop thread
     def publish_states(self) -> None:
         """Publish the state records written since the last call (the loop calls this between ticks),
         and wake the outbox for what the tick queued."""
         self._publish_states()
-        self._tick_done.set()
+        if self._pump is not None:
+            self._pump.tick_done.set()
         if self._outbox:
             self._wake.set()
 
@@ -236,29 +227,6 @@ class ServerTransport:
             except Exception:
                 pass
 
-    def _run_queries(self) -> None:
-        """Realtime: after each tick, answer the queries waiting in the rings (one per key in turn) and
-        send one chunk of each history reply in progress, for at most QUERY_BUDGET_S."""
-        while not self._stop.is_set():
-            self._tick_done.wait(QUERY_IDLE_S)
-            self._tick_done.clear()
-            end = time.perf_counter() + QUERY_BUDGET_S
-            busy = True
-            while busy and time.perf_counter() < end:
-                busy = False
-                for ring, fn in self._rings:
-                    try:
-                        query = ring.try_recv()
-                    except zenoh.ZError:  # undeclared: shutting down
-                        return
-                    if query is not None:
-                        busy = True
-                        fn(query)
-                for job in list(self._jobs):
-                    busy = True
-                    if next(job, StopIteration) is StopIteration:
-                        self._jobs.remove(job)
-
     def _run_streams(self) -> None:
         ring = self._stream_sub.handler
         last = 0.0
@@ -302,8 +270,8 @@ class ServerTransport:
         if not self._admit("history", query):
             return
         job = self._history_reply(query)
-        if self._rings:  # realtime: the query thread sends a chunk after each tick
-            self._jobs.append(job)
+        if self._pump is not None:  # realtime: the query thread sends a chunk after each tick
+            self._pump.jobs.append(job)
         else:
             for _ in job:
                 pass
@@ -347,8 +315,8 @@ class ServerTransport:
         except zenoh.ZError:
             pass
         self._stream_thread.join(timeout=2.0)
-        if self._query_thread.is_alive():
-            self._query_thread.join(timeout=2.0)
+        if self._pump is not None:
+            self._pump.stop()
         try:
             self._alive.undeclare()
         except zenoh.ZError:

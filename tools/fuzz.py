@@ -606,16 +606,14 @@ def loop_window(reader: HistoryReader, seconds: float, work=None, pid: int | Non
     misses0 = reader.deadline_misses[-1][1] if reader.deadline_misses else 0
     t0 = reader.deadline_misses[-1][2] if reader.deadline_misses else time.time()
     c0, own0, w0 = (cpu_s(pid) if pid else 0.0), time.process_time(), time.monotonic()
-    if work is None:
-        time.sleep(seconds)
-    else:
-        work(seconds)
+    sent = work(seconds) if work is not None else time.sleep(seconds)
     wall = time.monotonic() - w0
     c1, own1 = (cpu_s(pid) if pid else 0.0), time.process_time()
     reader.fetch()
     seq1, misses1, t1 = reader.deadline_misses[-1]
     return {"seconds": t1 - t0, "ticks": seq1 - seq0, "rate_hz": (seq1 - seq0) / (t1 - t0),
-            "deadline_misses": misses1 - misses0, "server_cpu": (c1 - c0) / wall, "client_cpu": (own1 - own0) / wall,
+            "deadline_misses": misses1 - misses0, "misses_per_s": (misses1 - misses0) / (t1 - t0),
+            "messages_per_s": (sent or 0) / wall, "server_cpu": (c1 - c0) / wall, "client_cpu": (own1 - own0) / wall,
             "load_average": os.getloadavg()[0]}
 
 
@@ -674,10 +672,10 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
             out["loop_quiet"] = loop_window(reader, window_s, pid=pid)
             log(f"fuzz: the loop under 1000 hostile messages/s, {window_s:g} s")
             out["loop_hostile"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, Generator(seed + 1), arm, int(1000 * s), 1000.0, on_tick=tick), pid=pid)
+                stranger, Generator(seed + 1), arm, int(1000 * s), 1000.0, on_tick=tick) and int(1000 * s), pid=pid)
             log(f"fuzz: the loop under 1000 info queries/s, {window_s:g} s")
             out["loop_info"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick), pid=pid)
+                stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick) and int(1000 * s), pid=pid)
             stranger.wait_all(QUERY_TIMEOUT_S + 5)
         # warm-up: the first messages allocate what the server keeps (caches, pools); growth counts after
         flood(stranger, gen, arm, min(warmup, messages), rate_hz, on_tick=tick)
@@ -743,13 +741,13 @@ def markdown_rows(r: dict, row) -> list[str]:
     rows = []
     if "loop_quiet" in r:
         q, h, i = r["loop_quiet"], r["loop_hostile"], r["loop_info"]
-        base = max(q["deadline_misses"], 1)
+        base = max(q["misses_per_s"], 1.0 / q["seconds"])  # misses per second: the windows differ in length
         for label, w in (("1000 hostile messages/s", h), ("1000 info queries/s", i)):
-            ratio = w["deadline_misses"] / base
-            load = f"; machine load {q.get('load_average', 0):.1f} / {w.get('load_average', 0):.1f}" if "load_average" in w else ""
+            ratio = w["misses_per_s"] / base
             rows.append(row(f"loop under {label} vs none (rate, deadline misses)",
-                            f"{w['rate_hz']:.0f} vs {q['rate_hz']:.0f} Hz, {w['deadline_misses']} vs "
-                            f"{q['deadline_misses']} ({ratio:.2f}×) in {w['seconds']:.0f} / {q['seconds']:.0f} s{load}",
+                            f"{w['rate_hz']:.0f} vs {q['rate_hz']:.0f} Hz, {w['deadline_misses']} in {w['seconds']:.0f} s vs "
+                            f"{q['deadline_misses']} in {q['seconds']:.0f} s ({ratio:.2f}× per second); sent "
+                            f"{w['messages_per_s']:.0f}/s; machine load {q['load_average']:.1f} / {w['load_average']:.1f}",
                             "≥ 990 Hz, ≤ 1.5×", w["rate_hz"] >= 990 and ratio <= 1.5))
     lim = r["limits"]
     rows.append(row("fuzz: messages sent (loop windows included), answered, unanswered, crashes",
