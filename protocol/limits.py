@@ -69,6 +69,9 @@ MAX_LINEAR_VELOCITY = 1.7
 MAX_ANGULAR_VELOCITY = 2.5
 #: the Franka Hand: fastest finger opening speed [m/s] and largest grasp force [N]
 MAX_GRIPPER_SPEED = 0.2
+#: the slowest finger speed [m/s]: a whole stroke (8 cm) within 16 s, inside the gripper's 30 s timeout
+#: (a speed of 5e-324 m/s held the gripper, and refused every other gripper command, for 30 s)
+MIN_GRIPPER_SPEED = 0.005
 MAX_GRIPPER_FORCE = 140.0
 #: any stiffness, damping or inertia value [N/m, Nm/rad, Ns/m, Nms/rad, kg]: far above every safety bound
 #: (which clips what passes), so that only absurd numbers are refused

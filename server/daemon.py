@@ -105,6 +105,9 @@ def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod
     max_w = desc.gripper_max_width
     v.in_range(f"{which}.width", m.width, 0.0, max_w, " m", name="width")
     v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True, name="speed")
+    if m.speed < limits.MIN_GRIPPER_SPEED:  # so slow the move would outlast the gripper's timeout
+        raise Refusal(f"{which}.speed", f"speed {m.speed:g} m/s is below the slowest the hand is driven at, "
+                                        f"{limits.MIN_GRIPPER_SPEED:g} m/s")
     if which == "gripper_grasp":
         v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True, name="force")
         for eps in ("epsilon_inner", "epsilon_outer"):

@@ -123,6 +123,12 @@ def test_a_second_gripper_command_while_one_runs_is_refused_as_busy(server):
     assert not reply.ok and "busy with gripper_move" in reply.reason, reply
     assert done.wait(35.0) and first
     assert codec.decode(robot_pb2.RobotReply, first[0]).ok
+    # a speed so slow the move would outlast the gripper's timeout is refused at once (it held the
+    # gripper 30 s, and every other command was refused as busy meanwhile)
+    crawl = codec.encode(robot_pb2.RobotRequest(gripper_move=robot_pb2.GripperMove(width=0.04, speed=5e-324)))
+    (slow,) = _ask(session, k.robot_ops, crawl, timeout=2.0)
+    reply = codec.decode(robot_pb2.RobotReply, slow[0][1])
+    assert not reply.ok and reply.field == "gripper_move.speed" and "below the slowest" in reply.reason, reply
     (third,) = _ask(session, k.robot_ops, near, timeout=30.0)  # free again once it ended
     assert codec.decode(robot_pb2.RobotReply, third[0][1]).ok
     assert s.alive()
