@@ -49,6 +49,21 @@ def test_ten_thousand_hostile_messages_on_every_key():
     assert r["history_fetch_retries"] == 0
 
 
+@pytest.mark.timeout(180)
+def test_hostile_messages_on_a_lockstep_server():
+    """The lockstep clock answers on Zenoh's threads at once, and takes a stranger's steps: the same checks."""
+    r = fuzz.run(3000, seed=SEED + 1, rate_hz=1000.0, hostile_window_s=0.0, warmup=1000, clock="lockstep",
+                 log=lambda m: None)
+    detail = json.dumps({k: r[k] for k in ("unanswered_per_key", "unanswered_examples", "limits", "rss")}, indent=1)
+    assert r["crashes"] == 0, r.get("server_log_tail", "")
+    assert r["per_key"]["sim/step"] > 0 and r["unanswered"] == 0, detail
+    assert r["answered"] == r["queries"] and r["refused"] > 0.1 * r["queries"]
+    lim = r["limits"]
+    assert lim["ticks"] > 1000 and lim["missing_ticks"] == 0, detail
+    assert (lim["torque_limit"], lim["torque_rate_limit"], lim["joint_limit"]) == (0, 0, 0), detail
+    assert r["rss"]["growth_mib"] <= RSS_BOUND_MIB, detail
+
+
 @pytest.fixture(scope="module")
 def server():
     with EmbeddedServer(clock="realtime") as s:
