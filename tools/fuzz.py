@@ -721,7 +721,9 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
         "limits": check.summary(),
         "limit_violations": check.torque + check.torque_rate + check.joint_limit,
         "history_fetch_retries": reader.refused,
-        "commander": {"skills": commander.skills, "interrupted": dict(commander.interrupted)},
+        # what of the stranger's state and status puts reached the client (undecodable ones it counted)
+        "commander": {"skills": commander.skills, "interrupted": dict(commander.interrupted),
+                      "bad_messages_seen": arm.bad_messages},
         "wall_s": time.monotonic() - t_start,
     })
     for ex in out["limits"]["joint_limit_examples"]:
