@@ -215,9 +215,12 @@ class StateLayout:
         out: dict[str, np.ndarray] = {}
         for name, s in self.slots.items():
             dt = np.dtype(s.dtype)
-            view = np.ndarray(
-                shape=(n, s.count), dtype=dt, buffer=records, offset=s.offset, strides=(self.size, dt.itemsize)
-            )
+            if n == 0:  # no rows: a strided view into an empty buffer cannot start at the slot's offset
+                view = np.zeros((0, s.count), dtype=dt)
+            else:
+                view = np.ndarray(
+                    shape=(n, s.count), dtype=dt, buffer=records, offset=s.offset, strides=(self.size, dt.itemsize)
+                )
             col = view.astype(dt.newbyteorder("="), copy=True)
             out[name] = col[:, 0] if (s.count == 1 and name not in STATE_ARRAYS) else col
         return out

@@ -637,6 +637,22 @@ def run(messages: int = 100_000, seed: int = 0, rate_hz: float = 1000.0, hostile
             server.stop()
 
 
+#: the loop windows are measured in this many interleaved rounds
+WINDOW_ROUNDS = 5
+
+
+def _merge_windows(ws: list[dict]) -> dict:
+    """One condition's windows as one: ticks and misses summed, rates over the summed time."""
+    seconds = sum(w["seconds"] for w in ws)
+    ticks = sum(w["ticks"] for w in ws)
+    misses = sum(w["deadline_misses"] for w in ws)
+    mean = lambda k: sum(w[k] * w["seconds"] for w in ws) / seconds  # noqa: E731
+    return {"seconds": seconds, "ticks": ticks, "rate_hz": ticks / seconds, "deadline_misses": misses,
+            "misses_per_s": misses / seconds, "messages_per_s": mean("messages_per_s"), "server_cpu": mean("server_cpu"),
+            "client_cpu": mean("client_cpu"), "load_average": mean("load_average"),
+            "rounds": [{k: round(w[k], 3) for k in ("rate_hz", "deadline_misses", "load_average")} for w in ws]}
+
+
 class ServerDied(RuntimeError):
     pass
 
@@ -668,14 +684,22 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
     try:
         time.sleep(1.0)
         if window_s > 0:
-            log(f"fuzz: the loop without hostile traffic, {window_s:g} s")
-            out["loop_quiet"] = loop_window(reader, window_s, pid=pid)
-            log(f"fuzz: the loop under 1000 hostile messages/s, {window_s:g} s")
-            out["loop_hostile"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, Generator(seed + 1), arm, int(1000 * s), 1000.0, on_tick=tick) and int(1000 * s), pid=pid)
-            log(f"fuzz: the loop under 1000 info queries/s, {window_s:g} s")
-            out["loop_info"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick) and int(1000 * s), pid=pid)
+            # the three conditions in turn, WINDOW_ROUNDS times: a shared machine's load drifts over a
+            # minute, and interleaving spreads the drift over all three alike
+            hostile_gen = Generator(seed + 1)
+            work = {"loop_quiet": None,
+                    "loop_hostile": lambda s: flood(stranger, hostile_gen, arm, int(1000 * s), 1000.0, on_tick=tick)
+                    and int(1000 * s),
+                    "loop_info": lambda s: flood(stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick)
+                    and int(1000 * s)}
+            log(f"fuzz: the loop without hostile traffic, under 1000 hostile messages/s and under 1000 info "
+                f"queries/s, {window_s:g} s each in {WINDOW_ROUNDS} rounds")
+            parts: dict[str, list[dict]] = {name: [] for name in work}
+            for _ in range(WINDOW_ROUNDS):
+                for name, fn in work.items():
+                    parts[name].append(loop_window(reader, window_s / WINDOW_ROUNDS, fn, pid=pid))
+            for name, ws in parts.items():
+                out[name] = _merge_windows(ws)
             stranger.wait_all(QUERY_TIMEOUT_S + 5)
         # warm-up: the first messages allocate what the server keeps (caches, pools); growth counts after
         flood(stranger, gen, arm, min(warmup, messages), rate_hz, on_tick=tick)

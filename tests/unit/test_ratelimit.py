@@ -92,3 +92,11 @@ def test_a_vector_of_the_wrong_length_is_refused_before_it_is_copied():
 
     with pytest.raises(Refusal, match="has 100000 values; expected 7"):
         validate.vector("q", Huge(), 7)
+
+
+def test_an_empty_history_decodes_to_empty_columns():
+    """arm.history() of a range with no ticks raised ValueError (strides) in the client (found by the fuzzer)."""
+    import numpy as np
+
+    cols = codec.state_columns(codec.state_batch_records(codec.state_batch(np.zeros((0, codec.LAYOUT.size), np.uint8))))
+    assert cols["seq"].shape == (0,) and cols["q"].shape == (0, 7) and cols["O_T_EE"].shape == (0, 16)
