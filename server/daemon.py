@@ -222,7 +222,8 @@ class Server:
                 notice = skill_pb2.StreamNotice(skill_id=msg.skill_id if msg else 0, sender=msg.sender if msg else 0,
                                                 seq=msg.seq if msg else 0, field=field, reason=reason,
                                                 refused_total=self.engine.inbox.refused & limits.UINT32_MAX)
-                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)))
+                # wake=False: the outbox sends it after the next tick, not by taking the GIL mid-tick
+                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)), wake=False)
             if msg is not None:  # counted first: a lockstep step waiting for it sees the count in its ticks
                 self.engine.inbox.arrived(msg.sender, msg.seq)
             return
