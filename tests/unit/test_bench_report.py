@@ -40,3 +40,35 @@ def test_verdicts_follow_the_figures():
     assert _verdict(bad, "tick compute, joint impedance") == "**gap**"
     assert _verdict(bad, "model evaluation in the tick, 32x16") == "**gap**"
     assert _verdict(bad, "recording at 1 kHz") == "**gap**"
+
+
+def _window(rate, misses, seconds=10.0):
+    return {"seconds": seconds, "ticks": int(rate * seconds), "rate_hz": rate, "deadline_misses": misses,
+            "misses_per_s": misses / seconds, "messages_per_s": 1000.0, "load_average": 2.0}
+
+
+def _fuzz(unanswered=0, crashes=0, joint=0, growth=5.0, hostile_rate=995.0, hostile_misses=12):
+    return {"fuzz": {
+        "loop_quiet": _window(999.0, 10), "loop_hostile": _window(hostile_rate, hostile_misses),
+        "loop_info": _window(998.0, 30),
+        "messages": 120000, "queries": 90000, "answered": 90000 - unanswered, "refused": 20000,
+        "unanswered": unanswered, "crashes": crashes,
+        "limits": {"torque_limit": 0, "torque_rate_limit": 0, "joint_limit": joint, "ticks": 150000, "missing_ticks": 0},
+        "limit_violations": joint,
+        "rss": {"after_warmup_kib": 280 * 1024, "end_kib": int((280 + growth) * 1024), "growth_mib": growth,
+                "bound_mib": 64.0}}}
+
+
+def test_the_fuzz_rows_follow_the_figures():
+    good = bench.markdown(_fuzz())
+    assert _verdict(good, "loop under 1000 hostile messages/s") == "met"  # 995 Hz, 1.2x per second
+    assert _verdict(good, "loop under 1000 info queries/s") == "**gap**"  # 3x the misses of none
+    assert _verdict(good, "fuzz: messages sent") == "met"
+    assert _verdict(good, "fuzz: limit violations") == "met"
+    assert _verdict(good, "fuzz: server RSS growth") == "met"
+    bad = bench.markdown(_fuzz(unanswered=1, joint=3, growth=65.0, hostile_rate=989.0))
+    assert _verdict(bad, "loop under 1000 hostile messages/s") == "**gap**"
+    assert _verdict(bad, "fuzz: messages sent") == "**gap**"
+    assert _verdict(bad, "fuzz: limit violations") == "**gap**"
+    assert _verdict(bad, "fuzz: server RSS growth") == "**gap**"
+    assert "0, 0, 3 in 150000 ticks" in bad
