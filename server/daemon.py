@@ -142,9 +142,15 @@ class Server:
         busy = (lambda: self.backend.wrench_active) if self.backend.simulated else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
+        # realtime on a simulator: the loop takes stream messages itself while it spins towards its slot
+        # (a robot that paces the loop has no spin: a thread takes them, after each tick)
+        streams_on_loop = config.clock == "realtime" and not self.backend.paces_itself
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
-            robot=self.on_robot), slack=self.loop.slack if config.clock == "realtime" else None)
+            robot=self.on_robot), slack=self.loop.slack if config.clock == "realtime" else None,
+            streams_on_loop=streams_on_loop)
+        if streams_on_loop:
+            self.loop.clock.idle = self.transport.poll_stream
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)

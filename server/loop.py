@@ -58,12 +58,18 @@ def reduce_timer_slack() -> None:
         pass
 
 
+#: the spin before a slot does ``RealtimeClock.idle`` work only while the slot is further away than this
+IDLE_MARGIN_NS = 150_000
+
+
 class RealtimeClock:
-    """Paces ticks on a fixed grid; counts deadline misses."""
+    """Paces ticks on a fixed grid; counts deadline misses. ``idle``: short work (taking a stream
+    message) done while spinning towards the slot, until IDLE_MARGIN_NS before it."""
 
     def __init__(self, period_s: float, spin_us: float) -> None:
         self.period_ns = int(round(period_s * 1e9))
         self.spin_ns = int(spin_us * 1e3)
+        self.idle: Callable[[], None] | None = None
         self.slot_ns = 0  # start of the current tick's slot
         self.skipped = 0  # slots skipped after falling behind
 
@@ -85,7 +91,10 @@ class RealtimeClock:
             time.sleep((remaining - self.spin_ns) * 1e-9)
         # Spin to the slot: the core stays awake (a tick after a deep sleep runs up to 3x slower on a
         # VM); each turn yields the GIL to the network threads (measured best of spin styles here).
-        while time.perf_counter_ns() < nxt:
+        idle = self.idle
+        while (now := time.perf_counter_ns()) < nxt:
+            if idle is not None and nxt - now > IDLE_MARGIN_NS:
+                idle()
             os.sched_yield()
         self.slot_ns = nxt
 

@@ -60,7 +60,7 @@ class Handlers:
 
 class ServerTransport:
     def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers,
-                 slack: threading.Event | None = None) -> None:
+                 slack: threading.Event | None = None, streams_on_loop: bool = False) -> None:
         self.keys = keys
         self._slack = slack  # set between the loop's ticks: handlers run Python only then
         self.telemetry = telemetry
@@ -107,7 +107,9 @@ class ServerTransport:
         self._alive = s.liveliness().declare_token(keys.alive)
         self._thread = threading.Thread(target=self._run_outbox, name="vilc-outbox", daemon=True)
         self._thread.start()
-        self._stream_thread.start()
+        self._last_stream = 0.0
+        if not streams_on_loop:  # else the loop takes them in its slack (poll_stream)
+            self._stream_thread.start()
         if self._pump is not None:
             self._pump.start()
 
@@ -227,6 +229,26 @@ class ServerTransport:
             except Exception:
                 pass
 
+    def poll_stream(self) -> None:
+        """From the loop thread, in the slack before its next slot: hand the newest stream message
+        waiting, if any, to the handler — no other thread takes the GIL for it, and it is used at the
+        next tick. At most one every STREAM_MIN_INTERVAL_S (newest wins meanwhile)."""
+        now = time.perf_counter()
+        if now - self._last_stream < STREAM_MIN_INTERVAL_S:
+            return
+        ring = self._stream_sub.handler
+        try:
+            sample = ring.try_recv()
+            if sample is None:
+                return
+            while (newer := ring.try_recv()) is not None:
+                sample = newer
+        except zenoh.ZError:  # undeclared: shutting down
+            return
+        self._last_stream = now
+        payload = self._payload(sample)
+        self._guard("stream", lambda: self.handlers.stream(payload))
+
     def _run_streams(self) -> None:
         ring = self._stream_sub.handler
         last = 0.0
@@ -314,7 +336,8 @@ class ServerTransport:
             self._stream_sub.undeclare()
         except zenoh.ZError:
             pass
-        self._stream_thread.join(timeout=2.0)
+        if self._stream_thread.is_alive():
+            self._stream_thread.join(timeout=2.0)
         if self._pump is not None:
             self._pump.stop()
         try:
