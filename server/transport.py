@@ -3,7 +3,8 @@
 * Callbacks run on Zenoh's threads; they decode, validate and hand over — they never block on the
   loop's work, and wait at most for the current tick to end (a blocked callback would hold up every
   other message on the link). On the realtime clock, queries wait in Zenoh-side rings (no GIL taken
-  when they arrive) and one thread answers them after each tick; streams come through a ring too.
+  when they arrive) and one thread answers them after each tick; stream messages wait in a ring too,
+  and the loop thread itself takes the newest while it spins towards its next slot (poll_stream).
 * Every query passes :class:`~vilc.server.ratelimit.Admission` first (size, rate per key and sender):
   what it refuses is answered at once with a Refusal naming the limit.
 * Each tick's state record is published by the loop thread itself, *after* the tick's command was
@@ -91,7 +92,8 @@ class ServerTransport:
             if self._pump is None:
                 return s.declare_queryable(key, direct(fn))
             return self._pump.add(s, key, fn)
-        # Stream messages go into a Rust-side ring (newest kept) and are taken by one thread: no GIL
+        # Stream messages go into a Rust-side ring (newest kept) and are taken by the loop (realtime on
+        # a simulator) or by one thread: no GIL
         # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
         # than one the server does take (newest wins) and are counted by their sequence numbers.
         self._stream_sub = s.declare_subscriber(keys.stream, zenoh.handlers.RingChannel(STREAM_RING))
