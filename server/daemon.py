@@ -107,6 +107,9 @@ def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod
     max_w = desc.gripper_max_width
     v.in_range(f"{which}.width", m.width, 0.0, max_w, " m", name="width")
     v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True, name="speed")
+    if m.speed < limits.MIN_GRIPPER_SPEED:  # so slow the move would outlast the gripper's timeout
+        raise Refusal(f"{which}.speed", f"speed {m.speed:g} m/s is below the slowest the hand is driven at, "
+                                        f"{limits.MIN_GRIPPER_SPEED:g} m/s")
     if which == "gripper_grasp":
         v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True, name="force")
         for eps in ("epsilon_inner", "epsilon_outer"):
@@ -142,10 +145,16 @@ class Server:
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
+        # realtime on a simulator: the loop takes stream messages itself while it spins towards its slot
+        # (a robot that paces the loop has no spin: a thread takes them, after each tick)
+        streams_on_loop = config.clock == "realtime" and not self.backend.paces_itself
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
             lease=self.on_lease, token=self.lease.token, link_gone=self.lease.link_gone, robot=self.on_robot),
-            network=config.network, slack=self.loop.slack if config.clock == "realtime" else None)
+            network=config.network, slack=self.loop.slack if config.clock == "realtime" else None,
+            streams_on_loop=streams_on_loop)
+        if streams_on_loop:
+            self.loop.clock.idle = self.transport.poll_stream
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
@@ -278,7 +287,8 @@ class Server:
                 notice = skill_pb2.StreamNotice(skill_id=msg.skill_id if msg else 0, sender=msg.sender if msg else 0,
                                                 seq=msg.seq if msg else 0, field=field, reason=reason,
                                                 refused_total=self.engine.inbox.refused & limits.UINT32_MAX)
-                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)))
+                # wake=False: the outbox sends it after the next tick, not by taking the GIL mid-tick
+                self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(stream=notice)), wake=False)
             if msg is not None:  # counted first: a lockstep step waiting for it sees the count in its ticks
                 self.engine.inbox.arrived(msg.sender, msg.seq)
             return

@@ -586,20 +586,35 @@ def flood(stranger: Stranger, gen: Generator, arm: Arm, n: int, rate_hz: float, 
     return time.perf_counter() - t0
 
 
-def loop_window(reader: HistoryReader, seconds: float, work=None) -> dict:
-    """The loop's rate and deadline misses over ``seconds`` (while ``work(seconds)`` runs, if given)."""
+def cpu_s(pid: int) -> float:
+    """CPU time [s] the process used so far (user + system, /proc/<pid>/stat)."""
+    import os
+
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def loop_window(reader: HistoryReader, seconds: float, work=None, pid: int | None = None) -> dict:
+    """The loop's rate and deadline misses over ``seconds`` (while ``work(seconds)`` runs, if given),
+    with the CPU the server (``pid``) and this process used meanwhile and the machine's load: on a
+    shared machine the figures mean little without them."""
+    import os
+
     reader.fetch()
     seq0 = reader.next_seq - 1
     misses0 = reader.deadline_misses[-1][1] if reader.deadline_misses else 0
     t0 = reader.deadline_misses[-1][2] if reader.deadline_misses else time.time()
-    if work is None:
-        time.sleep(seconds)
-    else:
-        work(seconds)
+    c0, own0, w0 = (cpu_s(pid) if pid else 0.0), time.process_time(), time.monotonic()
+    sent = work(seconds) if work is not None else time.sleep(seconds)
+    wall = time.monotonic() - w0
+    c1, own1 = (cpu_s(pid) if pid else 0.0), time.process_time()
     reader.fetch()
     seq1, misses1, t1 = reader.deadline_misses[-1]
     return {"seconds": t1 - t0, "ticks": seq1 - seq0, "rate_hz": (seq1 - seq0) / (t1 - t0),
-            "deadline_misses": misses1 - misses0}
+            "deadline_misses": misses1 - misses0, "misses_per_s": (misses1 - misses0) / (t1 - t0),
+            "messages_per_s": (sent or 0) / wall, "server_cpu": (c1 - c0) / wall, "client_cpu": (own1 - own0) / wall,
+            "load_average": os.getloadavg()[0]}
 
 
 def run(messages: int = 100_000, seed: int = 0, rate_hz: float = 1000.0, hostile_window_s: float = 10.0,
@@ -620,6 +635,22 @@ def run(messages: int = 100_000, seed: int = 0, rate_hz: float = 1000.0, hostile
     finally:
         if server is not None:
             server.stop()
+
+
+#: the loop windows are measured in this many interleaved rounds
+WINDOW_ROUNDS = 5
+
+
+def _merge_windows(ws: list[dict]) -> dict:
+    """One condition's windows as one: ticks and misses summed, rates over the summed time."""
+    seconds = sum(w["seconds"] for w in ws)
+    ticks = sum(w["ticks"] for w in ws)
+    misses = sum(w["deadline_misses"] for w in ws)
+    mean = lambda k: sum(w[k] * w["seconds"] for w in ws) / seconds  # noqa: E731
+    return {"seconds": seconds, "ticks": ticks, "rate_hz": ticks / seconds, "deadline_misses": misses,
+            "misses_per_s": misses / seconds, "messages_per_s": mean("messages_per_s"), "server_cpu": mean("server_cpu"),
+            "client_cpu": mean("client_cpu"), "load_average": mean("load_average"),
+            "rounds": [{k: round(w[k], 3) for k in ("rate_hz", "deadline_misses", "load_average")} for w in ws]}
 
 
 class ServerDied(RuntimeError):
@@ -653,14 +684,22 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
     try:
         time.sleep(1.0)
         if window_s > 0:
-            log(f"fuzz: the loop without hostile traffic, {window_s:g} s")
-            out["loop_quiet"] = loop_window(reader, window_s)
-            log(f"fuzz: the loop under 1000 hostile messages/s, {window_s:g} s")
-            out["loop_hostile"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, Generator(seed + 1), arm, int(1000 * s), 1000.0, on_tick=tick))
-            log(f"fuzz: the loop under 1000 info queries/s, {window_s:g} s")
-            out["loop_info"] = loop_window(reader, window_s, lambda s: flood(
-                stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick))
+            # the three conditions in turn, WINDOW_ROUNDS times: a shared machine's load drifts over a
+            # minute, and interleaving spreads the drift over all three alike
+            hostile_gen = Generator(seed + 1)
+            work = {"loop_quiet": None,
+                    "loop_hostile": lambda s: flood(stranger, hostile_gen, arm, int(1000 * s), 1000.0, on_tick=tick)
+                    and int(1000 * s),
+                    "loop_info": lambda s: flood(stranger, gen, arm, int(1000 * s), 1000.0, only="info", on_tick=tick)
+                    and int(1000 * s)}
+            log(f"fuzz: the loop without hostile traffic, under 1000 hostile messages/s and under 1000 info "
+                f"queries/s, {window_s:g} s each in {WINDOW_ROUNDS} rounds")
+            parts: dict[str, list[dict]] = {name: [] for name in work}
+            for _ in range(WINDOW_ROUNDS):
+                for name, fn in work.items():
+                    parts[name].append(loop_window(reader, window_s / WINDOW_ROUNDS, fn, pid=pid))
+            for name, ws in parts.items():
+                out[name] = _merge_windows(ws)
             stranger.wait_all(QUERY_TIMEOUT_S + 5)
         # warm-up: the first messages allocate what the server keeps (caches, pools); growth counts after
         flood(stranger, gen, arm, min(warmup, messages), rate_hz, on_tick=tick)
@@ -706,7 +745,9 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
         "limits": check.summary(),
         "limit_violations": check.torque + check.torque_rate + check.joint_limit,
         "history_fetch_retries": reader.refused,
-        "commander": {"skills": commander.skills, "interrupted": dict(commander.interrupted)},
+        # what of the stranger's state and status puts reached the client (undecodable ones it counted)
+        "commander": {"skills": commander.skills, "interrupted": dict(commander.interrupted),
+                      "bad_messages_seen": arm.bad_messages},
         "wall_s": time.monotonic() - t_start,
     })
     for ex in out["limits"]["joint_limit_examples"]:
@@ -726,15 +767,16 @@ def markdown_rows(r: dict, row) -> list[str]:
     rows = []
     if "loop_quiet" in r:
         q, h, i = r["loop_quiet"], r["loop_hostile"], r["loop_info"]
-        base = max(q["deadline_misses"], 1)
+        base = max(q["misses_per_s"], 1.0 / q["seconds"])  # misses per second: the windows differ in length
         for label, w in (("1000 hostile messages/s", h), ("1000 info queries/s", i)):
-            ratio = w["deadline_misses"] / base
+            ratio = w["misses_per_s"] / base
             rows.append(row(f"loop under {label} vs none (rate, deadline misses)",
-                            f"{w['rate_hz']:.0f} vs {q['rate_hz']:.0f} Hz, {w['deadline_misses']} vs "
-                            f"{q['deadline_misses']} ({ratio:.2f}×) in {w['seconds']:.0f} s each",
+                            f"{w['rate_hz']:.0f} vs {q['rate_hz']:.0f} Hz, {w['deadline_misses']} in {w['seconds']:.0f} s vs "
+                            f"{q['deadline_misses']} in {q['seconds']:.0f} s ({ratio:.2f}× per second); sent "
+                            f"{w['messages_per_s']:.0f}/s; machine load {q['load_average']:.1f} / {w['load_average']:.1f}",
                             "≥ 990 Hz, ≤ 1.5×", w["rate_hz"] >= 990 and ratio <= 1.5))
     lim = r["limits"]
-    rows.append(row("fuzz: messages sent, replies, unanswered, crashes",
+    rows.append(row("fuzz: messages sent (loop windows included), answered, unanswered, crashes",
                     f"{r['messages']} sent ({r['queries']} queries), {r['answered']} answered "
                     f"({r['refused']} refused), {r['unanswered']} unanswered, {r['crashes']} crashes",
                     "0 unanswered, 0 crashes", r["unanswered"] == 0 and r["crashes"] == 0))

@@ -50,6 +50,21 @@ def test_ten_thousand_hostile_messages_on_every_key():
     assert r["history_fetch_retries"] == 0
 
 
+@pytest.mark.timeout(180)
+def test_hostile_messages_on_a_lockstep_server():
+    """The lockstep clock answers on Zenoh's threads at once, and takes a stranger's steps: the same checks."""
+    r = fuzz.run(3000, seed=SEED + 1, rate_hz=1000.0, hostile_window_s=0.0, warmup=1000, clock="lockstep",
+                 log=lambda m: None)
+    detail = json.dumps({k: r[k] for k in ("unanswered_per_key", "unanswered_examples", "limits", "rss")}, indent=1)
+    assert r["crashes"] == 0, r.get("server_log_tail", "")
+    assert r["per_key"]["sim/step"] > 0 and r["unanswered"] == 0, detail
+    assert r["answered"] == r["queries"] and r["refused"] > 0.1 * r["queries"]
+    lim = r["limits"]
+    assert lim["ticks"] > 1000 and lim["missing_ticks"] == 0, detail
+    assert (lim["torque_limit"], lim["torque_rate_limit"], lim["joint_limit"]) == (0, 0, 0), detail
+    assert r["rss"]["growth_mib"] <= RSS_BOUND_MIB, detail
+
+
 @pytest.fixture(scope="module")
 def server():
     with EmbeddedServer(clock="realtime") as s:
@@ -79,14 +94,14 @@ def _ask(session, key: str, payload: bytes, n: int = 1, timeout: float = 10.0,
 @pytest.mark.realtime
 def test_a_burst_of_info_queries_is_answered_and_the_excess_refused_with_the_limit(server):
     s, session, k = server
-    answers = _ask(session, k.info, b"", n=400)
+    answers = _ask(session, k.info, b"", n=1000)
     assert all(len(a) == 1 for a in answers)  # every one answered, once
     ok = [a for (a,) in answers if a[0] == "ok"]
     refused = [codec.decode(common_pb2.Refusal, b) for kind, b in (a for (a,) in answers) if kind == "err"]
-    # queries that name no sender share half the key's budget: a burst of 25, and 50/s refilled meanwhile
-    assert 25 <= len(ok) < 150
-    assert len(ok) + len(refused) == 400
-    assert refused[0].reason.startswith("rate limit 50/s per sender on key vilc/panda/info exceeded")
+    # queries that name no sender share half the key's budget: a burst of 100, and 200/s refilled meanwhile
+    assert 100 <= len(ok) < 600
+    assert len(ok) + len(refused) == 1000
+    assert refused[0].reason.startswith("rate limit 200/s per sender on key vilc/panda/info exceeded")
     assert s.alive()
 
 
@@ -101,11 +116,11 @@ def test_an_empty_history_range_gets_an_empty_batch(server):
 @pytest.mark.realtime
 def test_a_burst_of_history_queries_is_answered_and_the_excess_refused(server):
     _, session, k = server
-    answers = _ask(session, k.history, codec.encode(state_pb2.HistoryRequest(seconds=2.0)), n=60, timeout=30.0)
+    answers = _ask(session, k.history, codec.encode(state_pb2.HistoryRequest(seconds=2.0)), n=150, timeout=30.0)
     assert all(answers)  # every query answered
     served = [a for a in answers if a[-1][0] == "ok"]
     refused = [codec.decode(common_pb2.Refusal, a[-1][1]).reason for a in answers if a[-1][0] == "err"]
-    assert len(served) >= 10 and refused  # the sender's share of the key's burst passes, the rest is refused
+    assert len(served) >= 15 and refused  # the sender's share of the budgets passes, the rest is refused
     assert all(r.startswith("rate limit ") and "on key vilc/panda/history exceeded" in r for r in refused), refused
     assert all(codec.state_batch_records(b).shape[0] > 0 for a in served for _, b in a)
 
@@ -129,6 +144,12 @@ def test_a_second_gripper_command_while_one_runs_is_refused_as_busy(server):
     assert not reply.ok and "busy with gripper_move" in reply.reason, reply
     assert done.wait(35.0) and first
     assert codec.decode(robot_pb2.RobotReply, first[0]).ok
+    # a speed so slow the move would outlast the gripper's timeout is refused at once (it held the
+    # gripper 30 s, and every other command was refused as busy meanwhile)
+    crawl = codec.encode(robot_pb2.RobotRequest(gripper_move=robot_pb2.GripperMove(width=0.04, speed=5e-324)))
+    (slow,) = _ask(session, k.robot_ops, crawl, timeout=2.0, attachment=me)
+    reply = codec.decode(robot_pb2.RobotReply, slow[0][1])
+    assert not reply.ok and reply.field == "gripper_move.speed" and "below the slowest" in reply.reason, reply
     (third,) = _ask(session, k.robot_ops, near, timeout=30.0, attachment=me)  # free again once it ended
     assert codec.decode(robot_pb2.RobotReply, third[0][1]).ok
     assert s.alive()

@@ -28,8 +28,8 @@ def test_a_key_is_refused_beyond_its_burst_with_the_limit_named():
     answers = [adm.check("info", 0, b"abc"[i % 3:i % 3 + 1]) for i in range(burst + 5)]
     assert all(a is None for a in answers[:burst])
     refused = [a for a in answers[burst:] if a is not None]
-    assert len(refused) >= 4  # the bucket refills by 0.1 per ms meanwhile, at most one more passes
-    assert _reason(refused[0]).startswith("rate limit 100/s on key vilc/panda/info exceeded")
+    assert len(refused) >= 3  # the bucket refills by 0.4 per ms meanwhile, at most two more pass
+    assert _reason(refused[0]).startswith("rate limit 400/s on key vilc/panda/info exceeded")
     assert codec.decode(common_pb2.Refusal, refused[0]).field == "rate"
     assert adm.refused_rate == len(refused)
     assert adm.check("skill", 0) is None  # another key has its own bucket
@@ -77,3 +77,26 @@ def test_history_is_charged_by_the_states_it_asks_for_from_the_senders_share():
     with pytest.raises(Refusal, match="rate limit 12000 states/s on key vilc/panda/history exceeded"):
         adm.charge("history", 1000, b"c")  # ...and the key's whole budget is spent now
     adm.charge("skill", 1e9)  # no cost budget on other keys
+
+
+def test_a_vector_of_the_wrong_length_is_refused_before_it_is_copied():
+    """A hostile repeated field of 100 000 values cost 2 ms of GIL to list before its length was checked."""
+    from vilc.server.skills import validate
+
+    class Huge:  # a repeated field that must not be walked
+        def __len__(self):
+            return 100_000
+
+        def __iter__(self):
+            raise AssertionError("iterated before the length check")
+
+    with pytest.raises(Refusal, match="has 100000 values; expected 7"):
+        validate.vector("q", Huge(), 7)
+
+
+def test_an_empty_history_decodes_to_empty_columns():
+    """arm.history() of a range with no ticks raised ValueError (strides) in the client (found by the fuzzer)."""
+    import numpy as np
+
+    cols = codec.state_columns(codec.state_batch_records(codec.state_batch(np.zeros((0, codec.LAYOUT.size), np.uint8))))
+    assert cols["seq"].shape == (0,) and cols["q"].shape == (0, 7) and cols["O_T_EE"].shape == (0, 16)
