@@ -58,18 +58,19 @@ def reduce_timer_slack() -> None:
         pass
 
 
-#: the spin before a slot does ``RealtimeClock.idle`` work only while the slot is further away than this
-IDLE_MARGIN_NS = 150_000
 
 
 class RealtimeClock:
     """Paces ticks on a fixed grid; counts deadline misses. ``idle``: short work (taking a stream
-    message) done while spinning towards the slot, until IDLE_MARGIN_NS before it."""
+    message, tens of µs) done while spinning towards the slot, and once more at the slot: a message
+    that arrived in the last turn of the spin is used by this tick, not the next one (a margin before
+    the slot would hold back every message that lands in it by a whole period — the stream latency's
+    p99)."""
 
     def __init__(self, period_s: float, spin_us: float) -> None:
         self.period_ns = int(round(period_s * 1e9))
         self.spin_ns = int(spin_us * 1e3)
-        self.idle: Callable[[], None] | None = None
+        self.idle: Callable[..., None] | None = None  # idle(at_slot=False)
         self.slot_ns = 0  # start of the current tick's slot
         self.skipped = 0  # slots skipped after falling behind
 
@@ -92,10 +93,12 @@ class RealtimeClock:
         # Spin to the slot: the core stays awake (a tick after a deep sleep runs up to 3x slower on a
         # VM); each turn yields the GIL to the network threads (measured best of spin styles here).
         idle = self.idle
-        while (now := time.perf_counter_ns()) < nxt:
-            if idle is not None and nxt - now > IDLE_MARGIN_NS:
+        while time.perf_counter_ns() < nxt:
+            if idle is not None:
                 idle()
             os.sched_yield()
+        if idle is not None:
+            idle(True)
         self.slot_ns = nxt
 
     @property

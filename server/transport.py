@@ -278,12 +278,13 @@ class ServerTransport:
             except Exception:
                 pass
 
-    def poll_stream(self) -> None:
+    def poll_stream(self, at_slot: bool = False) -> None:
         """From the loop thread, in the slack before its next slot: hand the newest stream message
         waiting, if any, to the handler — no other thread takes the GIL for it, and it is used at the
-        next tick. At most one every STREAM_MIN_INTERVAL_S (newest wins meanwhile)."""
+        next tick. At most one every STREAM_MIN_INTERVAL_S while spinning (newest wins meanwhile);
+        ``at_slot``: the last look before the tick, whatever the interval."""
         now = time.perf_counter()
-        if now - self._last_stream < STREAM_MIN_INTERVAL_S:
+        if not at_slot and now - self._last_stream < STREAM_MIN_INTERVAL_S:
             return
         ring = self._stream_sub.handler
         try:

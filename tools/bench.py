@@ -453,6 +453,7 @@ def _stream_latency_rounds(arms: dict[str, Arm], seconds: float, rounds: int = 3
     for _ in range(rounds):
         for name, arm in arms.items():
             sent: list = []
+            arm.take_control(force=True)  # each arm is a client of its own (its own session): one commands at a time
             cols = collect(arm, seconds / rounds, lambda a, stop: _variable_stream(a, stop, sent))
             lat[name].append(stream_latencies(cols, sent))
             sent_n[name] += len(sent)
