@@ -62,6 +62,31 @@ def test_a_commander_moves_the_arm_over_mutual_tls(lab, proto):
 
 
 @pytest.mark.timeout(180)
+def test_a_second_commander_is_refused_while_the_first_holds_the_lease(lab):
+    """Two commanders on the workstation (two sessions, over TLS and over QUIC, the same role): the second is
+    refused by the server's lease, naming the first, until the first closes its Arm."""
+    out = client(lab, f"""
+        from vilc.client.errors import NotInControl
+        first = Arm("panda", connect={lab.endpoint('tls')!r}, tls={str(lab.tls_dir('commander-alice'))!r})
+        second = Arm("panda", connect={lab.endpoint('quic')!r}, tls={str(lab.tls_dir('commander-alice'))!r})
+        sid = first.goto_joints({TARGET!r}, duration=2.0, block=False)
+        try:
+            second.goto_joints({TARGET!r}, duration=1.0)
+            out["refused"] = ""
+        except NotInControl as exc:
+            out["refused"] = str(exc)
+        out["first_id"] = first.transport.client_id
+        out["first_state"] = first.wait_for_skill(timeout=30.0, skill_id=sid).state
+        first.close()
+        out["second_after_close"] = second.goto_joints({TARGET!r}, duration=0.5).state
+        second.close()
+    """)
+    assert out["first_id"] in out["refused"] and "take_control(force=True)" in out["refused"], out
+    assert out["first_state"] == "done", out  # the refusal did not disturb the holder's move
+    assert out["second_after_close"] == "done", out
+
+
+@pytest.mark.timeout(180)
 def test_a_script_on_the_control_pc_itself_keeps_full_rights_on_loopback(lab):
     out = client(lab, f"""
         with Arm("panda", connect={lab.local_endpoint!r}) as arm:
