@@ -120,7 +120,9 @@ class Lease:
                 self.refused += 1
                 raise Refusal("lease", f"robot '{self.robot}' is commanded by {holder.describe()}; wait until it "
                                        "closes its Arm or exits, or take over with arm.take_control(force=True)")
-            acquired = self._grant(client_id)
+            acquired, grace = self._grant(client_id)
+        if grace is not None:  # started outside the lock: the loop thread may be waiting for it (streams)
+            grace.start()
         self.on_change(lease_pb2.LEASE_ACQUIRED, None, acquired)
 
     def take(self, client_id: str | None, force: bool) -> tuple[bool, str, Holder | None]:
@@ -138,7 +140,9 @@ class Lease:
             previous = holder
             if previous is not None:
                 self._free()
-            new = self._grant(client_id)
+            new, grace = self._grant(client_id)
+        if grace is not None:
+            grace.start()
         if previous is not None:
             log.warning("%s took the lease from %s", new.describe(), previous.describe())
             self.on_change(lease_pb2.LEASE_TAKEN_OVER, previous, new)
@@ -156,15 +160,17 @@ class Lease:
         return True, ""
 
     # ------------------------------------------------------------------ internals (under the lock)
-    def _grant(self, client_id: str) -> Holder:
+    def _grant(self, client_id: str) -> tuple[Holder, threading.Timer | None]:
+        """The new holder, and the timer the caller starts once it released the lock (None: its token is
+        here already). A timer cancelled before it starts does nothing."""
         holder = Holder.of(client_id)
         self.holder = holder
         self._confirmed = client_id in self._tokens
+        self._grace = None
         if not self._confirmed:  # its token may still be on its way; if it never comes, the lease is lost
             self._grace = threading.Timer(self.token_grace_s, self._grace_over, (client_id,))
             self._grace.daemon = True
-            self._grace.start()
-        return holder
+        return holder, self._grace
 
     def _free(self) -> Holder | None:
         holder, self.holder, self._confirmed = self.holder, None, False
