@@ -58,8 +58,6 @@ def reduce_timer_slack() -> None:
         pass
 
 
-
-
 class RealtimeClock:
     """Paces ticks on a fixed grid; counts deadline misses. ``idle``: short work (taking a stream
     message, tens of µs) done while spinning towards the slot, and once more at the slot: a message
