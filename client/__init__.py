@@ -4,6 +4,7 @@
 """
 
 from vilc.client.arm import Arm
+from vilc.client.requests import skill_request
 from vilc.client.errors import NotInControl, ProtocolError, Refused, ServerGone, SkillFailed, Timeout, VilcError
 from vilc.client.sim import Sim
 from vilc.client.state import ArmState, SkillResult
@@ -12,5 +13,5 @@ from vilc.client.terminations import Contact, FinalJoints, FinalPose, StreamTime
 __all__ = [
     "Arm", "Sim", "ArmState", "SkillResult",
     "VilcError", "Refused", "NotInControl", "Timeout", "ServerGone", "ProtocolError", "SkillFailed",
-    "TimeLimit", "FinalJoints", "FinalPose", "Contact", "StreamTimeout", "VirtualWalls",
+    "TimeLimit", "FinalJoints", "FinalPose", "Contact", "StreamTimeout", "VirtualWalls", "skill_request",
 ]

@@ -361,6 +361,13 @@ class Arm:
                     if state is not None and state.skill_id != skill_id:
                         ended_at = time.monotonic()
 
+    def run_skill(self, request: skill_pb2.SkillRequest, *, block: bool = True,
+                  timeout: float | None = None) -> SkillResult | int:
+        """Run any skill (:func:`vilc.client.requests.skill_request` builds one, extensions' parts
+        included): with ``block``, wait up to ``timeout`` [s] for its end and return its result (raises
+        SkillFailed on a failure), else return its id at once."""
+        return self._run(request, block, timeout)
+
     def _run(self, request: skill_pb2.SkillRequest, block: bool, timeout: float | None) -> SkillResult | int:
         skill_id = self.submit(request)
         if not block:

@@ -36,7 +36,8 @@ def generate(out_dir: Path) -> list[Path]:
             shutil.copy(p, src / p.name)
         out = out_dir / "vilc" / "protocol"
         out.mkdir(parents=True, exist_ok=True)
-        args = ["protoc", f"-I{tmp}", f"--python_out={out_dir}", f"--pyi_out={out_dir}"]
+        wkt = Path(protoc.__file__).parent / "_proto"  # google/protobuf/*.proto (skill.proto's Any)
+        args = ["protoc", f"-I{tmp}", f"-I{wkt}", f"--python_out={out_dir}", f"--pyi_out={out_dir}"]
         args += [f"vilc/protocol/{p.name}" for p in proto_files()]
         if protoc.main(args) != 0:
             raise SystemExit("protoc failed: " + " ".join(args))

@@ -1,6 +1,7 @@
 from vilc.protocol import common_pb2 as _common_pb2
 from vilc.protocol import model_pb2 as _model_pb2
 from vilc.protocol import lease_pb2 as _lease_pb2
+from google.protobuf import any_pb2 as _any_pb2
 from google.protobuf.internal import containers as _containers
 from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from google.protobuf import descriptor as _descriptor
@@ -222,7 +223,7 @@ class TerminationList(_message.Message):
     def __init__(self, items: _Optional[_Iterable[_Union[Termination, _Mapping]]] = ...) -> None: ...
 
 class Termination(_message.Message):
-    __slots__ = ("any", "all", "time", "final_joints", "final_pose", "contact", "stream_timeout", "walls")
+    __slots__ = ("any", "all", "time", "final_joints", "final_pose", "contact", "stream_timeout", "walls", "custom")
     ANY_FIELD_NUMBER: _ClassVar[int]
     ALL_FIELD_NUMBER: _ClassVar[int]
     TIME_FIELD_NUMBER: _ClassVar[int]
@@ -231,6 +232,7 @@ class Termination(_message.Message):
     CONTACT_FIELD_NUMBER: _ClassVar[int]
     STREAM_TIMEOUT_FIELD_NUMBER: _ClassVar[int]
     WALLS_FIELD_NUMBER: _ClassVar[int]
+    CUSTOM_FIELD_NUMBER: _ClassVar[int]
     any: TerminationList
     all: TerminationList
     time: TimeLimit
@@ -239,10 +241,11 @@ class Termination(_message.Message):
     contact: Contact
     stream_timeout: StreamTimeout
     walls: VirtualWalls
-    def __init__(self, any: _Optional[_Union[TerminationList, _Mapping]] = ..., all: _Optional[_Union[TerminationList, _Mapping]] = ..., time: _Optional[_Union[TimeLimit, _Mapping]] = ..., final_joints: _Optional[_Union[FinalJoints, _Mapping]] = ..., final_pose: _Optional[_Union[FinalPose, _Mapping]] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ..., stream_timeout: _Optional[_Union[StreamTimeout, _Mapping]] = ..., walls: _Optional[_Union[VirtualWalls, _Mapping]] = ...) -> None: ...
+    custom: _any_pb2.Any
+    def __init__(self, any: _Optional[_Union[TerminationList, _Mapping]] = ..., all: _Optional[_Union[TerminationList, _Mapping]] = ..., time: _Optional[_Union[TimeLimit, _Mapping]] = ..., final_joints: _Optional[_Union[FinalJoints, _Mapping]] = ..., final_pose: _Optional[_Union[FinalPose, _Mapping]] = ..., contact: _Optional[_Union[Contact, _Mapping]] = ..., stream_timeout: _Optional[_Union[StreamTimeout, _Mapping]] = ..., walls: _Optional[_Union[VirtualWalls, _Mapping]] = ..., custom: _Optional[_Union[_any_pb2.Any, _Mapping]] = ...) -> None: ...
 
 class SkillRequest(_message.Message):
-    __slots__ = ("protocol_version", "name", "min_jerk_joints", "min_jerk_pose", "linear_pose", "relative_pose", "pose_stream", "joint_stream", "pose_playback", "hold", "joint_impedance", "cartesian_impedance", "guide_mode", "torque", "learned_impedance", "termination")
+    __slots__ = ("protocol_version", "name", "min_jerk_joints", "min_jerk_pose", "linear_pose", "relative_pose", "pose_stream", "joint_stream", "pose_playback", "hold", "custom_trajectory", "joint_impedance", "cartesian_impedance", "guide_mode", "torque", "learned_impedance", "custom_controller", "termination")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     MIN_JERK_JOINTS_FIELD_NUMBER: _ClassVar[int]
@@ -253,11 +256,13 @@ class SkillRequest(_message.Message):
     JOINT_STREAM_FIELD_NUMBER: _ClassVar[int]
     POSE_PLAYBACK_FIELD_NUMBER: _ClassVar[int]
     HOLD_FIELD_NUMBER: _ClassVar[int]
+    CUSTOM_TRAJECTORY_FIELD_NUMBER: _ClassVar[int]
     JOINT_IMPEDANCE_FIELD_NUMBER: _ClassVar[int]
     CARTESIAN_IMPEDANCE_FIELD_NUMBER: _ClassVar[int]
     GUIDE_MODE_FIELD_NUMBER: _ClassVar[int]
     TORQUE_FIELD_NUMBER: _ClassVar[int]
     LEARNED_IMPEDANCE_FIELD_NUMBER: _ClassVar[int]
+    CUSTOM_CONTROLLER_FIELD_NUMBER: _ClassVar[int]
     TERMINATION_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     name: str
@@ -269,13 +274,15 @@ class SkillRequest(_message.Message):
     joint_stream: JointStream
     pose_playback: PosePlayback
     hold: Hold
+    custom_trajectory: _any_pb2.Any
     joint_impedance: JointImpedance
     cartesian_impedance: CartesianImpedance
     guide_mode: GuideMode
     torque: TorquePassThrough
     learned_impedance: LearnedImpedance
+    custom_controller: _any_pb2.Any
     termination: Termination
-    def __init__(self, protocol_version: _Optional[int] = ..., name: _Optional[str] = ..., min_jerk_joints: _Optional[_Union[MinJerkJoints, _Mapping]] = ..., min_jerk_pose: _Optional[_Union[MinJerkPose, _Mapping]] = ..., linear_pose: _Optional[_Union[LinearPose, _Mapping]] = ..., relative_pose: _Optional[_Union[RelativePose, _Mapping]] = ..., pose_stream: _Optional[_Union[PoseStream, _Mapping]] = ..., joint_stream: _Optional[_Union[JointStream, _Mapping]] = ..., pose_playback: _Optional[_Union[PosePlayback, _Mapping]] = ..., hold: _Optional[_Union[Hold, _Mapping]] = ..., joint_impedance: _Optional[_Union[JointImpedance, _Mapping]] = ..., cartesian_impedance: _Optional[_Union[CartesianImpedance, _Mapping]] = ..., guide_mode: _Optional[_Union[GuideMode, _Mapping]] = ..., torque: _Optional[_Union[TorquePassThrough, _Mapping]] = ..., learned_impedance: _Optional[_Union[LearnedImpedance, _Mapping]] = ..., termination: _Optional[_Union[Termination, _Mapping]] = ...) -> None: ...
+    def __init__(self, protocol_version: _Optional[int] = ..., name: _Optional[str] = ..., min_jerk_joints: _Optional[_Union[MinJerkJoints, _Mapping]] = ..., min_jerk_pose: _Optional[_Union[MinJerkPose, _Mapping]] = ..., linear_pose: _Optional[_Union[LinearPose, _Mapping]] = ..., relative_pose: _Optional[_Union[RelativePose, _Mapping]] = ..., pose_stream: _Optional[_Union[PoseStream, _Mapping]] = ..., joint_stream: _Optional[_Union[JointStream, _Mapping]] = ..., pose_playback: _Optional[_Union[PosePlayback, _Mapping]] = ..., hold: _Optional[_Union[Hold, _Mapping]] = ..., custom_trajectory: _Optional[_Union[_any_pb2.Any, _Mapping]] = ..., joint_impedance: _Optional[_Union[JointImpedance, _Mapping]] = ..., cartesian_impedance: _Optional[_Union[CartesianImpedance, _Mapping]] = ..., guide_mode: _Optional[_Union[GuideMode, _Mapping]] = ..., torque: _Optional[_Union[TorquePassThrough, _Mapping]] = ..., learned_impedance: _Optional[_Union[LearnedImpedance, _Mapping]] = ..., custom_controller: _Optional[_Union[_any_pb2.Any, _Mapping]] = ..., termination: _Optional[_Union[Termination, _Mapping]] = ...) -> None: ...
 
 class StopSkill(_message.Message):
     __slots__ = ("skill_id",)

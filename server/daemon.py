@@ -37,6 +37,7 @@ from vilc.server.model import RobotModel
 from vilc.server.skills import build as build_mod
 from vilc.server.skills import validate as v
 from vilc.server.skills.engine import Engine
+from vilc.server.skills.registry import load_plugins
 from vilc.server.streams import NoticeLimiter, StreamGate, notice_key, to_sample
 from vilc.server.telemetry import Telemetry
 from vilc.server.transport import Handlers, ServerTransport
@@ -557,6 +558,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--config", help="a TOML or JSON file with any of the settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set mujoco.noise.tau_J_std=0.1 (repeatable)")
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first: the skill parts it registers become available (docs/adding_a_controller.md)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.add_argument("--print-config", action="store_true", help="print the resulting configuration and exit")
     p.add_argument("--benchmark-empty-loop", type=float, metavar="SECONDS",
@@ -624,6 +627,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     logging.getLogger("OpenGL").setLevel(logging.WARNING)
     try:
+        load_plugins(args.plugin)
         config = config_from_args(args)
         if args.print_config:
             print(json.dumps(config.to_dict(), indent=2))

@@ -111,6 +111,23 @@ class Command:
 
 
 @dataclass(frozen=True)
+class Capabilities:
+    """What a part declares to the engine and the safety layer (read, never probed with ``getattr``).
+
+    A part class sets ``caps`` once; a part whose capabilities follow from its parameters (a
+    Cartesian impedance with streamed stiffness) sets its own in ``__init__``."""
+
+    #: its K, D [N/m, Nm/rad; Ns/m, Nms/rad] are Cartesian: the safety layer bounds them every tick
+    cartesian: bool = False
+    #: its stiffness varies while it runs: Theorem 1's bound on how fast it may rise applies
+    varying: bool = False
+    #: the stability guard's floor (Theorem 1's condition 1) applies too (only with ``varying``)
+    guarded: bool = False
+    #: it evaluates a model every tick and reports its time in ``model_ns`` [ns] (telemetry column)
+    model_timing: bool = False
+
+
+@dataclass(frozen=True)
 class Ending:
     """Why a termination handler fired."""
 
@@ -124,6 +141,22 @@ class TrajectoryGenerator(ABC):
     duration: float | None = None
     #: stream fields this generator reads
     stream_fields: frozenset[str] = frozenset()
+    caps: Capabilities = Capabilities()
+    #: the goal pose known when the skill is built: position [m] shape (3,), rotation shape (3, 3);
+    #: None when it depends on where the skill starts
+    goal: tuple[np.ndarray, np.ndarray] | None = None
+
+    def follow(self, spaces: frozenset[Space]) -> bool:
+        """Can a controller that follows targets in ``spaces`` follow this generator? A generator
+        that can give either kind (a hold) settles its space here."""
+        return self.space in spaces
+
+    def outside(self, lower: np.ndarray, upper: np.ndarray) -> tuple[str, str] | None:
+        """The first target known when built that lies outside the box [lower, upper] [m], shape (3,)
+        each, as (field under the generator's message, reason); None when all are inside."""
+        if self.goal is not None and not np.all((self.goal[0] >= lower) & (self.goal[0] <= upper)):
+            return "goal.position", f"{np.round(self.goal[0], 4).tolist()} is outside the skill's virtual walls"
+        return None
 
     def start(self, ctx: TickContext) -> None:
         """Capture initial conditions (the state the skill starts from)."""
@@ -135,9 +168,16 @@ class TrajectoryGenerator(ABC):
 class FeedbackController(ABC):
     #: the generator spaces this controller can follow
     spaces: frozenset[Space] = frozenset({Space.JOINT, Space.CARTESIAN})
-    #: True for Cartesian impedance controllers (their K/D go through the safety layer)
-    cartesian: bool = False
     stream_fields: frozenset[str] = frozenset()
+    caps: Capabilities = Capabilities()
+    #: with ``caps.model_timing``: how long its model took this tick [ns]
+    model_ns: int = 0
+
+    def hold(self, imp: Impedance) -> FeedbackController | None:
+        """The controller that holds the arm after this one ended normally, given the last tick's
+        bounded impedance ``imp``; None: the server's default joint hold. A hold that follows
+        Cartesian targets holds the pose, else the joints."""
+        return None
 
     def start(self, ctx: TickContext) -> None:
         """Capture initial conditions."""

@@ -1,22 +1,21 @@
 """Skill requests → skills: every parameter checked at the edge, every refusal naming its field.
 
-The registries map each ``oneof`` member of ``SkillRequest`` to a builder; a member without a
-builder is refused with the list of valid ones, so an unknown or unset type never reaches the loop.
+Every part is registered in :mod:`.registry` with its proto message and builder; a member
+without a builder, or an extension nobody registered, is refused with the list of valid ones, so an
+unknown or unset type never reaches the loop.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from vilc.protocol import common_pb2, geometry, limits, skill_pb2
-from vilc.server.config import ServerConfig
-from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
 from vilc.server.skills.base import FeedbackController, Space, TerminationHandler, TrajectoryGenerator
+from vilc.server.skills.registry import REGISTRY, BuildContext, register
 from vilc.server.skills.control.cartesian_impedance import CartesianImpedance
 from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
@@ -41,10 +40,8 @@ MAX_DURATION_S = limits.MAX_DURATION_S
 MAX_PLAYBACK_SAMPLES = limits.MAX_PLAYBACK_SAMPLES
 
 
-@dataclass
-class BuildContext:
-    desc: RobotDescription
-    config: ServerConfig
+__all__ = ["REGISTRY", "BuildContext", "SkillSpec", "build", "reason_name"]
+JOINT, CARTESIAN = frozenset({Space.JOINT}), frozenset({Space.CARTESIAN})
 
 
 @dataclass
@@ -66,20 +63,24 @@ def _duration(field: str, value: float) -> float:
     return v.duration(field, value, positive_only=True)
 
 
+@register("trajectory", skill_pb2.MinJerkJoints, name="min_jerk_joints", spaces=JOINT, builtin=True)
 def _min_jerk_joints(m: skill_pb2.MinJerkJoints, ctx: BuildContext) -> TrajectoryGenerator:
     return MinJerkJoints(v.joints("q_goal", m.q_goal, ctx.desc), _duration("duration", m.duration))
 
 
+@register("trajectory", skill_pb2.MinJerkPose, name="min_jerk_pose", spaces=CARTESIAN, builtin=True)
 def _min_jerk_pose(m: skill_pb2.MinJerkPose, ctx: BuildContext) -> TrajectoryGenerator:
     p, R = v.pose("goal", m.goal)
     return MinJerkPose(p, R, _duration("duration", m.duration))
 
 
+@register("trajectory", skill_pb2.LinearPose, name="linear_pose", spaces=CARTESIAN, builtin=True)
 def _linear_pose(m: skill_pb2.LinearPose, ctx: BuildContext) -> TrajectoryGenerator:
     p, R = v.pose("goal", m.goal)
     return LinearPose(p, R, _duration("duration", m.duration))
 
 
+@register("trajectory", skill_pb2.RelativePose, name="relative_pose", spaces=CARTESIAN, builtin=True)
 def _relative_pose(m: skill_pb2.RelativePose, ctx: BuildContext) -> TrajectoryGenerator:
     if m.frame not in (skill_pb2.POSE_FRAME_BASE, skill_pb2.POSE_FRAME_EE):
         raise Refusal("frame", f"{m.frame} is not a PoseFrame; valid: POSE_FRAME_BASE (0), POSE_FRAME_EE (1)")
@@ -91,14 +92,17 @@ def _relative_pose(m: skill_pb2.RelativePose, ctx: BuildContext) -> TrajectoryGe
     return RelativePose(dp, dR, _duration("duration", m.duration), m.frame == skill_pb2.POSE_FRAME_EE, m.linear)
 
 
+@register("trajectory", skill_pb2.PoseStream, name="pose_stream", spaces=CARTESIAN, builtin=True)
 def _pose_stream(m: skill_pb2.PoseStream, ctx: BuildContext) -> TrajectoryGenerator:
     return PoseStream(m.velocity_feedforward)
 
 
+@register("trajectory", skill_pb2.JointStream, name="joint_stream", spaces=JOINT, builtin=True)
 def _joint_stream(m: skill_pb2.JointStream, ctx: BuildContext) -> TrajectoryGenerator:
     return JointStream(m.velocity_feedforward)
 
 
+@register("trajectory", skill_pb2.PosePlayback, name="pose_playback", spaces=CARTESIAN, builtin=True)
 def _pose_playback(m: skill_pb2.PosePlayback, ctx: BuildContext) -> TrajectoryGenerator:
     rate = v.in_range("rate_hz", m.rate_hz, 0.0, limits.MAX_RATE_HZ, " Hz", open_lower=True)
     if len(m.positions) == 0 or len(m.positions) % 3:
@@ -139,20 +143,10 @@ def _pose_playback(m: skill_pb2.PosePlayback, ctx: BuildContext) -> TrajectoryGe
     return PosePlayback(pos, geometry.quat_to_matrix(quat), rate, offset, extend, stiffness, m.velocity_feedforward)
 
 
+@register("trajectory", skill_pb2.Hold, name="hold", builtin=True)
 def _hold(m: skill_pb2.Hold, ctx: BuildContext) -> TrajectoryGenerator:
     return Hold(Space.CARTESIAN)  # the space is settled once the controller is known
 
-
-GENERATORS: dict[str, Callable] = {
-    "min_jerk_joints": _min_jerk_joints,
-    "min_jerk_pose": _min_jerk_pose,
-    "linear_pose": _linear_pose,
-    "relative_pose": _relative_pose,
-    "pose_stream": _pose_stream,
-    "joint_stream": _joint_stream,
-    "pose_playback": _pose_playback,
-    "hold": _hold,
-}
 
 # ---------------------------------------------------------------------------- controllers
 
@@ -176,12 +170,14 @@ def damping_rule(stiffness: np.ndarray, damping_values, damping_ratio: float | N
     return DampingRule("sqrt")
 
 
+@register("controller", skill_pb2.JointImpedance, name="joint_impedance", builtin=True)
 def _joint_impedance(m: skill_pb2.JointImpedance, ctx: BuildContext) -> FeedbackController:
     k = v.per_joint("stiffness", m.stiffness, ctx.desc, np.array(ctx.config.joint_stiffness), upper=5000.0)
     d = v.per_joint("damping", m.damping, ctx.desc, 0.0, upper=500.0) if len(m.damping) else None
     return JointImpedance(k, d, coriolis=not m.no_coriolis, acceleration_feedforward=m.acceleration_feedforward)
 
 
+@register("controller", skill_pb2.CartesianImpedance, name="cartesian_impedance", builtin=True)
 def _cartesian_impedance(m: skill_pb2.CartesianImpedance, ctx: BuildContext) -> FeedbackController:
     if not len(m.stiffness):
         raise Refusal("stiffness", "is missing: give 6 values (k_x, k_y, k_z [N/m], k_rx, k_ry, k_rz [Nm/rad]) or a 6x6 matrix")
@@ -208,28 +204,23 @@ def max_pose_error(ctx: BuildContext) -> tuple[float, float]:
     return ctx.config.safety.max_position_error, ctx.config.safety.max_rotation_error
 
 
+@register("controller", skill_pb2.GuideMode, name="guide_mode", builtin=True)
 def _guide_mode(m: skill_pb2.GuideMode, ctx: BuildContext) -> FeedbackController:
     return GuideMode(v.per_joint("damping", m.damping, ctx.desc, 0.0, upper=50.0))
 
 
+@register("controller", skill_pb2.TorquePassThrough, name="torque", builtin=True)
 def _torque(m: skill_pb2.TorquePassThrough, ctx: BuildContext) -> FeedbackController:
     tau = v.joint_torques("tau", m.tau, ctx.desc) if len(m.tau) else np.zeros(ctx.desc.dof)
     return TorquePassThrough(tau)
 
 
+@register("controller", skill_pb2.LearnedImpedance, name="learned_impedance", builtin=True)
 def _learned_impedance(m: skill_pb2.LearnedImpedance, ctx: BuildContext) -> FeedbackController:
     from vilc.server.skills.control.learned import build_learned  # it uses this module's helpers
 
     return build_learned(m, ctx)
 
-
-CONTROLLERS: dict[str, Callable] = {
-    "joint_impedance": _joint_impedance,
-    "cartesian_impedance": _cartesian_impedance,
-    "guide_mode": _guide_mode,
-    "torque": _torque,
-    "learned_impedance": _learned_impedance,
-}
 
 # ---------------------------------------------------------------------------- termination
 
@@ -239,6 +230,53 @@ class _TerminationBudget:
 
     def __init__(self) -> None:
         self.items = 0
+
+
+@register("termination", skill_pb2.TimeLimit, name="time", builtin=True)
+def _time(m: skill_pb2.TimeLimit, ctx: BuildContext) -> TerminationHandler:
+    return TimeLimit(v.duration("seconds", m.seconds), v.duration("buffer_s", m.buffer_s))
+
+
+@register("termination", skill_pb2.FinalJoints, name="final_joints", builtin=True)
+def _final_joints(m: skill_pb2.FinalJoints, ctx: BuildContext) -> TerminationHandler:
+    q = v.joints("q", m.q, ctx.desc) if len(m.q) else None
+    return FinalJoints(q, v.non_negative("position_tolerance", m.position_tolerance) or 1e-3,
+                       v.non_negative("velocity_tolerance", m.velocity_tolerance) or 1e-2)
+
+
+@register("termination", skill_pb2.FinalPose, name="final_pose", builtin=True)
+def _final_pose(m: skill_pb2.FinalPose, ctx: BuildContext) -> TerminationHandler:
+    p, R = v.pose("pose", m.pose) if m.HasField("pose") else (None, None)
+    return FinalPose(p, R, v.non_negative("position_tolerance", m.position_tolerance) or 1e-3,
+                     v.non_negative("rotation_tolerance", m.rotation_tolerance) or 1e-2,
+                     v.non_negative("velocity_tolerance", m.velocity_tolerance) or 1e-2)
+
+
+@register("termination", skill_pb2.Contact, name="contact", builtin=True)
+def _contact(m: skill_pb2.Contact, ctx: BuildContext) -> TerminationHandler:
+    wrench = v.vector("wrench", m.wrench, 6, lower=0.0) if len(m.wrench) else None
+    torque = v.vector("torque", m.torque, ctx.desc.dof, lower=0.0) if len(m.torque) else None
+    if wrench is None and torque is None:
+        raise Refusal("", "needs wrench (6) and/or torque (7) thresholds")
+    return Contact(wrench, torque)
+
+
+@register("termination", skill_pb2.StreamTimeout, name="stream_timeout", builtin=True)
+def _stream_timeout(m: skill_pb2.StreamTimeout, ctx: BuildContext) -> TerminationHandler:
+    return StreamTimeout(v.duration("timeout_s", m.timeout_s, positive_only=True))
+
+
+@register("termination", skill_pb2.VirtualWalls, name="walls", builtin=True)
+def _walls(m: skill_pb2.VirtualWalls, ctx: BuildContext) -> TerminationHandler:
+    lo = v.position("lower", m.lower)
+    hi = v.position("upper", m.upper)
+    bad = np.flatnonzero(~(lo < hi))
+    if bad.size:
+        raise Refusal(f"upper[{bad[0]}]", f"{hi[bad[0]]} is not above lower[{bad[0]}] = {lo[bad[0]]}")
+    return VirtualWalls(lo, hi, m.include_links, v.duration("lookahead_s", m.lookahead_s))
+
+
+COMPOSITIONS = ("any", "all")
 
 
 def _termination(m: skill_pb2.Termination, ctx: BuildContext, field: str, walls: list[VirtualWalls],
@@ -251,79 +289,49 @@ def _termination(m: skill_pb2.Termination, ctx: BuildContext, field: str, walls:
         raise Refusal(field, f"any/all compositions are nested deeper than {limits.MAX_TERMINATION_DEPTH} (the limit)")
     kind = m.WhichOneof("kind")
     if kind is None:
-        raise Refusal(field, "is empty: set one of any, all, time, final_joints, final_pose, contact, stream_timeout, walls")
-    sub = getattr(m, kind)
-    f = f"{field}.{kind}"
-    if kind in ("any", "all"):
+        raise Refusal(field, f"is empty: set one of {', '.join(COMPOSITIONS + tuple(REGISTRY.names('termination')))}")
+    if kind in COMPOSITIONS:
+        sub = getattr(m, kind)
+        f = f"{field}.{kind}"
         if not len(sub.items):
             raise Refusal(f"{f}.items", "is empty")
         if len(sub.items) > limits.MAX_TERMINATION_ITEMS:  # refused before any item is built
             raise Refusal(f"{f}.items", f"has {len(sub.items)} items; the limit is {limits.MAX_TERMINATION_ITEMS}")
         items = [_termination(item, ctx, f"{f}.items[{i}]", walls, budget, depth + 1) for i, item in enumerate(sub.items)]
         return Any(items) if kind == "any" else All(items)
-    if kind == "time":
-        return TimeLimit(v.duration(f"{f}.seconds", sub.seconds), v.duration(f"{f}.buffer_s", sub.buffer_s))
-    if kind == "final_joints":
-        q = v.joints(f"{f}.q", sub.q, ctx.desc) if len(sub.q) else None
-        return FinalJoints(q, v.non_negative(f"{f}.position_tolerance", sub.position_tolerance) or 1e-3,
-                           v.non_negative(f"{f}.velocity_tolerance", sub.velocity_tolerance) or 1e-2)
-    if kind == "final_pose":
-        p, R = v.pose(f"{f}.pose", sub.pose) if sub.HasField("pose") else (None, None)
-        return FinalPose(p, R, v.non_negative(f"{f}.position_tolerance", sub.position_tolerance) or 1e-3,
-                         v.non_negative(f"{f}.rotation_tolerance", sub.rotation_tolerance) or 1e-2,
-                         v.non_negative(f"{f}.velocity_tolerance", sub.velocity_tolerance) or 1e-2)
-    if kind == "contact":
-        wrench = v.vector(f"{f}.wrench", sub.wrench, 6, lower=0.0) if len(sub.wrench) else None
-        torque = v.vector(f"{f}.torque", sub.torque, ctx.desc.dof, lower=0.0) if len(sub.torque) else None
-        if wrench is None and torque is None:
-            raise Refusal(f, "needs wrench (6) and/or torque (7) thresholds")
-        return Contact(wrench, torque)
-    if kind == "stream_timeout":
-        return StreamTimeout(v.duration(f"{f}.timeout_s", sub.timeout_s, positive_only=True))
-    if kind == "walls":
-        if len(walls) >= limits.MAX_WALLS:
-            raise Refusal(f, f"the skill has more than {limits.MAX_WALLS} virtual-wall boxes (the limit)")
-        lo = v.position(f"{f}.lower", sub.lower)
-        hi = v.position(f"{f}.upper", sub.upper)
-        bad = np.flatnonzero(~(lo < hi))
-        if bad.size:
-            raise Refusal(f"{f}.upper[{bad[0]}]", f"{hi[bad[0]]} is not above lower[{bad[0]}] = {lo[bad[0]]}")
-        wall = VirtualWalls(lo, hi, sub.include_links, v.duration(f"{f}.lookahead_s", sub.lookahead_s))
-        walls.append(wall)
-        return wall
-    raise Refusal(field, f"unknown termination {kind!r}")  # pragma: no cover - oneof is closed
+    part, msg, f = REGISTRY.resolve("termination", m, kind, field)
+    if part.builtin and part.name == "walls" and len(walls) >= limits.MAX_WALLS:
+        raise Refusal(f, f"the skill has more than {limits.MAX_WALLS} virtual-wall boxes (the limit)")
+    try:
+        handler = part.build(msg, ctx)
+    except Refusal as r:
+        raise r.within(f) from None
+    if isinstance(handler, VirtualWalls):
+        walls.append(handler)
+    return handler
 
 
 def _compatible(gen: TrajectoryGenerator, ctrl: FeedbackController, gen_kind: str, ctrl_kind: str) -> None:
-    if isinstance(gen, Hold):
-        gen.space = Space.JOINT if Space.CARTESIAN not in ctrl.spaces else Space.CARTESIAN
-        return
-    if gen.space not in ctrl.spaces:
-        joint_gens = [k for k in GENERATORS if k in ("min_jerk_joints", "joint_stream", "hold")]
-        pose_gens = [k for k in GENERATORS if k not in ("min_jerk_joints", "joint_stream")]
-        valid = pose_gens if Space.CARTESIAN in ctrl.spaces else joint_gens
+    if not gen.follow(ctrl.spaces):
+        valid = REGISTRY.names("trajectory", ctrl.spaces)
         raise Refusal("start.trajectory", f"{gen_kind} gives {gen.space.name.lower()} targets, which {ctrl_kind} "
                                           f"cannot follow; with {ctrl_kind} use one of: {', '.join(valid)}")
+
+
+def _part(kind, request: skill_pb2.SkillRequest, oneof: str, ctx: BuildContext):
+    """Build the request's part of ``kind`` from its ``oneof``; (the part, its name)."""
+    part, msg, field = REGISTRY.resolve(kind, request, request.WhichOneof(oneof), "start", f"start.{oneof}")
+    try:
+        return part.build(msg, ctx), part.name
+    except Refusal as r:
+        raise r.within(field) from None
 
 
 def build(request: skill_pb2.SkillRequest, ctx: BuildContext) -> SkillSpec:
     """Validate a SkillRequest; raise Refusal with a field path under ``start.``."""
     v.name("start.name", request.name)
-    gen_kind = request.WhichOneof("trajectory")
-    if gen_kind is None:
-        raise Refusal("start.trajectory", f"is not set; set one of: {', '.join(GENERATORS)}")
-    ctrl_kind = request.WhichOneof("controller")
-    if ctrl_kind is None:
-        raise Refusal("start.controller", f"is not set; set one of: {', '.join(CONTROLLERS)}")
-    controllers = CONTROLLERS
-    try:
-        gen = GENERATORS[gen_kind](getattr(request, gen_kind), ctx)
-    except Refusal as r:
-        raise r.within(f"start.{gen_kind}") from None
-    try:
-        ctrl = controllers[ctrl_kind](getattr(request, ctrl_kind), ctx)
-    except Refusal as r:
-        raise r.within(f"start.{ctrl_kind}") from None
+    gen, gen_kind = _part("trajectory", request, "trajectory", ctx)
+    ctrl, ctrl_kind = _part("controller", request, "controller", ctx)
     _compatible(gen, ctrl, gen_kind, ctrl_kind)
     walls: list[VirtualWalls] = []
     if request.HasField("termination"):
@@ -334,20 +342,12 @@ def build(request: skill_pb2.SkillRequest, ctx: BuildContext) -> SkillSpec:
         term = StreamTimeout(DEFAULT_STREAM_TIMEOUT_S)
     else:
         term = Never()
-    goal = getattr(gen, "goal", None)
     for wall in walls:
-        if goal is not None and not wall.contains(goal[0]):
-            raise Refusal(f"start.{gen_kind}.goal.position",
-                          f"{np.round(goal[0], 4).tolist()} is outside the skill's virtual walls")
-        if isinstance(gen, PosePlayback):
-            inside = np.all((gen.positions >= wall.lower) & (gen.positions <= wall.upper), axis=1)
-            if not inside.all():
-                raise Refusal(f"start.{gen_kind}.positions[{int(np.argmin(inside))}]", "is outside the skill's virtual walls")
-            if not wall.contains(gen.goal_position):
-                raise Refusal(f"start.{gen_kind}.goal_offset", "moves the goal outside the skill's virtual walls")
+        outside = gen.outside(wall.lower, wall.upper)
+        if outside is not None:
+            raise Refusal(f"start.{request.WhichOneof('trajectory')}.{outside[0]}", outside[1])
     stream_fields = gen.stream_fields | ctrl.stream_fields | term.stream_fields
-    varying = bool(getattr(ctrl, "variable", False)) or getattr(gen, "stiffness", None) is not None \
-        or bool(getattr(ctrl, "varying", False))
+    varying = gen.caps.varying or ctrl.caps.varying
     return SkillSpec(request.name or f"{gen_kind}+{ctrl_kind}", gen, ctrl, term, walls, stream_fields, varying)
 
 

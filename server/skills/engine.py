@@ -38,9 +38,6 @@ from vilc.server.skills.base import (
     TickContext,
 )
 from vilc.server.skills.build import SkillSpec
-from vilc.server.skills.control.cartesian_impedance import CartesianImpedance
-from vilc.server.skills.control.cartesian_law import CartesianLaw
-from vilc.server.skills.control.damping import DampingRule
 from vilc.server.skills.control.joint_impedance import JointImpedance
 from vilc.server.skills.termination.compose import Never
 from vilc.server.skills.trajectory.hold import Hold
@@ -228,7 +225,8 @@ class Engine:
             if self._step(self.current, state) is not None:  # the hold failed too: command nothing
                 self.cmd.tau[:] = 0.0
         tau = self.cmd.tau
-        self.telemetry.model_ns = getattr(self.current.controller, "model_ns", 0)
+        ctrl = self.current.controller
+        self.telemetry.model_ns = ctrl.model_ns if ctrl.caps.model_timing else 0
         self.safety.filter_torque(tau, state.q, state.dq)
         self.tau[:] = tau
         self.compute_ns = time.perf_counter_ns() - t_start
@@ -252,10 +250,11 @@ class Engine:
             ctrl.impedance(ctx, des, imp)
             if imp.model_fault:
                 self.safety.count("model_output")
-            if ctrl.cartesian:
+            cartesian = ctrl.caps.cartesian
+            if cartesian:
                 self.safety.limit_stiffness(imp)
             ctrl.damping(ctx, imp)
-            if ctrl.cartesian:
+            if cartesian:
                 self.safety.limit_damping(imp)
             cmd.pose_error_clipped = False
             ctrl.torque(ctx, des, imp, cmd)
@@ -334,7 +333,7 @@ class Engine:
         skill.generator.start(self.ctx)
         skill.controller.start(self.ctx)
         skill.termination.start(self.ctx, skill.generator)
-        self.safety.new_skill(skill.spec.rise_limited, floor=bool(getattr(skill.controller, "guard", False)))
+        self.safety.new_skill(skill.spec.rise_limited, floor=skill.controller.caps.guarded)
 
     def _end(self, ending: Ending, state: RobotState) -> None:
         """The running skill ends now; the idle hold takes over in this very tick."""
@@ -369,22 +368,16 @@ class Engine:
         """The skill that holds the arm after ``previous`` ended (or at start-up)."""
         des = self.desired
         hold_desired = ending is not None and ending.reason in HOLD_DESIRED_REASONS
-        ctrl = previous.controller if previous is not None else None
-        if isinstance(ctrl, CartesianImpedance) and ending is not None and ending.reason not in FAILED_REASONS:
-            K = self.imp.K.copy()
-            D = self.imp.D.copy()
-            law = ctrl.law
-            hold_ctrl = CartesianImpedance(K, self.imp.diagonal, DampingRule("explicit", D=D),
-                                           CartesianLaw(inertia_shaping=False, geometric=law.geometric,
-                                                        coriolis=law.coriolis, K_null=law.K_null, D_null=law.D_null,
-                                                        max_error=law.max_error))
-            gen = Hold(Space.CARTESIAN, position=des.position if hold_desired else None,
-                       rotation=des.rotation if hold_desired else None)
-        elif isinstance(ctrl, JointImpedance) and ending is not None and ending.reason not in FAILED_REASONS:
-            hold_ctrl = JointImpedance(ctrl.K, ctrl.D, coriolis=ctrl.coriolis)
-            gen = Hold(Space.JOINT, q=des.q if hold_desired else None)
-        else:
+        hold_ctrl = None
+        if previous is not None and ending is not None and ending.reason not in FAILED_REASONS:
+            hold_ctrl = previous.controller.hold(self.imp)  # the finished controller knows how to hold
+        if hold_ctrl is None:
             hold_ctrl = JointImpedance(np.array(self.config.joint_stiffness))
             gen = Hold(Space.JOINT)
+        elif Space.CARTESIAN in hold_ctrl.spaces:
+            gen = Hold(Space.CARTESIAN, position=des.position if hold_desired else None,
+                       rotation=des.rotation if hold_desired else None)
+        else:
+            gen = Hold(Space.JOINT, q=des.q if hold_desired else None)
         spec = SkillSpec("idle", gen, hold_ctrl, Never(), [], frozenset(), False)
         return Skill(IDLE_ID, spec, state=common_pb2.SKILL_IDLE)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vilc.server.skills.base import Command, Desired, FeedbackController, Impedance, Space, TickContext
+from vilc.server.skills.base import Capabilities, Command, Desired, FeedbackController, Impedance, Space, TickContext
 from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
 
@@ -18,7 +18,7 @@ class CartesianLawController(FeedbackController):
     """A controller whose impedance drives :class:`.CartesianLaw`; subclasses give ``impedance``."""
 
     spaces = frozenset({Space.CARTESIAN})
-    cartesian = True
+    caps = Capabilities(cartesian=True)
     rule: DampingRule
     law: CartesianLaw
 
@@ -41,9 +41,17 @@ class CartesianImpedance(CartesianLawController):
         self.law = law
         self.variable = variable
         self.stream_fields = frozenset({"stiffness", "damping"}) if variable else frozenset()
+        self.caps = Capabilities(cartesian=True, varying=variable)
         self.K = self.K0.copy()
         self.diagonal = diagonal
         self.D_stream: np.ndarray | None = None
+
+    def hold(self, imp: Impedance) -> FeedbackController:
+        """Hold with the last tick's bounded stiffness and damping, without inertia shaping."""
+        law = self.law
+        return CartesianImpedance(imp.K.copy(), imp.diagonal, DampingRule("explicit", D=imp.D.copy()),
+                                  CartesianLaw(inertia_shaping=False, geometric=law.geometric, coriolis=law.coriolis,
+                                               K_null=law.K_null, D_null=law.D_null, max_error=law.max_error))
 
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         sample = ctx.stream

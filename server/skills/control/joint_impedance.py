@@ -24,6 +24,10 @@ class JointImpedance(FeedbackController):
         self.acceleration_feedforward = acceleration_feedforward
         self._e = np.zeros(self.K.size)
 
+    def hold(self, imp: Impedance) -> FeedbackController:
+        """Hold with the same gains, without acceleration feed-forward."""
+        return JointImpedance(self.K, self.D, coriolis=self.coriolis)
+
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         out.K_q[:] = self.K
         if self.D is not None:

@@ -21,7 +21,7 @@ import pinocchio as pin
 from vilc.protocol import codec, geometry, limits, model_pb2
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
-from vilc.server.skills.base import Desired, FeedbackController, Impedance, TickContext
+from vilc.server.skills.base import Capabilities, Desired, FeedbackController, Impedance, TickContext
 from vilc.server.skills.control.cartesian_impedance import CartesianLawController
 from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
@@ -170,14 +170,14 @@ class MLP:
 
 
 class LearnedImpedance(CartesianLawController):
-    varying = True  # its stiffness varies while it runs: the safety layer's stability guard applies
-
     def __init__(self, mlp: MLP, rotational: np.ndarray, rule: DampingRule, law: CartesianLaw, guard: bool) -> None:
         self.mlp = mlp
         self.rotational = np.asarray(rotational, float)
         self.rule = rule
         self.law = law
         self.guard = guard
+        # its stiffness varies while it runs: the stability guard applies unless the skill turned it off
+        self.caps = Capabilities(cartesian=True, varying=guard, guarded=guard, model_timing=True)
         self.k = np.full(3, 0.5 * (mlp.k_min + mlp.k_max))
         self.model_ns = 0
         self.non_finite = 0
@@ -217,6 +217,4 @@ def build_learned(m, ctx) -> FeedbackController:
     rule = damping_rule(None, [], m.damping_ratio if m.HasField("damping_ratio") else None)
     q_null, k_null, d_null = nullspace_params(m.nullspace, ctx)
     law = CartesianLaw(q_null=q_null, K_null=k_null, D_null=d_null, max_error=max_pose_error(ctx))
-    ctrl = LearnedImpedance(mlp, rot, rule, law, guard=not m.disable_stability_guard)
-    ctrl.varying = not m.disable_stability_guard
-    return ctrl
+    return LearnedImpedance(mlp, rot, rule, law, guard=not m.disable_stability_guard)

@@ -17,6 +17,10 @@ class Hold(TrajectoryGenerator):
         self.position = None if position is None else np.asarray(position, float).copy()
         self.rotation = None if rotation is None else np.asarray(rotation, float).copy()
 
+    def follow(self, spaces: frozenset[Space]) -> bool:
+        self.space = Space.JOINT if Space.CARTESIAN not in spaces else Space.CARTESIAN
+        return True
+
     def start(self, ctx: TickContext) -> None:
         if self.q is None:
             self.q = ctx.state.q.copy()

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from vilc.server.skills.base import Desired, Space, TickContext, TrajectoryGenerator
+from vilc.server.skills.base import Capabilities, Desired, Space, TickContext, TrajectoryGenerator
 from vilc.server.skills.trajectory.profiles import min_jerk
 
 
@@ -37,6 +37,15 @@ class PosePlayback(TrajectoryGenerator):
         self._velocity = np.diff(self.positions, axis=0) * self.rate if self.n > 1 else np.zeros((0, 3))
         self.goal_position = self.positions[-1] + self.goal_offset
         self.goal_rotation = self.rotations[-1]
+        self.caps = Capabilities(varying=stiffness is not None)  # its own stiffness profile varies
+
+    def outside(self, lower: np.ndarray, upper: np.ndarray) -> tuple[str, str] | None:
+        inside = np.all((self.positions >= lower) & (self.positions <= upper), axis=1)
+        if not inside.all():
+            return f"positions[{int(np.argmin(inside))}]", "is outside the skill's virtual walls"
+        if not np.all((self.goal_position >= lower) & (self.goal_position <= upper)):
+            return "goal_offset", "moves the goal outside the skill's virtual walls"
+        return None
 
     def step(self, ctx: TickContext, out: Desired) -> None:
         t = ctx.t
