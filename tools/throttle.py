@@ -37,8 +37,8 @@ class CpuQuota:
             raise ThrottleError(f"cpus: {cpus} is outside [0.01, {os.cpu_count()}] (this machine's cores)")
         self.cpus = cpus
         self.name = name or f"vilc-throttle-{os.getpid()}"
-        period = max(MIN_US, int(round(MIN_US / cpus)))
-        quota = max(MIN_US, int(round(cpus * period)))
+        period = max(MIN_US, round(MIN_US / cpus))
+        quota = max(MIN_US, round(cpus * period))
         v1 = root / "cpu"
         if (v1 / "cpu.cfs_quota_us").exists():
             self.path = v1 / self.name
@@ -52,7 +52,7 @@ class CpuQuota:
             raise ThrottleError(f"no cgroup cpu controller under {root}: mount one (cgroup v1 'cpu' or v2 with "
                                 "'cpu' enabled) to emulate a slower machine")
 
-    def __enter__(self) -> "CpuQuota":
+    def __enter__(self) -> CpuQuota:
         try:
             self.path.mkdir()
             for f, v in self._files.items():
@@ -67,6 +67,10 @@ class CpuQuota:
 
     def add(self, pid: int) -> None:
         (self.path / self._procs).write_text(str(pid))
+
+    def command(self, cmd: list[str]) -> list[str]:
+        """``cmd`` wrapped so that it joins this cgroup before it starts (and so does all it starts)."""
+        return ["/bin/sh", "-c", 'echo $$ > "$0" && exec "$@"', str(self.path / self._procs), *cmd]
 
     def _remove(self) -> None:
         if not self.path.exists():
@@ -86,8 +90,7 @@ class CpuQuota:
 def run(cmd: list[str], cpus: float) -> int:
     """Run ``cmd`` inside a fresh quota; returns its exit code."""
     with CpuQuota(cpus) as q:
-        # the child joins the cgroup before it execs, so everything it starts is inside too
-        proc = subprocess.Popen(cmd, preexec_fn=lambda: q.add(os.getpid()))
+        proc = subprocess.Popen(q.command(cmd))
         try:
             return proc.wait()
         except KeyboardInterrupt:

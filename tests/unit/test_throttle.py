@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from vilc.tools.throttle import CpuQuota, ThrottleError, main
 
 BUSY = ("import time\n"
@@ -33,8 +32,8 @@ def test_no_command_is_an_error(capsys):
 @pytest.mark.skipif(not CAN_THROTTLE, reason="needs root and a cgroup cpu controller")
 def test_a_busy_child_gets_no_more_than_its_quota_and_the_cgroup_is_removed():
     with CpuQuota(0.25) as q:
-        out = subprocess.run([sys.executable, "-c", BUSY], preexec_fn=lambda: q.add(os.getpid()),
-                             capture_output=True, text=True, check=True, timeout=30).stdout
+        out = subprocess.run(q.command([sys.executable, "-c", BUSY]), capture_output=True, text=True, check=True,
+                             timeout=30).stdout
         path = q.path
     share = float(out)
     assert share < 0.35, share  # a free core would give it ~1.0
