@@ -23,7 +23,6 @@ import json
 import os
 import shutil
 import socket
-import struct
 import sys
 import threading
 import time
@@ -42,9 +41,6 @@ MIN_FREE_BYTES = 64 << 20
 #: gaps younger than this are left for the live stream to fill (out-of-order delivery) [s]
 BACKFILL_AFTER_S = 0.2
 PROFILE = "vilc"
-
-_SEQ = codec.LAYOUT.slots["seq"]
-_WALL = codec.LAYOUT.slots["wall_time"]
 
 
 class RecorderError(Exception):
@@ -226,12 +222,8 @@ class Recorder:
                     self.summary.stream_messages += 1
 
     def _write_state(self, payload: bytes, recv_ns: int) -> None:
-        if len(payload) == codec.LAYOUT.size:
-            seq = struct.unpack_from("<Q", payload, _SEQ.offset)[0]
-            wall_ns = int(struct.unpack_from("<d", payload, _WALL.offset)[0] * 1e9)
-        else:  # not our fixed layout (another encoder): decode to read seq and time
-            msg = codec.decode(state_pb2.State, payload, what="state")
-            seq, wall_ns = msg.seq, int(msg.wall_time * 1e9)
+        seq, wall_time = codec.state_seq_and_wall_time(payload)
+        wall_ns = int(wall_time * 1e9)
         if seq < self._next_seq and seq not in self._missing:
             return  # a duplicate (backfilled and then delivered late, or the reverse)
         s = self.summary

@@ -316,6 +316,35 @@ def state_seq(data: bytes) -> int | None:
     return int.from_bytes(data[_SEQ_OFFSET:_SEQ_OFFSET + 8], "little")
 
 
+_WALL_OFFSET = LAYOUT.slots["wall_time"].offset
+
+
+def state_seq_and_wall_time(data: bytes) -> tuple[int, float]:
+    """The ``seq`` and ``wall_time`` [s] of an encoded State: read in place from this side's fixed
+    layout (its tags checked), decoded from any other encoding; raises CodecError for bytes that
+    are no State."""
+    seq = state_seq(data)
+    if seq is not None:
+        return seq, float(np.frombuffer(data, "<f8", 1, _WALL_OFFSET)[0])
+    msg = decode(state_pb2.State, data, what="state")
+    return msg.seq, msg.wall_time
+
+
+def copy(msg: M) -> M:
+    """A deep copy of ``msg`` (so that a network thread encodes its own, never a shared one)."""
+    out = type(msg)()
+    out.CopyFrom(msg)
+    return out
+
+
+def sim_state_reply(record: bytes | None) -> bytes:
+    """An encoded ``SimReply(ok=True)`` carrying the fixed-layout State ``record`` (None: no state yet)."""
+    msg = sim_pb2.SimReply(ok=True)
+    if record is not None:
+        msg.state.CopyFrom(decode(state_pb2.State, record, what="state record"))
+    return encode(msg)
+
+
 def record_seqs(records: np.ndarray) -> np.ndarray:
     """The ``seq`` of each encoded State in an (N, size) uint8 array, shape (N,)."""
     slot = LAYOUT.slots["seq"]

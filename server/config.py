@@ -19,7 +19,6 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10 (Ubuntu 22.04): the same parser, from PyPI
     import tomli as tomllib
 
-BACKENDS = ("mujoco", "libfranka")
 CLOCKS = ("realtime", "lockstep")
 SCENES = ("table", "duplo")
 ROBOT_MODELS = ("panda", "fr3")
@@ -137,7 +136,9 @@ class ServerConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def validate(self) -> "ServerConfig":
-        _choice("backend", self.backend, BACKENDS)
+        from vilc.server.backends.registry import backend_names  # it imports this module
+
+        _choice("backend", self.backend, backend_names())
         _choice("clock", self.clock, CLOCKS)
         _choice("robot_model", self.robot_model, ROBOT_MODELS)
         _choice("mujoco.scene", self.mujoco.scene, SCENES)

@@ -23,28 +23,26 @@ from pathlib import Path
 
 import numpy as np
 
-from vilc.protocol import (codec, common_pb2, geometry, lease_pb2, limits, robot_pb2, sim_pb2, skill_pb2, state_pb2,
-                           stream_pb2)
+from vilc.protocol import codec, common_pb2, lease_pb2, limits, robot_pb2, skill_pb2, state_pb2, stream_pb2
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
 from vilc.server import description as description_mod
-from vilc.server.backends.base import Backend
+from vilc.server.backends.registry import make_backend
 from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
 from vilc.server.lease import Holder, Lease
 from vilc.server.loop import Loop
-from vilc.server.model import RobotModel
 from vilc.server.skills import build as build_mod
 from vilc.server.skills import validate as v
 from vilc.server.skills.engine import Engine
 from vilc.server.skills.registry import load_plugins
+from vilc.server.sim_ops import SimOps
 from vilc.server.streams import NoticeLimiter, StreamGate, notice_key, to_sample
 from vilc.server.telemetry import Telemetry
 from vilc.server.transport import Handlers, ServerTransport
 
 log = logging.getLogger("vilc.server")
 
-MAX_STEP_TICKS = limits.MAX_STEP_TICKS
 HISTORY_CHUNK = 256  # states per history reply
 
 
@@ -66,38 +64,6 @@ def git_revision() -> str:
     except (OSError, subprocess.SubprocessError):
         pass
     return ""
-
-
-def make_backend(config: ServerConfig, desc: description_mod.RobotDescription) -> Backend:
-    if config.backend == "mujoco":
-        from vilc.server.backends.mujoco import MujocoBackend
-
-        add_objects = None
-        if config.mujoco.scene == "duplo":
-            from vilc.server.backends.duplo import add_duplo
-
-            add_objects = add_duplo
-        return MujocoBackend(desc, config, add_objects)
-    from vilc.server.backends.libfranka import make_libfranka_backend
-
-    return make_libfranka_backend(desc, config)
-
-
-def refuse_if_full(queued: int, limit: int, what: str) -> None:
-    """Refuse a request when ``queued`` of its kind wait already (a flood must not grow the queue)."""
-    if queued >= limit:
-        raise Refusal("op", f"{queued} {what} are queued (the limit is {limit}); ask again when one has come back")
-
-
-def guarded(fn, what: str):
-    """``fn`` with its exceptions logged, for code that runs on the loop thread."""
-    def run() -> None:
-        try:
-            fn()
-        except Exception:
-            log.exception("%s failed", what)
-
-    return run
 
 
 def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod.RobotDescription) -> None:
@@ -129,16 +95,13 @@ class Server:
         self.config = config
         self.keys = Keys(config.robot)
         self.desc = description_mod.load(config.robot_model)
-        self.backend = make_backend(config, self.desc)
-        make_model = getattr(self.backend, "make_model", None)  # a real arm: libfranka's identified dynamics
-        self.model = (make_model(config.mujoco.gripper_width) if make_model is not None
-                      else RobotModel(self.desc, finger_width=config.mujoco.gripper_width))
+        self.backend = make_backend(self.desc, config)
+        self.model = self.backend.make_model(config.mujoco.gripper_width)  # a real arm: its identified dynamics
         self.telemetry = Telemetry(config.history_s, config.tick_s)
         self.build_ctx = build_mod.BuildContext(self.desc, config)
         self.notices = NoticeLimiter()
         self._gripper_busy = threading.Lock()
         self._gripper_op = ""
-        self._render_slots = threading.BoundedSemaphore(limits.MAX_PENDING_RENDERS)
         self.stream_gate = StreamGate(config.stream_gate, lambda: (self.model.position.copy(), self.model.rotation.copy()))
         self.transport: ServerTransport | None = None
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
@@ -146,11 +109,12 @@ class Server:
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
+        self.sim_ops = SimOps(self.backend, self.engine, self.loop, self.telemetry, self.lease, config, self.desc)
         # realtime on a simulator: the loop takes stream messages itself while it spins towards its slot
         # (a robot that paces the loop has no spin: a thread takes them, after each tick)
         streams_on_loop = config.clock == "realtime" and not self.backend.paces_itself
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
-            skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.on_sim,
+            skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.sim_ops.handle,
             lease=self.on_lease, token=self.lease.token, link_gone=self.lease.link_gone, robot=self.on_robot),
             network=config.network, slack=self.loop.slack if config.clock == "realtime" else None,
             streams_on_loop=streams_on_loop)
@@ -242,7 +206,7 @@ class Server:
             return codec.encode(skill_pb2.SkillReply(accepted=False, field="payload", reason=str(exc)))
         which = cmd.WhichOneof("command")
         if which == "start":
-            fault = getattr(self.backend, "fault", "")
+            fault = self.backend.fault
             if fault:  # not under torque control: a skill would command nothing
                 return codec.encode(skill_pb2.SkillReply(accepted=False, field="start",
                                                          reason=f"the robot is not under control: {fault}"))
@@ -315,7 +279,7 @@ class Server:
         return (codec.state_batch(records) for records in chunks)
 
     def on_info(self) -> bytes:
-        return codec.encode(common_pb2.ServerInfo.FromString(self.info.SerializeToString()))
+        return codec.encode(codec.copy(self.info))
 
     def on_robot(self, payload: bytes, reply, client: str | None = None) -> None:
         """vilc/<robot>/robot: error recovery runs on the loop thread between ticks (libfranka's Robot is
@@ -343,7 +307,7 @@ class Server:
                     answer(False, "recover", f"failed on the server: {type(exc).__name__}: {exc}")
 
             def recover() -> None:
-                faulted = bool(getattr(backend, "fault", ""))
+                faulted = bool(backend.fault)
                 reason = backend.recover()
                 if faulted and not reason:
                     self.engine.reset(backend.state)  # hold where the arm is now, not where it was
@@ -386,161 +350,12 @@ class Server:
 
         threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()
 
-    def on_sim(self, op: str, payload: bytes, reply, client: str | None = None) -> None:
-        def refuse(field: str, reason: str) -> None:
-            reply(codec.encode(sim_pb2.SimReply(ok=False, field=field, reason=reason)))
-
-        try:
-            self.lease.check(client, f"sim/{op} request")
-        except Refusal as r:
-            return refuse(r.field, r.reason)
-
-        if not self.backend.simulated:
-            return refuse("op", f"the server runs the {self.config.backend} backend, not a simulator; "
-                                "vilc/<robot>/sim/** works only with --backend mujoco")
-        try:
-            req = codec.decode(sim_pb2.SimRequest, payload, what=f"sim/{op} query")
-        except codec.CodecError as exc:
-            return refuse("payload", str(exc))
-        which = req.WhichOneof("op")
-        if which is None:
-            return refuse("op", "is not set")
-        if which != op:
-            return refuse("op", f"the message is a {which} request but was sent to sim/{op}")
-        try:
-            self._sim(which, getattr(req, which), reply)
-        except Refusal as r:
-            refuse(f"{which}.{r.field}" if not r.field.startswith(which) else r.field, r.reason)
-
-    def _state_reply(self) -> bytes:
-        msg = sim_pb2.SimReply(ok=True)
-        rec = self.telemetry.record_bytes(self.telemetry.latest)
-        if rec is not None:
-            msg.state.ParseFromString(rec)
-        return codec.encode(msg)
-
-    def _sim(self, op: str, m, reply) -> None:
-        backend = self.backend
-        ok = lambda: reply(codec.encode(sim_pb2.SimReply(ok=True)))  # noqa: E731
-
-        def answering(fn):
-            """``fn`` with whatever it raises turned into a refusing reply: every query is answered."""
-            def run() -> None:
-                try:
-                    fn()
-                except Refusal as r:
-                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=r.field, reason=r.reason)))
-                except Exception as exc:
-                    log.exception("sim/%s", op)
-                    reply(codec.encode(sim_pb2.SimReply(ok=False, field=op, reason=f"failed on the server: "
-                                                                                  f"{type(exc).__name__}: {exc}")))
-
-            return run
-
-        def on_loop(fn) -> None:
-            """Run ``fn`` on the loop thread between ticks, answering whatever it raises."""
-            refuse_if_full(self.loop.pending_commands, limits.MAX_LOOP_COMMANDS, "simulator operations")
-            self.loop.call_soon(answering(fn))
-
-        if op == "step":
-            if self.config.clock != "lockstep":
-                raise Refusal("ticks", f"stepping needs the lockstep clock; this server runs {self.config.clock}")
-            if not 1 <= m.ticks <= MAX_STEP_TICKS:
-                raise Refusal("ticks", f"{m.ticks} is outside [1, {MAX_STEP_TICKS}]")
-            if len(m.sync) > limits.MAX_STEP_SYNC:
-                raise Refusal("sync", f"names {len(m.sync)} stream messages; the limit is {limits.MAX_STEP_SYNC}")
-            refuse_if_full(self.loop.gate.pending, limits.MAX_PENDING_STEPS, "steps")
-            sync = [(s.sender, s.seq) for s in m.sync]
-            before = None
-            if m.HasField("apply_wrench"):
-                w = v.wrench("apply_wrench.wrench", m.apply_wrench.wrench)
-                frame = v.name("apply_wrench.frame", m.apply_wrench.frame) or "ee"
-                backend.body_id(frame, "apply_wrench.frame")
-                duration = v.duration("apply_wrench.duration", m.apply_wrench.duration)
-                before = lambda: backend.apply_wrench(w, frame, duration)  # noqa: E731
-            # both run on the loop thread inside the clock's gate: whatever they raise stays here
-            self.loop.gate.request(m.ticks, sync, guarded(lambda: reply(self._state_reply()), "sim/step reply"),
-                                   guarded(before, "sim/step wrench") if before is not None else None)
-            return
-        if op == "release":
-            self.loop.gate.release()
-            return ok()
-        if op == "reset":
-            q = v.joints("q", m.q, self.desc) if len(m.q) else None
-
-            def do_reset() -> None:
-                backend.reset(q, keep_objects=m.keep_objects, seed=m.seed)
-                self.engine.reset(backend.state)
-                self.loop.after_next_tick(lambda: reply(self._state_reply()))  # the first state after it
-
-            return on_loop(do_reset)
-        if op == "apply_wrench":
-            w = v.wrench("wrench", m.wrench)
-            duration = v.duration("duration", m.duration)
-            frame = v.name("frame", m.frame) or "ee"
-            backend.body_id(frame, "frame")  # refuse an unknown body now
-
-            return on_loop(lambda: (backend.apply_wrench(w, frame, duration), ok()))
-        if op == "clear_wrench":
-            return on_loop(lambda: (backend.clear_wrench(), ok()))
-        if op == "body_pose":
-            backend.body_id(v.name("body", m.body), "body")
-
-            def do_pose() -> None:
-                p, quat = backend.body_pose(m.body)
-                reply(codec.encode(sim_pb2.SimReply(ok=True, pose=common_pb2.Pose(position=p, quaternion=quat))))
-
-            return on_loop(do_pose)
-        if op == "set_body_pose":
-            v.name("body", m.body)
-            p, R = v.pose("pose", m.pose)
-            quat = geometry.matrix_to_quat(R)
-            return on_loop(lambda: (backend.set_body_pose(m.body, p, quat), ok()))
-        if op == "render":
-            width = int(m.width or 960)
-            height = int(m.height or 720)
-            lo, hi = limits.MIN_RENDER_PIXELS, limits.MAX_RENDER_PIXELS
-            if not (lo <= width <= hi and lo <= height <= hi):
-                raise Refusal("width", f"{width}x{height} is outside {lo}..{hi} pixels")
-            camera = v.name("camera", m.camera)
-            if not self._render_slots.acquire(blocking=False):
-                raise Refusal("render", f"{limits.MAX_PENDING_RENDERS} pictures are being drawn (the limit); "
-                                        "ask again when one has come back")
-
-            taken: list = []
-            ready = threading.Event()
-
-            def snapshot() -> None:  # on the loop thread, between ticks: a copy of three small arrays
-                taken.append(backend.snapshot_for_render())
-                ready.set()
-
-            def render() -> None:  # this thread only waits; the drawing runs in the render worker process
-                try:
-                    answering(draw)()
-                finally:
-                    self._render_slots.release()
-
-            def draw() -> None:
-                if not ready.wait(5.0):
-                    raise Refusal("render", "the loop took no snapshot within 5 s; is the server stopping?")
-                png = backend.render(width, height, camera, taken[0])
-                reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
-
-            try:
-                on_loop(snapshot)
-            except Refusal:
-                self._render_slots.release()
-                raise
-            threading.Thread(target=render, name="vilc-render", daemon=True).start()
-            return None
-        raise Refusal("op", f"unknown sim op {op}")  # pragma: no cover
-
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="vilc-server", description="The vilc Control-PC daemon: runs skills at 1 kHz.")
     p.add_argument("--robot", help="robot name in the keys vilc/<robot>/... (default panda)")
     p.add_argument("--robot-model", choices=config_mod.ROBOT_MODELS, help="which arm (default panda)")
-    p.add_argument("--backend", choices=config_mod.BACKENDS, help="mujoco (simulated, default) or libfranka")
+    p.add_argument("--backend", help="mujoco (simulated, default), libfranka, or one a --plugin registered")
     p.add_argument("--clock", choices=config_mod.CLOCKS, help="realtime (default) or lockstep (simulation only)")
     p.add_argument("--listen", action="append", default=[],
                    help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447); repeatable: a loopback tcp/ endpoint "

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from vilc.protocol.codec import LAYOUT, StateEncoder, record_seqs
+from vilc.protocol.codec import LAYOUT, StateEncoder, record_seqs, state_seq
 from vilc.server.backends.base import RobotState
 from vilc.server.model import RobotModel
 from vilc.server.skills.base import Command, Desired, Impedance, Space
@@ -102,7 +102,7 @@ class Telemetry:
         if seq < 0 or seq > self.latest or seq <= self.latest - self.capacity:
             return None
         rec = self.ring[seq % self.capacity].tobytes()
-        return rec if int.from_bytes(rec[3:11], "little") == seq else None
+        return rec if state_seq(rec) == seq else None
 
     def history_range(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0,
                       tick_s: float = 0.001) -> tuple[int, int]:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vilc.server.description import RobotDescription
+from vilc.server.model import RobotModel
 
 
 @dataclass
@@ -71,8 +72,10 @@ class Backend(ABC):
     name: str = "backend"
     #: True when :meth:`read` blocks until the robot's next cycle (the robot is the clock).
     paces_itself: bool = False
-    #: True for simulators: the vilc/<robot>/sim/** keys work.
+    #: True for simulators (a :class:`SimulatorBackend`): the vilc/<robot>/sim/** keys work.
     simulated: bool = False
+    #: why the robot is not under torque control now ("" when it is); a skill is refused with it
+    fault: str = ""
 
     def __init__(self, description: RobotDescription, tick_s: float) -> None:
         self.description = description
@@ -91,6 +94,11 @@ class Backend(ABC):
     def write(self, tau: np.ndarray) -> None:
         """Command joint torques [Nm], gravity excluded, shape (7,); held until the next write."""
 
+    def make_model(self, finger_width: float = 0.08) -> RobotModel:
+        """The dynamics the tick uses, with the fingers locked at ``finger_width`` [m]: by default
+        pinocchio's model of the description; a real arm gives its own identified one."""
+        return RobotModel(self.description, finger_width=finger_width)
+
     def stop(self) -> None:
         """Stop torque control and release the robot."""
 
@@ -108,3 +116,52 @@ class Backend(ABC):
             wait()
             state = self.read()
             self.write(tick(state))
+
+
+class SimulatorBackend(Backend):
+    """A simulated robot: what the vilc/<robot>/sim/** operations need (:mod:`vilc.server.sim_ops`).
+
+    Every method runs on the loop thread between ticks, except :meth:`body_id` (a name check on a
+    network thread) and :meth:`render` (on a thread of its own, from a snapshot taken between ticks)."""
+
+    simulated = True
+
+    @abstractmethod
+    def reset(self, q: np.ndarray | None = None, keep_objects: bool = False, seed: int = 0) -> None:
+        """Teleport the arm to ``q`` [rad] shape (7,) (None: home), at rest; restart the noise from ``seed``;
+        the objects go back to their start poses unless ``keep_objects``."""
+
+    @abstractmethod
+    def body_id(self, name: str, field: str = "body") -> int:
+        """The id of body ``name``; raises Refusal(``field``) listing the bodies when there is none."""
+
+    @abstractmethod
+    def apply_wrench(self, wrench: np.ndarray, frame: str, duration: float) -> None:
+        """Push body ``frame`` with ``wrench`` [N, Nm] shape (6,) for ``duration`` [s] (0: until cleared)."""
+
+    @abstractmethod
+    def clear_wrench(self) -> None:
+        """End the applied wrench now."""
+
+    @property
+    @abstractmethod
+    def wrench_active(self) -> bool:
+        """A wrench acts now (a lockstep clock then runs on, as while a skill runs)."""
+
+    @abstractmethod
+    def body_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Position [m] shape (3,) and quaternion (w, x, y, z) shape (4,) of body ``name``, base frame."""
+
+    @abstractmethod
+    def set_body_pose(self, name: str, position: np.ndarray, quat: np.ndarray) -> None:
+        """Place a free body at ``position`` [m] shape (3,) with orientation ``quat`` (w, x, y, z), at rest."""
+
+    @abstractmethod
+    def snapshot_for_render(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A copy of what a picture needs, taken between ticks."""
+
+    @abstractmethod
+    def render(self, width: int, height: int, camera: str,
+               snapshot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> bytes:
+        """A PNG of ``width`` x ``height`` pixels from ``camera`` ("": the free view) of ``snapshot``
+        (None: one taken now)."""

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from vilc.server.backends import scene as scene_mod
-from vilc.server.backends.base import Backend, Gripper, GripperReply, RobotState
+from vilc.server.backends.base import Gripper, GripperReply, RobotState, SimulatorBackend
 from vilc.server.backends.observer import MomentumObserver
 from vilc.server.backends.render_worker import RenderError, RenderWorker
 from vilc.server.config import ServerConfig
@@ -42,7 +42,7 @@ class _Wrench:
     until: float  # sim time at which it stops [s] (inf: until cleared)
 
 
-class MujocoBackend(Backend):
+class MujocoBackend(SimulatorBackend):
     name = "mujoco"
     paces_itself = False
     simulated = True
