@@ -16,14 +16,13 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
-from vilc.protocol import codec, common_pb2, lease_pb2, limits, robot_pb2, skill_pb2, state_pb2, stream_pb2
+from vilc.protocol import codec, common_pb2, lease_pb2, limits, skill_pb2, state_pb2, stream_pb2
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
 from vilc.server import description as description_mod
@@ -32,11 +31,12 @@ from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
 from vilc.server.lease import Holder, Lease
 from vilc.server.loop import Loop
+from vilc.server.robot_ops import RobotOps
+from vilc.server.sim_ops import SimOps
 from vilc.server.skills import build as build_mod
 from vilc.server.skills import validate as v
 from vilc.server.skills.engine import Engine
 from vilc.server.skills.registry import load_plugins
-from vilc.server.sim_ops import SimOps
 from vilc.server.streams import NoticeLimiter, StreamGate, notice_key, to_sample
 from vilc.server.telemetry import Telemetry
 from vilc.server.transport import Handlers, ServerTransport
@@ -66,23 +66,6 @@ def git_revision() -> str:
     return ""
 
 
-def check_gripper(which: str, req: robot_pb2.RobotRequest, desc: description_mod.RobotDescription) -> None:
-    """Every gripper number finite and within the hand's range (a NaN speed once broke the simulator)."""
-    if which not in ("gripper_move", "gripper_grasp"):
-        return
-    m = getattr(req, which)
-    max_w = desc.gripper_max_width
-    v.in_range(f"{which}.width", m.width, 0.0, max_w, " m", name="width")
-    v.in_range(f"{which}.speed", m.speed, 0.0, limits.MAX_GRIPPER_SPEED, " m/s", open_lower=True, name="speed")
-    if m.speed < limits.MIN_GRIPPER_SPEED:  # so slow the move would outlast the gripper's timeout
-        raise Refusal(f"{which}.speed", f"speed {m.speed:g} m/s is below the slowest the hand is driven at, "
-                                        f"{limits.MIN_GRIPPER_SPEED:g} m/s")
-    if which == "gripper_grasp":
-        v.in_range(f"{which}.force", m.force, 0.0, limits.MAX_GRIPPER_FORCE, " N", open_lower=True, name="force")
-        for eps in ("epsilon_inner", "epsilon_outer"):
-            v.in_range(f"{which}.{eps}", getattr(m, eps), 0.0, max_w, " m", name=eps)
-
-
 class Server:
     """Everything of one robot's server, wired; :meth:`run` blocks in the loop."""
 
@@ -100,8 +83,6 @@ class Server:
         self.telemetry = Telemetry(config.history_s, config.tick_s)
         self.build_ctx = build_mod.BuildContext(self.desc, config)
         self.notices = NoticeLimiter()
-        self._gripper_busy = threading.Lock()
-        self._gripper_op = ""
         self.stream_gate = StreamGate(config.stream_gate, lambda: (self.model.position.copy(), self.model.rotation.copy()))
         self.transport: ServerTransport | None = None
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
@@ -109,13 +90,14 @@ class Server:
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
+        self.robot_ops = RobotOps(self.backend, self.engine, self.loop, self.lease, config, self.desc)
         self.sim_ops = SimOps(self.backend, self.engine, self.loop, self.telemetry, self.lease, config, self.desc)
         # realtime on a simulator: the loop takes stream messages itself while it spins towards its slot
         # (a robot that paces the loop has no spin: a thread takes them, after each tick)
         streams_on_loop = config.clock == "realtime" and not self.backend.paces_itself
         self.transport = ServerTransport(self.keys, config.listen, self.telemetry, Handlers(
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.sim_ops.handle,
-            lease=self.on_lease, token=self.lease.token, link_gone=self.lease.link_gone, robot=self.on_robot),
+            lease=self.on_lease, token=self.lease.token, link_gone=self.lease.link_gone, robot=self.robot_ops.handle),
             network=config.network, slack=self.loop.slack if config.clock == "realtime" else None,
             streams_on_loop=streams_on_loop)
         if streams_on_loop:
@@ -280,75 +262,6 @@ class Server:
 
     def on_info(self) -> bytes:
         return codec.encode(codec.copy(self.info))
-
-    def on_robot(self, payload: bytes, reply, client: str | None = None) -> None:
-        """vilc/<robot>/robot: error recovery runs on the loop thread between ticks (libfranka's Robot is
-        not thread-safe), gripper commands on a thread of their own (they take seconds)."""
-        def answer(ok: bool, field: str = "", reason: str = "", width: float = 0.0) -> None:
-            reply(codec.encode(robot_pb2.RobotReply(ok=ok, field=field, reason=reason, gripper_width=width)))
-
-        try:
-            self.lease.check(client, "robot request")
-            req = codec.decode(robot_pb2.RobotRequest, payload, what="robot query")
-        except Refusal as r:
-            return answer(False, r.field, r.reason)
-        except codec.CodecError as exc:
-            return answer(False, "payload", str(exc))
-        which = req.WhichOneof("op")
-        if which is None:
-            return answer(False, "op", "is not set; set one of recover, gripper_homing, gripper_move, gripper_grasp")
-        backend = self.backend
-        if which == "recover":
-            def do_recover() -> None:
-                try:
-                    recover()
-                except Exception as exc:  # every query is answered
-                    log.exception("recover")
-                    answer(False, "recover", f"failed on the server: {type(exc).__name__}: {exc}")
-
-            def recover() -> None:
-                faulted = bool(backend.fault)
-                reason = backend.recover()
-                if faulted and not reason:
-                    self.engine.reset(backend.state)  # hold where the arm is now, not where it was
-                answer(not reason, "" if not reason else "recover", reason)
-
-            if self.loop.pending_commands >= limits.MAX_LOOP_COMMANDS:
-                return answer(False, "recover", f"{limits.MAX_LOOP_COMMANDS} operations are queued for the loop; "
-                                                "ask again when one has come back")
-            return self.loop.call_soon(do_recover)
-        try:
-            check_gripper(which, req, self.desc)
-        except Refusal as r:
-            return answer(False, r.field, r.reason)
-        gripper = backend.gripper
-        if gripper is None:
-            return answer(False, which, f"this server has no gripper (the {self.config.backend} backend "
-                                        "found none); check that the Franka Hand is connected and configured in Desk")
-        m = getattr(req, which)
-        # One gripper command at a time, as the Franka Hand takes them: a flood of commands would
-        # otherwise queue threads without bound and answer after the clients gave up.
-        if not self._gripper_busy.acquire(blocking=False):
-            return answer(False, which, f"the gripper is busy with {self._gripper_op}; send the next command "
-                                        "when it has ended (gripper calls block until then)")
-        self._gripper_op = which
-
-        def run() -> None:
-            try:
-                if which == "gripper_homing":
-                    r = gripper.homing()
-                elif which == "gripper_move":
-                    r = gripper.move(m.width, m.speed)
-                else:
-                    r = gripper.grasp(m.width, m.speed, m.force, m.epsilon_inner, m.epsilon_outer)
-            except Exception as exc:  # every query is answered
-                log.exception("gripper %s", which)
-                return answer(False, which, f"the gripper operation failed on the server: {type(exc).__name__}: {exc}")
-            finally:
-                self._gripper_busy.release()
-            answer(r.ok, "" if r.ok else which, r.reason, r.width)
-
-        threading.Thread(target=run, name="vilc-gripper-op", daemon=True).start()
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

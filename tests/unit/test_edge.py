@@ -18,9 +18,9 @@ import pytest
 from tests.unit.harness import Harness
 from vilc.protocol import codec, common_pb2, geometry, limits, model_pb2, robot_pb2, skill_pb2, stream_pb2
 from vilc.server import config as config_mod
-from vilc.server.daemon import check_gripper
-from vilc.server.sim_ops import guarded, refuse_if_full
 from vilc.server.errors import Refusal
+from vilc.server.robot_ops import check_gripper
+from vilc.server.sim_ops import guarded, refuse_if_full
 from vilc.server.skills import build, validate as v
 from vilc.server.skills.engine import Inbox
 from vilc.server.streams import NoticeLimiter, StreamGate, notice_key, rotation_angle, to_sample

@@ -19,9 +19,10 @@ from hypothesis import strategies as st
 from vilc.protocol import codec, common_pb2, geometry, model_pb2, robot_pb2, sim_pb2, skill_pb2, state_pb2, stream_pb2
 from vilc.server import config as config_mod
 from vilc.server import description
-from vilc.server.daemon import check_gripper
 from vilc.server.errors import Refusal
-from vilc.server.skills import build, validate as v
+from vilc.server.robot_ops import check_gripper
+from vilc.server.skills import build
+from vilc.server.skills import validate as v
 from vilc.server.skills.engine import Inbox, Skill
 from vilc.server.streams import StreamGate, to_sample
 
