@@ -28,7 +28,7 @@ from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, 
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.stream import ImpedanceStream, JointStreamHandle, TorqueStream
 from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls
-from vilc.client.transport import ClientTransport
+from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, common_pb2, lease_pb2, robot_pb2, skill_pb2, state_pb2
 
 log = logging.getLogger("vilc.client")
@@ -49,18 +49,6 @@ def open_arms(connect: str, robot: str) -> list["Arm"]:
     """The open ``Arm``s of this process on ``robot`` at ``connect`` (a ``Sim`` hands them the state its
     reset or step produced, so ``arm.state`` is never older than what the simulator just did)."""
     return [a for a in list(_OPEN_ARMS) if a.connect == connect and a.robot == robot and a._alive]
-
-
-def _answer(cls, data: bytes, what: str, granted: str = "accepted"):
-    """A server's answer of type ``cls``; Refused (its field and reason) when its ``granted`` flag is
-    false, ProtocolError when the bytes are not such a message."""
-    try:
-        reply = codec.decode(cls, data, what=what)
-    except codec.CodecError as exc:
-        raise ProtocolError(str(exc)) from None
-    if not getattr(reply, granted):
-        raise refusal(reply.reason, reply.field)
-    return reply
 
 
 def _impedance_fields(stiffness, damping, damping_ratio) -> dict:
@@ -232,14 +220,16 @@ class Arm:
         from another client (an operator's override): that client's running skill ends and the arm holds.
         Raises NotInControl naming the holder when another client holds it and ``force`` is False."""
         reply = self._t.lease(take=True, force=force, timeout=timeout)
-        if not reply.granted:
-            raise refusal(reply.reason, "lease")
+        refused = codec.refusal_of(reply)
+        if refused is not None:
+            raise refusal("lease", refused[1])
 
     def release_control(self, timeout: float = 5.0) -> None:
         """Give the lease back (close() and exit do this): a running skill of this client ends, the arm holds."""
         reply = self._t.lease(take=False, timeout=timeout)
-        if not reply.granted:
-            raise refusal(reply.reason, reply.field)
+        refused = codec.refusal_of(reply)
+        if refused is not None:
+            raise refusal(*refused)
 
     @property
     def in_control(self) -> bool:
@@ -264,7 +254,7 @@ class Arm:
             pending = self._t.query_start(self.keys.robot_ops, codec.encode(request), timeout)
             while (data := pending.poll()) is None:
                 self.stepper.step(10)
-        return _answer(robot_pb2.RobotReply, data, "robot reply", granted="ok")
+        return decode_reply(robot_pb2.RobotReply, data, "robot reply")
 
     # ------------------------------------------------------------------ state
     @property
@@ -305,7 +295,7 @@ class Arm:
     def submit(self, request: skill_pb2.SkillRequest) -> int:
         """Submit a SkillRequest; returns the skill id. Raises Refused with the server's field and reason."""
         data = self._t.query(self.keys.skill, codec.encode(skill_pb2.SkillCommand(start=request)), QUERY_TIMEOUT_S)
-        reply = _answer(skill_pb2.SkillReply, data, "skill reply")
+        reply = decode_reply(skill_pb2.SkillReply, data, "skill reply")
         with self._cond:
             self._last_skill = reply.skill_id
             self._results.setdefault(reply.skill_id, SkillResult(reply.skill_id, request.name, "running", "", "", 0, 0, 0.0))
@@ -315,7 +305,7 @@ class Arm:
         """Stop the running skill (or ``skill_id``); the arm holds where it is."""
         data = self._t.query(self.keys.skill, codec.encode(skill_pb2.SkillCommand(stop=skill_pb2.StopSkill(
             skill_id=skill_id or 0))), QUERY_TIMEOUT_S)
-        _answer(skill_pb2.SkillReply, data, "stop reply")
+        decode_reply(skill_pb2.SkillReply, data, "stop reply")
 
     def skill_result(self, skill_id: int | None = None) -> SkillResult | None:
         with self._cond:

@@ -10,7 +10,7 @@ class VilcError(Exception):
 class Refused(VilcError):
     """The server refused a request; ``field`` names what was wrong and ``reason`` why."""
 
-    def __init__(self, reason: str, field: str = "") -> None:
+    def __init__(self, field: str, reason: str) -> None:
         super().__init__(f"refused: {field}: {reason}" if field else f"refused: {reason}")
         self.field = field
         self.reason = reason
@@ -21,9 +21,10 @@ class NotInControl(Refused):
     and says how to take over (``arm.take_control(force=True)``)."""
 
 
-def refusal(reason: str, field: str = "") -> Refused:
-    """The exception for a server's refusal: :class:`NotInControl` for the lease, else :class:`Refused`."""
-    return NotInControl(reason, field) if field == "lease" else Refused(reason, field)
+def refusal(field: str, reason: str) -> Refused:
+    """The exception for a server's refusal of ``field`` for ``reason``: :class:`NotInControl` for the
+    lease, else :class:`Refused`."""
+    return NotInControl(field, reason) if field == "lease" else Refused(field, reason)
 
 
 class Timeout(VilcError):

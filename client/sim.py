@@ -12,9 +12,8 @@ import numpy.typing as npt
 
 from vilc.client import poses
 from vilc.client.arm import open_arms
-from vilc.client.errors import ProtocolError, refusal
 from vilc.client.state import ArmState
-from vilc.client.transport import ClientTransport
+from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, geometry, sim_pb2
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -30,14 +29,8 @@ class Sim:
         self.keys = self._t.keys
 
     def _call(self, op: str, req: sim_pb2.SimRequest, timeout: float = SIM_TIMEOUT_S) -> sim_pb2.SimReply:
-        data = self._t.query(self.keys.sim(op), codec.encode(req), timeout)
-        try:
-            reply = codec.decode(sim_pb2.SimReply, data, what=f"sim/{op} reply")
-        except codec.CodecError as exc:
-            raise ProtocolError(str(exc)) from None
-        if not reply.ok:
-            raise refusal(reply.reason, reply.field)
-        return reply
+        return decode_reply(sim_pb2.SimReply, self._t.query(self.keys.sim(op), codec.encode(req), timeout),
+                            f"sim/{op} reply")
 
     def _state(self, reply: sim_pb2.SimReply, arms=()) -> ArmState | None:
         """The state a reply carries, handed first to this process's open arms on the same server."""

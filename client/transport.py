@@ -9,8 +9,10 @@ import socket
 import threading
 import weakref
 from collections.abc import Callable
+from typing import TypeVar
 
 import zenoh
+from google.protobuf.message import Message
 
 from vilc.client import errors
 from vilc.client.errors import ProtocolError, ServerGone, Timeout
@@ -55,13 +57,29 @@ except AttributeError:  # pragma: no cover - other Python implementations
     atexit.register(_close_all)
 
 
+M = TypeVar("M", bound=Message)
+
+
+def decode_reply(cls: type[M], data: bytes, what: str) -> M:
+    """A server's reply of type ``cls``; raises Refused (its field and reason) when it refuses,
+    ProtocolError when the bytes are not such a message. Every reply shape goes through here."""
+    try:
+        reply = codec.decode(cls, data, what=what)
+    except codec.CodecError as exc:
+        raise ProtocolError(str(exc)) from None
+    refused = codec.refusal_of(reply)
+    if refused is not None:
+        raise errors.refusal(*refused)
+    return reply
+
+
 def raise_refusal(key: str, err: bytes) -> None:
     """An error reply on ``key``: raise the Refused it carries (ProtocolError when it is not a Refusal)."""
     try:
         refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
     except codec.CodecError:
         raise ProtocolError(f"{key}: the server answered with an error that is not a vilc Refusal: {err[:200]!r}") from None
-    raise errors.refusal(refusal.reason, refusal.field)
+    raise errors.refusal(refusal.field, refusal.reason)
 
 
 class ClientTransport:

@@ -83,6 +83,26 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = ""
     return msg
 
 
+#: each reply type's flag: false means refused, with ``field`` and ``reason`` saying what and why
+REPLY_FLAG: dict[type[Message], str] = {skill_pb2.SkillReply: "accepted", sim_pb2.SimReply: "ok",
+                                        robot_pb2.RobotReply: "ok", lease_pb2.LeaseReply: "granted"}
+
+
+def refusal_of(reply: Message) -> tuple[str, str] | None:
+    """(field, reason) of a refused reply — a SkillReply, SimReply, RobotReply, LeaseReply, or the
+    ``Refusal`` of an error reply — or None when ``reply`` grants what was asked."""
+    if isinstance(reply, common_pb2.Refusal):
+        return reply.field, reply.reason
+    if getattr(reply, REPLY_FLAG[type(reply)]):
+        return None
+    return reply.field, reply.reason  # type: ignore[attr-defined]
+
+
+def refusal_bytes(field: str, reason: str) -> bytes:
+    """An encoded ``Refusal`` (the payload of an error reply): field first, then reason."""
+    return encode(common_pb2.Refusal(field=field, reason=reason))
+
+
 def model_hash(model: model_pb2.ImpedanceModel) -> str:
     """sha256 of an ImpedanceModel's content (every field but ``content_hash`` and the version),
     serialized deterministically: the exporter writes it, the server checks it."""

@@ -97,8 +97,7 @@ def max_payload(name: str) -> int:
     return codec.MAX_SIZE.get(cls, 1 << 20)
 
 
-def _refusal(field: str, reason: str) -> bytes:
-    return codec.encode(common_pb2.Refusal(field=field, reason=reason))
+_refusal = codec.refusal_bytes
 
 
 class Admission:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import zenoh
 
-from vilc.protocol import codec, common_pb2
+from vilc.protocol import codec
 from vilc.protocol import keys as keys_mod
 from vilc.protocol import session as session_mod
 from vilc.server.config import NetworkConfig
@@ -229,7 +229,7 @@ class ServerTransport:
             data = produce()
         except Refusal as r:
             try:
-                query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
+                query.reply_err(codec.refusal_bytes(r.field, r.reason))
             finally:
                 query.drop()
             return
@@ -269,7 +269,7 @@ class ServerTransport:
         reason = (f"the server failed on this {what} request ({type(exc).__name__}: {exc}); "
                   "the server keeps running — this is a bug, please report it with the request")
         try:
-            query.reply_err(codec.encode(common_pb2.Refusal(field=what, reason=reason[:2000])))
+            query.reply_err(codec.refusal_bytes(what, reason[:2000]))
         except Exception:  # the query may be gone already (its reply raced the error)
             log.exception("replying to a failed %s request", what)
         finally:
@@ -349,7 +349,7 @@ class ServerTransport:
                 query.reply(query.key_expr, data)
                 yield
         except Refusal as r:
-            query.reply_err(codec.encode(common_pb2.Refusal(field=r.field, reason=r.reason)))
+            query.reply_err(codec.refusal_bytes(r.field, r.reason))
         except Exception as exc:  # answered, even after some chunks: the client sees the error
             log.exception("handling history")
             self._reply_error(query, "history", exc)
