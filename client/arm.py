@@ -24,20 +24,18 @@ import numpy as np
 import numpy.typing as npt
 
 from vilc.client import poses
+from vilc.client import requests as rq
 from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.stream import ImpedanceStream, JointStreamHandle, TorqueStream
-from vilc.client.terminations import FinalJoints, FinalPose, StreamTimeout, Termination, TimeLimit, VirtualWalls
+from vilc.client.requests import DEFAULT_CARTESIAN_STIFFNESS, THESIS_STIFFNESS
+from vilc.client.terminations import Termination, VirtualWalls
 from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, common_pb2, lease_pb2, robot_pb2, skill_pb2, state_pb2
 
 log = logging.getLogger("vilc.client")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-#: translational [N/m] and rotational [Nm/rad] stiffness of goto_pose when none is given
-DEFAULT_CARTESIAN_STIFFNESS = (2000.0, 2000.0, 2000.0, 150.0, 150.0, 150.0)
-#: the thesis's execution stiffness (Table 5.1)
-THESIS_STIFFNESS = (800.0, 800.0, 800.0, 30.0, 30.0, 30.0)
 QUERY_TIMEOUT_S = 10.0
 STATE_SILENCE_S = 3.0  # no state for this long while waiting → the server is gone
 CONNECT_TIMEOUT_S = 2.0  # nothing to talk to at the endpoint after this long → fail (unless asked to wait longer)
@@ -49,27 +47,6 @@ def open_arms(connect: str, robot: str) -> list["Arm"]:
     """The open ``Arm``s of this process on ``robot`` at ``connect`` (a ``Sim`` hands them the state its
     reset or step produced, so ``arm.state`` is never older than what the simulator just did)."""
     return [a for a in list(_OPEN_ARMS) if a.connect == connect and a.robot == robot and a._alive]
-
-
-def _impedance_fields(stiffness, damping, damping_ratio) -> dict:
-    out: dict = {"stiffness": list(map(float, np.ravel(stiffness)))}
-    if damping is not None:
-        out["damping"] = list(map(float, np.ravel(damping)))
-    elif damping_ratio is not None:
-        out["damping_ratio"] = float(damping_ratio)
-    return out
-
-
-def _nullspace(nullspace: dict | None) -> skill_pb2.NullSpace:
-    ns = skill_pb2.NullSpace()
-    if nullspace:
-        unknown = set(nullspace) - {"q", "stiffness", "damping"}
-        if unknown:
-            raise ValueError(f"nullspace: unknown keys {sorted(unknown)}; valid: q, stiffness, damping")
-        for key in ("q", "stiffness", "damping"):
-            if key in nullspace:
-                getattr(ns, key).extend(np.ravel(np.asarray(nullspace[key], float)).tolist())
-    return ns
 
 
 class Arm:
@@ -367,43 +344,15 @@ class Arm:
             raise SkillFailed(result)
         return result
 
-    @staticmethod
-    def _termination(term: Termination | None, default: Termination | None, walls: VirtualWalls | None):
-        t = term if term is not None else default
-        if walls is not None:
-            t = walls if t is None else (t | walls)
-        return None if t is None else t.to_proto()
-
-    # ------------------------------------------------------------------ joint motions
+    # ------------------------------------------------------------------ motions (requests: vilc.client.requests)
     def goto_joints(self, q: npt.ArrayLike, duration: float = 3.0, *, block: bool = True,
                     stiffness: npt.ArrayLike | None = None, damping: npt.ArrayLike | None = None,
                     termination: Termination | None = None, timeout: float | None = None,
                     name: str = "goto_joints") -> SkillResult | int:
         """Min-jerk move to joints ``q`` [rad] (7,) in ``duration`` [s], joint impedance with Coriolis
         compensation. Ends when the joints are within 5e-4 rad of ``q`` (or 2 s after the trajectory)."""
-        q = np.asarray(q, dtype=float).ravel()
-        ctrl = skill_pb2.JointImpedance()
-        if stiffness is not None:
-            ctrl.stiffness.extend(np.ravel(np.asarray(stiffness, float)).tolist())
-        if damping is not None:
-            ctrl.damping.extend(np.ravel(np.asarray(damping, float)).tolist())
-        req = skill_pb2.SkillRequest(name=name, min_jerk_joints=skill_pb2.MinJerkJoints(q_goal=q.tolist(), duration=duration),
-                                     joint_impedance=ctrl)
-        default = FinalJoints(tolerance=5e-4, velocity_tolerance=5e-3) | TimeLimit(0.0, 2.0)
-        t = self._termination(termination, default, None)
-        req.termination.CopyFrom(t)
+        req = rq.goto_joints(q, duration, stiffness=stiffness, damping=damping, termination=termination, name=name)
         return self._run(req, block, timeout if timeout is not None else duration + 10.0)
-
-    # ------------------------------------------------------------------ Cartesian motions
-    def _cartesian(self, stiffness, damping, damping_ratio, inertia_shaping, inertia, nullspace,
-                   geometric_stiffness=False, variable=False) -> skill_pb2.CartesianImpedance:
-        ctrl = skill_pb2.CartesianImpedance(**_impedance_fields(stiffness, damping, damping_ratio),
-                                            inertia_shaping=inertia_shaping, geometric_stiffness=geometric_stiffness,
-                                            variable=variable)
-        if inertia is not None:
-            ctrl.inertia.extend(np.ravel(np.asarray(inertia, float)).tolist())
-        ctrl.nullspace.CopyFrom(_nullspace(nullspace))
-        return ctrl
 
     def goto_pose(self, pose: poses.PoseLike, duration: float = 3.0, *, block: bool = True,
                   stiffness: npt.ArrayLike = DEFAULT_CARTESIAN_STIFFNESS, damping: npt.ArrayLike | None = None,
@@ -416,14 +365,9 @@ class Arm:
         under Cartesian impedance. ``stiffness``: 6 values [N/m x3, Nm/rad x3] or a 6x6 SPD matrix;
         damping: explicit, else ``damping_ratio`` zeta (d = 2 zeta sqrt(k lambda)), else None → the thesis's
         d = 2 sqrt(k). Ends at the goal (1 mm, 0.01 rad) or 2 s after the trajectory."""
-        goal = poses.to_proto(pose)
-        ctrl = self._cartesian(stiffness, damping, damping_ratio, inertia_shaping, inertia, nullspace, geometric_stiffness)
-        req = skill_pb2.SkillRequest(name=name, cartesian_impedance=ctrl)
-        if linear:
-            req.linear_pose.CopyFrom(skill_pb2.LinearPose(goal=goal, duration=duration))
-        else:
-            req.min_jerk_pose.CopyFrom(skill_pb2.MinJerkPose(goal=goal, duration=duration))
-        req.termination.CopyFrom(self._termination(termination, FinalPose() | TimeLimit(0.0, 2.0), walls))
+        gains = rq.CartesianGains(stiffness, damping, damping_ratio, inertia_shaping, inertia, geometric_stiffness,
+                                  nullspace)
+        req = rq.goto_pose(pose, duration, gains=gains, linear=linear, termination=termination, walls=walls, name=name)
         return self._run(req, block, timeout if timeout is not None else duration + 10.0)
 
     def goto_pose_delta(self, translation: npt.ArrayLike = (0.0, 0.0, 0.0), rotation: npt.ArrayLike | None = None,
@@ -434,14 +378,9 @@ class Arm:
                         timeout: float | None = None, name: str = "goto_pose_delta") -> SkillResult | int:
         """Move by ``translation`` [m] and ``rotation`` (quaternion, rotation vector or matrix) from the
         pose the skill starts at, expressed in the ``"base"`` frame or the ``"ee"`` frame."""
-        if frame not in ("base", "ee"):
-            raise ValueError(f"frame {frame!r}: use 'base' or 'ee'")
-        delta = common_pb2.Pose(position=list(map(float, translation)), quaternion=poses.rotation_to_quat(rotation).tolist())
-        ctrl = self._cartesian(stiffness, damping, damping_ratio, False, None, nullspace)
-        req = skill_pb2.SkillRequest(name=name, cartesian_impedance=ctrl, relative_pose=skill_pb2.RelativePose(
-            delta=delta, duration=duration, frame=skill_pb2.POSE_FRAME_EE if frame == "ee" else skill_pb2.POSE_FRAME_BASE,
-            linear=linear))
-        req.termination.CopyFrom(self._termination(termination, FinalPose() | TimeLimit(0.0, 2.0), walls))
+        gains = rq.CartesianGains(stiffness, damping, damping_ratio, nullspace=nullspace)
+        req = rq.goto_pose_delta(translation, rotation, duration, frame=frame, gains=gains, linear=linear,
+                                 termination=termination, walls=walls, name=name)
         return self._run(req, block, timeout if timeout is not None else duration + 10.0)
 
     def execute_pose_trajectory(self, trajectory: Sequence[poses.PoseLike] | np.ndarray, rate_hz: float, *,
@@ -464,42 +403,24 @@ class Arm:
         ``variable``: also take stiffness streamed during the playback by someone else.
         ``learned_model``: an exported ``ImpedanceModel`` (vilc.client.learning.export.to_proto) that the
         server evaluates every tick for the translational stiffness (in-loop VILC); ``stability_guard``
-        keeps Theorem 1's guard on it. Damping defaults to the thesis's d = 2 sqrt(k)."""
-        if callable(stiffness):
-            return self._execute_with_profile(trajectory, rate_hz, stiffness, profile_rate_hz, damping, damping_ratio,
-                                              goal_offset, extend_s, velocity_feedforward, termination, walls,
-                                              timeout, name)
-        Ts = np.asarray([poses.as_matrix(p) for p in trajectory]) if not isinstance(trajectory, np.ndarray) \
-            else np.asarray(trajectory, float)
-        if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] < 1:
-            raise ValueError(f"trajectory: expected (N, 4, 4) poses, got shape {Ts.shape}")
-        from vilc.protocol import geometry
-
-        offset = np.asarray(goal_offset, float)
-        if extend_s is None:
-            extend_s = 2.0 if np.any(offset != 0) else 0.0
-        pb = skill_pb2.PosePlayback(rate_hz=rate_hz, positions=Ts[:, :3, 3].ravel().tolist(),
-                                    quaternions=geometry.matrix_to_quat(Ts[:, :3, :3]).ravel().tolist(),
-                                    goal_offset=offset.tolist(), extend_s=extend_s,
-                                    velocity_feedforward=velocity_feedforward)
-        if stiffness_profile is not None:
-            prof = np.asarray(stiffness_profile, float)
-            if prof.shape != (Ts.shape[0], 3):
-                raise ValueError(f"stiffness_profile: expected shape ({Ts.shape[0]}, 3), got {prof.shape}")
-            pb.stiffness.extend(prof.ravel().tolist())
-        if learned_model is not None:
-            learned = skill_pb2.LearnedImpedance(model=learned_model, rotational_stiffness=list(np.ravel(stiffness)[3:6])
-                                                 if np.size(stiffness) == 6 else [],
-                                                 disable_stability_guard=not stability_guard)
-            if damping_ratio is not None:
-                learned.damping_ratio = damping_ratio
-            req = skill_pb2.SkillRequest(name=name, pose_playback=pb, learned_impedance=learned)
-        else:
-            ctrl = self._cartesian(stiffness, damping, damping_ratio, False, None, None, variable=variable)
-            req = skill_pb2.SkillRequest(name=name, pose_playback=pb, cartesian_impedance=ctrl)
-        req.termination.CopyFrom(self._termination(termination, TimeLimit(0.0, 0.0), walls))
-        duration = (Ts.shape[0] - 1) / rate_hz + extend_s
-        return self._run(req, block, timeout if timeout is not None else duration + 10.0)
+        keeps Theorem 1's guard on it. Damping defaults to the thesis's d = 2 sqrt(k).
+        :func:`vilc.client.requests.pose_playback` builds the same request from typed options."""
+        profile = stiffness if callable(stiffness) else None
+        if profile is not None:  # its first value starts the skill; the rest are streamed
+            k0 = np.asarray(profile(0.0, self.state), dtype=float).ravel()
+            if k0.shape != (3,):
+                raise ValueError(f"the stiffness profile must return 3 values (k_x, k_y, k_z), got shape {k0.shape}")
+            stiffness, variable, block = [*k0, *THESIS_STIFFNESS[3:]], True, False
+        gains = rq.CartesianGains(stiffness, damping, damping_ratio, variable=variable)
+        if profile is not None:  # as before: a streamed profile replaces a per-sample one and a model
+            stiffness_profile = learned_model = None
+        req = rq.pose_playback(trajectory, rate_hz, gains=gains, goal=rq.PlaybackGoal(goal_offset, extend_s),
+                               stiffness_profile=stiffness_profile, velocity_feedforward=velocity_feedforward,
+                               learned_model=learned_model, stability_guard=stability_guard, termination=termination,
+                               walls=walls, name=name)
+        if profile is not None:
+            return self._execute_with_profile(req, profile, profile_rate_hz, timeout)
+        return self._run(req, block, timeout if timeout is not None else rq.playback_duration(req) + 10.0)
 
     def _followed(self, stream):
         """Under a held lockstep clock, every step waits for this stream's newest message (so what the
@@ -508,17 +429,11 @@ class Arm:
             self.stepper.follow(stream)
         return stream
 
-    def _execute_with_profile(self, trajectory, rate_hz, profile: Callable, profile_rate_hz, damping, damping_ratio,
-                              goal_offset, extend_s, velocity_feedforward, termination, walls, timeout, name):
+    def _execute_with_profile(self, request: skill_pb2.SkillRequest, profile: Callable, profile_rate_hz: float,
+                              timeout: float | None) -> SkillResult:
+        """Run a variable-impedance playback, streaming ``profile(t, state)`` [N/m] at ``profile_rate_hz``."""
         rot = THESIS_STIFFNESS[3:]
-        s0 = self.state
-        k0 = np.asarray(profile(0.0, s0), dtype=float).ravel()
-        if k0.shape != (3,):
-            raise ValueError(f"the stiffness profile must return 3 values (k_x, k_y, k_z), got shape {k0.shape}")
-        skill_id = self.execute_pose_trajectory(
-            trajectory, rate_hz, stiffness=[*k0, *rot], damping=damping, damping_ratio=damping_ratio,
-            goal_offset=goal_offset, extend_s=extend_s, velocity_feedforward=velocity_feedforward,
-            termination=termination, walls=walls, block=False, variable=True, name=name)
+        skill_id = self.submit(request)
         stream = self._followed(ImpedanceStream(self, skill_id))
         ticks = max(1, int(round(1.0 / (profile_rate_hz * self.info.tick_s))))
         period = 1.0 / profile_rate_hz
@@ -550,23 +465,13 @@ class Arm:
     def run_guide_mode(self, duration: float, *, block: bool = True, damping: npt.ArrayLike | None = None,
                        termination: Termination | None = None, name: str = "guide_mode") -> SkillResult | int:
         """Gravity compensation only for ``duration`` [s]: the arm can be moved by hand (kinaesthetic teaching)."""
-        ctrl = skill_pb2.GuideMode()
-        if damping is not None:
-            ctrl.damping.extend(np.ravel(np.asarray(damping, float)).tolist())
-        req = skill_pb2.SkillRequest(name=name, hold=skill_pb2.Hold(), guide_mode=ctrl)
-        req.termination.CopyFrom(self._termination(termination, TimeLimit(duration, 0.0), None))
-        return self._run(req, block, duration + 10.0)
+        return self._run(rq.guide_mode(duration, damping=damping, termination=termination, name=name), block,
+                         duration + 10.0)
 
     def hold(self, *, block: bool = False, termination: Termination | None = None, name: str = "hold",
              stiffness: npt.ArrayLike | None = None) -> SkillResult | int:
         """Hold the current joints with joint impedance (until another skill or the termination)."""
-        ctrl = skill_pb2.JointImpedance()
-        if stiffness is not None:
-            ctrl.stiffness.extend(np.ravel(np.asarray(stiffness, float)).tolist())
-        req = skill_pb2.SkillRequest(name=name, hold=skill_pb2.Hold(), joint_impedance=ctrl)
-        if termination is not None:
-            req.termination.CopyFrom(termination.to_proto())
-        return self._run(req, block, None)
+        return self._run(rq.hold(stiffness=stiffness, termination=termination, name=name), block, None)
 
     # ------------------------------------------------------------------ streams
     def start_impedance_stream(self, *, stiffness: npt.ArrayLike = DEFAULT_CARTESIAN_STIFFNESS,
@@ -579,32 +484,24 @@ class Arm:
 
         The newest target wins; stiffness and damping may be streamed too. When nothing arrives for
         ``timeout_s`` the skill ends and the arm holds where it is. Use as a context manager."""
-        ctrl = self._cartesian(stiffness, damping, damping_ratio, inertia_shaping, inertia, nullspace, variable=True)
-        req = skill_pb2.SkillRequest(name=name, pose_stream=skill_pb2.PoseStream(velocity_feedforward=velocity_feedforward),
-                                     cartesian_impedance=ctrl)
-        req.termination.CopyFrom(self._termination(termination, StreamTimeout(timeout_s), walls))
-        skill_id = self.submit(req)
-        return self._followed(ImpedanceStream(self, skill_id))
+        gains = rq.CartesianGains(stiffness, damping, damping_ratio, inertia_shaping, inertia, nullspace=nullspace,
+                                  variable=True)
+        req = rq.impedance_stream(gains=gains, timeout_s=timeout_s, velocity_feedforward=velocity_feedforward,
+                                  termination=termination, walls=walls, name=name)
+        return self._followed(ImpedanceStream(self, self.submit(req)))
 
     def start_joint_stream(self, *, stiffness: npt.ArrayLike | None = None, timeout_s: float = 0.1,
                            velocity_feedforward: bool = False, name: str = "joint_stream") -> JointStreamHandle:
         """Start a joint-position stream under joint impedance; ``send(q=...)`` targets to it."""
-        ctrl = skill_pb2.JointImpedance()
-        if stiffness is not None:
-            ctrl.stiffness.extend(np.ravel(np.asarray(stiffness, float)).tolist())
-        req = skill_pb2.SkillRequest(name=name, joint_stream=skill_pb2.JointStream(velocity_feedforward=velocity_feedforward),
-                                     joint_impedance=ctrl)
-        req.termination.CopyFrom(StreamTimeout(timeout_s).to_proto())
+        req = rq.joint_stream(stiffness=stiffness, timeout_s=timeout_s, velocity_feedforward=velocity_feedforward,
+                              name=name)
         return self._followed(JointStreamHandle(self, self.submit(req)))
 
     def start_torque_stream(self, *, tau: npt.ArrayLike | None = None, timeout_s: float = 0.1,
                             name: str = "torque_stream") -> TorqueStream:
         """Joint torques passed through (gravity excluded; clamped and rate-limited by the server's
         safety layer); ``send(tau=...)`` them. The arm holds where it is when the stream stops."""
-        ctrl = skill_pb2.TorquePassThrough(tau=[] if tau is None else np.ravel(np.asarray(tau, float)).tolist())
-        req = skill_pb2.SkillRequest(name=name, hold=skill_pb2.Hold(), torque=ctrl)
-        req.termination.CopyFrom(StreamTimeout(timeout_s).to_proto())
-        return self._followed(TorqueStream(self, self.submit(req)))
+        return self._followed(TorqueStream(self, self.submit(rq.torque_stream(tau=tau, timeout_s=timeout_s, name=name))))
 
     def publish_stream(self, payload: bytes) -> None:
         self._t.put(self.keys.stream, payload)
