@@ -4,8 +4,8 @@
 """
 
 from vilc.client.arm import Arm
-from vilc.client.requests import skill_request
 from vilc.client.errors import NotInControl, ProtocolError, Refused, ServerGone, SkillFailed, Timeout, VilcError
+from vilc.client.requests import skill_request
 from vilc.client.sim import Sim
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.terminations import Contact, FinalJoints, FinalPose, StreamTimeout, TimeLimit, VirtualWalls

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-import vilc.client.arm as arm_mod
+import vilc.client.link as arm_mod  # the connection: its query timeout
 from tests.conftest import JOINT_ATOL
 from vilc.client import Arm
 from vilc.client.errors import ServerGone, Timeout

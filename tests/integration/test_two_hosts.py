@@ -24,7 +24,7 @@ TARGET = [0.2, -0.6, 0.1, -2.2, 0.1, 1.7, 0.7]
 PRELUDE = """
 import time
 import numpy as np
-import vilc.client.arm as arm_mod
+import vilc.client.link as arm_mod  # the connection: its query timeout
 arm_mod.QUERY_TIMEOUT_S = 3.0
 from vilc.client import Arm
 from vilc.client.errors import ServerGone, Timeout, VilcError
