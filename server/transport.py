@@ -23,18 +23,19 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
 
 import zenoh
 
 from vilc.protocol import codec
 from vilc.protocol import keys as keys_mod
-from vilc.protocol import session as session_mod
 from vilc.server.config import NetworkConfig
 from vilc.server.errors import Refusal
+from vilc.server.handlers import Handlers, server_session_config
 from vilc.server.ratelimit import Admission, QueryPump, sender_of
 from vilc.server.telemetry import Telemetry
+
+__all__ = ["Handlers", "ServerTransport", "server_session_config"]
 
 log = logging.getLogger("vilc.server.transport")
 
@@ -45,45 +46,6 @@ STREAM_RING = 16
 STREAM_MIN_INTERVAL_S = 5e-4  # two per tick at most: the tick takes one (newest wins)
 #: the longest a handler waits for the loop to be between ticks (a stalled loop must not stall replies)
 SLACK_WAIT_S = 0.005
-
-
-@dataclass
-class Handlers:
-    """What the daemon does with each request. Each returns the reply's bytes (or None when it
-    replies later through :meth:`ServerTransport.reply_later`).
-
-
-    The commanding handlers also get the sender's client id (the attachment of its message; None when
-    it sent none or not a valid one), which the daemon checks against the commander lease.
-    """
-
-    skill: Callable[[bytes, str | None], bytes]
-    stream: Callable[[bytes, str | None], None]
-    history: Callable[[bytes, bytes], Iterable[bytes]]  # (payload, sender) → one reply per item
-    info: Callable[[], bytes]
-    sim: Callable[[str, bytes, Callable[[bytes], None], str | None], None]
-    lease: Callable[[bytes, str | None], bytes]  # take / release the commander lease
-    token: Callable[[str, bool], None]  # a lease token (client id) appeared / went away
-    link_gone: Callable[[str], None]  # the last link to a Zenoh session (its zid) closed
-    robot: Callable[[bytes, Callable[[bytes], None], str | None], None] | None = None  # recover, gripper (replies later)
-
-
-def server_session_config(keys: keys_mod.Keys, listen: str, network: NetworkConfig | None = None) -> dict:
-    """The server's Zenoh configuration: a peer on its loopback endpoint, or (``network.router``) a router
-    that also listens on the network endpoints, with mutual TLS and the roles' access control when
-    ``network.tls_dir`` is set.
-
-    The router is the server's own session, not a process beside it: one process to start, the access
-    control guards the very session that hosts the queryables (the server's own traffic is local to the
-    router, never filtered, never one hop further), and the routing itself runs on Zenoh's threads, not
-    the loop's. Each state put is routed to every subscriber's link, though: with many viewers run
-    ``vilc router`` beside a plain loopback server instead (vilc.tools.router; ``vilc bench router``
-    measures both)."""
-    net = network or NetworkConfig()
-    tls = session_mod.TlsFiles.from_dir(net.tls_dir) if net.tls_dir else None
-    return session_mod.session_config(
-        listen=[listen, *net.listen], mode="router" if net.router else "peer", tls=tls, insecure=net.insecure,
-        robot=keys.robot, link_lease_ms=net.link_lease_ms if net.router else None)
 
 
 class ServerTransport:

@@ -4,7 +4,7 @@
     vilc router --tls-dir lab-certs/server --listen tls/10.0.0.1:7447 --connect tcp/127.0.0.1:7447
 
 The primary deployment is ``vilc-server --router`` (the server's own session is the router; see
-:func:`vilc.server.transport.server_session_config`): one process to start. This one is the alternative
+:func:`vilc.server.handlers.server_session_config`): one process to start. This one is the alternative
 for many viewers. Behind a router of its own, the server publishes each state to one face (the
 router's) and not to every workstation's, so the loop thread's cost of a put does not grow with the
 number of viewers. Measured (min / p50): 14 / 66 µs with 8 TLS viewers on the server's own router,
