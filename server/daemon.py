@@ -110,7 +110,7 @@ class Server:
         if self.transport is not None:
             t0 = time.perf_counter_ns()
             self.transport.publish_states()
-            self.telemetry.publish_ns = time.perf_counter_ns() - t0
+            self.engine.record.publish_ns = time.perf_counter_ns() - t0
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:
         """From the loop thread, inside a tick: encoded and sent by the outbox thread after the tick."""

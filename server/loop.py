@@ -282,18 +282,18 @@ class Loop:
         if not self.backend.paces_itself:  # the tick starts with the backend's read (a physics step)
             self.slack.clear()
         now = time.perf_counter_ns()
-        self.engine.period_ns = now - self._wait_end if self._wait_end else 0
+        self.engine.record.period_ns = now - self._wait_end if self._wait_end else 0
         self._wait_end = now
 
     def _tick(self, state: RobotState) -> object:
         self.slack.clear()  # a robot that paces the loop: its read was the wait, the tick starts here
         engine = self.engine
         now = time.perf_counter_ns()
-        engine.backend_ns = now - self._wait_end if self._wait_end else 0
+        engine.record.backend_ns = now - self._wait_end if self._wait_end else 0
         deadline = self.clock.deadline_ns if self.clock.slot_ns else 0
         tau = engine.tick(state)
         if deadline and time.perf_counter_ns() > deadline:
-            engine.deadline_misses += 1
+            engine.record.deadline_misses += 1
         self.state = state
         return tau
 

@@ -9,6 +9,7 @@ of it. A record is complete before :attr:`Telemetry.latest` points at it.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,13 +22,35 @@ U32 = (1 << 32) - 1  # masks of the State's fixed32 / fixed64 fields
 U64 = (1 << 64) - 1
 
 
+@dataclass
+class TickRecord:
+    """The tick's own numbers, in one preallocated record: the loop writes its timings, the engine
+    the skill's and the stream's, the publisher its own time; :meth:`Telemetry.record` encodes it.
+    Integers wrap at their field's width when encoded (counters roll over; nothing raises)."""
+
+    seq: int = 0  # the tick's number
+    skill_id: int = 0
+    skill_state: int = 0  # common_pb2.SkillState
+    compute_ns: int = 0  # [ns] the engine's tick (model, skill, safety)
+    period_ns: int = 0  # [ns] between the starts of the last two cycles (the loop)
+    backend_ns: int = 0  # [ns] the backend's read (the loop)
+    deadline_misses: int = 0  # ticks that ended after their slot's deadline (the loop), cumulative
+    publish_ns: int = 0  # [ns] publishing the previous record (the daemon's notify)
+    model_ns: int = 0  # [ns] the controller's model this tick (with caps.model_timing)
+    stream_seq: int = 0  # seq of the newest stream message used
+    stream_sent_time: float = 0.0  # [s] its sender's wall time
+    stream_refused: int = 0  # stream messages refused, cumulative
+    stream_superseded: int = 0  # stream messages replaced before a tick used them, cumulative
+    stream_stale: int = 0  # the target gate's counts, cumulative
+    stream_jump: int = 0
+    stream_lead: int = 0
+
+
 class Telemetry:
     def __init__(self, history_s: float, tick_s: float) -> None:
         self.capacity = max(1, int(round(history_s / tick_s)))
         self.ring = np.zeros((self.capacity, LAYOUT.size), dtype=np.uint8)
         self.latest = -1  # seq of the newest complete record
-        self.publish_ns = 0  # how long publishing the previous record took (set by the loop)
-        self.model_ns = 0  # how long the learned model took this tick (set by the engine)
         e = self.enc = StateEncoder()
         self._O_T_EE = e.O_T_EE.reshape(4, 4).T  # column-major views: [i, j] ↔ slot 4 j + i
         self._O_T_EE_d = e.O_T_EE_d.reshape(4, 4).T
@@ -40,13 +63,14 @@ class Telemetry:
         self._gate = [e.views[f"safety.{n}"] for n in ("stream_stale", "stream_jump", "stream_lead")]
         self._gate_last = (0, 0, 0)
 
-    def record(self, seq: int, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance, cmd: Command,
-               tau: np.ndarray, skill_id: int, skill_state: int, compute_ns: int, period_ns: int, backend_ns: int,
-               deadline_misses: int, stream_seq: int, stream_sent_time: float, safety_counts: np.ndarray,
-               stream_refused: int, stream_superseded: int, stream_gate: tuple[int, int, int] = (0, 0, 0)) -> None:
-        """Encode tick ``seq``'s State into the ring. Never raises on an integer: each is written modulo
-        its field's width (counters wrap; a client's sequence number fills its 64 bits)."""
+    def record(self, tick: TickRecord, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance,
+               cmd: Command, tau: np.ndarray, safety_counts: np.ndarray) -> None:
+        """Encode tick ``tick.seq``'s State into the ring: the tick's numbers, the measured ``state``, the
+        model's twist and Λ, the desired targets, the bounded impedance, the command ``tau`` [Nm] (7,) and
+        the safety layer's counts (10,). Never raises on an integer: each is written modulo its field's
+        width (counters wrap; a client's sequence number fills its 64 bits)."""
         e = self.enc
+        seq = tick.seq
         e.seq[0] = seq
         e.time[0] = state.time
         e.wall_time[0] = time.time()
@@ -75,25 +99,26 @@ class Telemetry:
         self._D[:] = imp.D
         e.K_q[:] = imp.K_q
         e.D_q[:] = imp.D_q
-        e.skill_id[0] = skill_id & U32
-        e.skill_state[0] = skill_state
-        e.compute_ns[0] = min(compute_ns, 0xFFFFFFFF)
-        e.period_ns[0] = min(period_ns, 0xFFFFFFFF)
-        e.backend_ns[0] = min(backend_ns, 0xFFFFFFFF)
-        e.deadline_misses[0] = deadline_misses & U64
-        e.stream_seq[0] = stream_seq & U64
-        e.stream_sent_time[0] = stream_sent_time
+        e.skill_id[0] = tick.skill_id & U32
+        e.skill_state[0] = tick.skill_state
+        e.compute_ns[0] = min(tick.compute_ns, 0xFFFFFFFF)
+        e.period_ns[0] = min(tick.period_ns, 0xFFFFFFFF)
+        e.backend_ns[0] = min(tick.backend_ns, 0xFFFFFFFF)
+        e.deadline_misses[0] = tick.deadline_misses & U64
+        e.stream_seq[0] = tick.stream_seq & U64
+        e.stream_sent_time[0] = tick.stream_sent_time
         for view, n in zip(self._safety, safety_counts):
             view[0] = n  # numpy uint64 → uint32 wraps by itself (a Python int would raise)
+        stream_gate = (tick.stream_stale, tick.stream_jump, tick.stream_lead)
         if stream_gate != self._gate_last:  # they rarely change, and the buffer keeps what was written
             self._gate_last = stream_gate
             for view, n in zip(self._gate, stream_gate):
                 view[0] = n & U32
-        e.safety_stream_refused[0] = stream_refused & U32
-        e.safety_stream_superseded[0] = stream_superseded & U32
+        e.safety_stream_refused[0] = tick.stream_refused & U32
+        e.safety_stream_superseded[0] = tick.stream_superseded & U32
         e.gripper_width[0] = state.gripper_width
-        e.publish_ns[0] = min(self.publish_ns, 0xFFFFFFFF)
-        e.model_ns[0] = min(self.model_ns, 0xFFFFFFFF)
+        e.publish_ns[0] = min(tick.publish_ns, 0xFFFFFFFF)
+        e.model_ns[0] = min(tick.model_ns, 0xFFFFFFFF)
         self.ring[seq % self.capacity] = e.u8
         self.latest = seq
 

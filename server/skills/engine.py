@@ -41,7 +41,7 @@ from vilc.server.skills.build import SkillSpec
 from vilc.server.skills.control.joint_impedance import JointImpedance
 from vilc.server.skills.termination.compose import Never
 from vilc.server.skills.trajectory.hold import Hold
-from vilc.server.telemetry import Telemetry
+from vilc.server.telemetry import Telemetry, TickRecord
 
 log = logging.getLogger("vilc.server.engine")
 
@@ -134,13 +134,8 @@ class Engine:
         self.current: Skill = self._idle_hold(None, None)
         self.seq = 0
         self.last_stream_time = -np.inf
-        self.stream_seq = 0
-        self.stream_sent_time = 0.0
-        # timings reported by the loop
-        self.period_ns = 0  # between the starts of the last two cycles (slot starts)
-        self.backend_ns = 0
-        self.deadline_misses = 0
-        self.compute_ns = 0
+        # the tick's numbers: the loop writes its timings here, the engine the rest, telemetry encodes them
+        self.record = TickRecord()
         self.started = False
 
     # ------------------------------------------------------------------ from network threads
@@ -226,16 +221,19 @@ class Engine:
                 self.cmd.tau[:] = 0.0
         tau = self.cmd.tau
         ctrl = self.current.controller
-        self.telemetry.model_ns = ctrl.model_ns if ctrl.caps.model_timing else 0
+        rec = self.record
+        rec.model_ns = ctrl.model_ns if ctrl.caps.model_timing else 0
         self.safety.filter_torque(tau, state.q, state.dq)
         self.tau[:] = tau
-        self.compute_ns = time.perf_counter_ns() - t_start
+        rec.compute_ns = time.perf_counter_ns() - t_start
         skill = self.current
-        self.telemetry.record(
-            self.seq, state, self.model, self.desired, self.imp, self.cmd, self.tau, skill.id,
-            common_pb2.SKILL_IDLE if skill.id == IDLE_ID else skill.state, self.compute_ns, self.period_ns,
-            self.backend_ns, self.deadline_misses, self.stream_seq, self.stream_sent_time, self.safety.counts,
-            self.inbox.refused, self.inbox.superseded, (self.inbox.stale, self.inbox.jump, self.inbox.lead))
+        inbox = self.inbox
+        rec.seq = self.seq
+        rec.skill_id = skill.id
+        rec.skill_state = common_pb2.SKILL_IDLE if skill.id == IDLE_ID else skill.state
+        rec.stream_refused, rec.stream_superseded = inbox.refused, inbox.superseded
+        rec.stream_stale, rec.stream_jump, rec.stream_lead = inbox.stale, inbox.jump, inbox.lead
+        self.telemetry.record(rec, state, self.model, self.desired, self.imp, self.cmd, self.tau, self.safety.counts)
         self.seq += 1
         return self.tau
 
@@ -310,8 +308,8 @@ class Engine:
         if not sample.used:
             sample.used = True
             self.last_stream_time = state.time
-            self.stream_seq = sample.seq
-            self.stream_sent_time = sample.sent_time
+            self.record.stream_seq = sample.seq
+            self.record.stream_sent_time = sample.sent_time
         ctx.stream = sample
         ctx.stream_age = self._since(state.time, self.last_stream_time)
 

@@ -84,7 +84,7 @@ def test_the_state_record_wraps_every_counter_to_its_field_width():
     h = Harness()
     inbox = h.engine.inbox
     inbox.refused, inbox.superseded, inbox.stale = (1 << 40) + 3, (1 << 33) + 5, (1 << 32) + 1
-    h.engine.deadline_misses = (1 << 64) + 9
+    h.engine.record.deadline_misses = (1 << 64) + 9
     h.engine.safety.counts[0] = (1 << 32) + 2
     h.run(1)
     cols = h.columns()
