@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from vilc.client.state import SkillResult
+
 
 class VilcError(Exception):
     """Base of every vilc.client exception."""
@@ -42,6 +47,6 @@ class ProtocolError(VilcError):
 class SkillFailed(VilcError):
     """A skill ended in failure (safety, a robot error); ``result`` has the reason and detail."""
 
-    def __init__(self, result) -> None:
+    def __init__(self, result: SkillResult) -> None:
         super().__init__(f"skill {result.skill_id} '{result.name}' failed: {result.reason}: {result.detail}")
         self.result = result

@@ -44,7 +44,7 @@ class CartesianGains:
     inertia_shaping: bool = False
     inertia: npt.ArrayLike | None = None  # K_M, 6 values or 6x6, with inertia_shaping
     geometric_stiffness: bool = False
-    nullspace: dict | None = None  # keys q [rad] (7,), stiffness [Nm/rad], damping [Nms/rad]
+    nullspace: dict[str, npt.ArrayLike] | None = None  # keys q [rad] (7,), stiffness [Nm/rad], damping [Nms/rad]
     variable: bool = False  # also take stiffness and damping streamed while it runs
 
 
@@ -58,10 +58,11 @@ class PlaybackGoal:
 
 
 def _floats(values: npt.ArrayLike) -> list[float]:
-    return np.ravel(np.asarray(values, float)).tolist()
+    out: list[float] = np.ravel(np.asarray(values, float)).tolist()
+    return out
 
 
-def _nullspace(nullspace: dict | None) -> skill_pb2.NullSpace:
+def _nullspace(nullspace: dict[str, npt.ArrayLike] | None) -> skill_pb2.NullSpace:
     ns = skill_pb2.NullSpace()
     if nullspace:
         unknown = set(nullspace) - {"q", "stiffness", "damping"}
@@ -143,7 +144,7 @@ def goto_pose_delta(translation: npt.ArrayLike = (0.0, 0.0, 0.0), rotation: npt.
     the skill starts, in the ``"base"`` or the ``"ee"`` frame."""
     if frame not in ("base", "ee"):
         raise ValueError(f"frame {frame!r}: use 'base' or 'ee'")
-    delta = common_pb2.Pose(position=list(map(float, translation)), quaternion=poses.rotation_to_quat(rotation).tolist())
+    delta = common_pb2.Pose(position=_floats(translation), quaternion=poses.rotation_to_quat(rotation).tolist())
     rel = skill_pb2.RelativePose(delta=delta, duration=duration, linear=linear,
                                  frame=skill_pb2.POSE_FRAME_EE if frame == "ee" else skill_pb2.POSE_FRAME_BASE)
     return _request(name, compose_termination(termination, FinalPose() | TimeLimit(0.0, 2.0), walls),

@@ -26,6 +26,7 @@ from vilc.protocol import codec, common_pb2, lease_pb2, limits, skill_pb2, state
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
 from vilc.server import description as description_mod
+from vilc.server.backends.base import SimulatorBackend
 from vilc.server.backends.registry import make_backend
 from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
@@ -86,7 +87,8 @@ class Server:
         self.stream_gate = StreamGate(config.stream_gate, lambda: (self.model.position.copy(), self.model.rotation.copy()))
         self.transport: ServerTransport | None = None
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
-        busy = (lambda: self.backend.wrench_active) if self.backend.simulated else (lambda: False)
+        backend = self.backend
+        busy = (lambda: backend.wrench_active) if isinstance(backend, SimulatorBackend) else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)

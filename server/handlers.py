@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 from vilc.protocol import keys as keys_mod
 from vilc.protocol import session as session_mod
@@ -32,7 +33,7 @@ class Handlers:
     robot: Callable[[bytes, Callable[[bytes], None], str | None], None] | None = None  # recover, gripper (replies later)
 
 
-def server_session_config(keys: keys_mod.Keys, listen: str, network: NetworkConfig | None = None) -> dict:
+def server_session_config(keys: keys_mod.Keys, listen: str, network: NetworkConfig | None = None) -> dict[str, Any]:
     """The server's Zenoh configuration: a peer on its loopback endpoint, or (``network.router``) a router
     that also listens on the network endpoints, with mutual TLS and the roles' access control when
     ``network.tls_dir`` is set.

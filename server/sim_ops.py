@@ -164,10 +164,18 @@ class SimOps:
         duration = v.duration("duration", m.duration)
         frame = v.name("frame", m.frame) or "ee"
         self.sim.body_id(frame, "frame")  # refuse an unknown body now
-        self._on_loop(lambda: (self.sim.apply_wrench(w, frame, duration), self._ok(reply)), "apply_wrench", reply)
+        def push() -> None:
+            self.sim.apply_wrench(w, frame, duration)
+            self._ok(reply)
+
+        self._on_loop(push, "apply_wrench", reply)
 
     def clear_wrench(self, m: sim_pb2.ClearWrench, reply: Reply) -> None:
-        self._on_loop(lambda: (self.sim.clear_wrench(), self._ok(reply)), "clear_wrench", reply)
+        def clear() -> None:
+            self.sim.clear_wrench()
+            self._ok(reply)
+
+        self._on_loop(clear, "clear_wrench", reply)
 
     def body_pose(self, m: sim_pb2.BodyPose, reply: Reply) -> None:
         self.sim.body_id(v.name("body", m.body), "body")
@@ -182,7 +190,11 @@ class SimOps:
         v.name("body", m.body)
         p, R = v.pose("pose", m.pose)
         quat = geometry.matrix_to_quat(R)
-        self._on_loop(lambda: (self.sim.set_body_pose(m.body, p, quat), self._ok(reply)), "set_body_pose", reply)
+        def place() -> None:
+            self.sim.set_body_pose(m.body, p, quat)
+            self._ok(reply)
+
+        self._on_loop(place, "set_body_pose", reply)
 
     def render(self, m: sim_pb2.Render, reply: Reply) -> None:
         width = int(m.width or 960)
@@ -194,7 +206,7 @@ class SimOps:
         if not self._render_slots.acquire(blocking=False):
             raise Refusal("render", f"{limits.MAX_PENDING_RENDERS} pictures are being drawn (the limit); "
                                     "ask again when one has come back")
-        taken: list = []
+        taken: list[tuple[Any, ...]] = []
         ready = threading.Event()
 
         def snapshot() -> None:  # on the loop thread, between ticks: a copy of three small arrays

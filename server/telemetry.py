@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,8 @@ class Telemetry:
         self.capacity = max(1, int(round(history_s / tick_s)))
         self.ring = np.zeros((self.capacity, LAYOUT.size), dtype=np.uint8)
         self.latest = -1  # seq of the newest complete record
-        e = self.enc = StateEncoder()
+        e: Any = StateEncoder()  # its field views are attributes named by the layout's slots
+        self.enc = e
         self._O_T_EE = e.O_T_EE.reshape(4, 4).T  # column-major views: [i, j] ↔ slot 4 j + i
         self._O_T_EE_d = e.O_T_EE_d.reshape(4, 4).T
         self._K = e.K.reshape(6, 6)
@@ -69,7 +71,7 @@ class Telemetry:
         model's twist and Λ, the desired targets, the bounded impedance, the command ``tau`` [Nm] (7,) and
         the safety layer's counts (10,). Never raises on an integer: each is written modulo its field's
         width (counters wrap; a client's sequence number fills its 64 bits)."""
-        e = self.enc
+        e: Any = self.enc  # a view per layout slot: e.q, e.K, ... (set from the layout, unknown to mypy)
         seq = tick.seq
         e.seq[0] = seq
         e.time[0] = state.time

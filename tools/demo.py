@@ -42,7 +42,7 @@ def plot_run(cols: dict[str, np.ndarray], events: list[tuple[float, str]], path:
     axes[2].legend(["fx", "fy", "fz"], fontsize=7, loc="upper right")
     axes[2].set_xlabel("robot time [s]")
     for ax in axes:
-        for te, label in events:
+        for te, _label in events:
             ax.axvline(te - cols["time"][0], color="0.6", lw=0.8)
         ax.grid(alpha=0.3)
     for te, label in events:

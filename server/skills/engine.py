@@ -278,12 +278,10 @@ class Engine:
             return  # nothing new, or a network thread is appending right now: the next tick takes it
         pending, self._pending = self._pending, ()
         self._pending_lock.release()
-        newest = None
-        for skill in pending:
-            if newest is not None:  # replaced before it ever ran
-                self._finish(newest, common_pb2.SKILL_PREEMPTED, common_pb2.TERMINATION_PREEMPTED,
-                             f"replaced by skill {skill.id} before it started", state)
-            newest = skill
+        newest = pending[-1]
+        for skill, after in zip(pending, pending[1:]):  # replaced before it ever ran
+            self._finish(skill, common_pb2.SKILL_PREEMPTED, common_pb2.TERMINATION_PREEMPTED,
+                         f"replaced by skill {after.id} before it started", state)
         old = self.current
         if old.id != IDLE_ID:
             self._finish(old, common_pb2.SKILL_PREEMPTED, common_pb2.TERMINATION_PREEMPTED,

@@ -68,7 +68,7 @@ def test_any_mcap_reader_opens_it_with_the_protobuf_schemas(recorded):
         schemas = {s.name for s in summ.schemas.values()}
         assert schemas == {"vilc.State", "vilc.StatusUpdate", "vilc.StreamTarget"}
         seqs, times = [], []
-        for schema, channel, message, proto in reader.iter_decoded_messages(topics=["/vilc/panda/state"]):
+        for schema, _channel, _message, proto in reader.iter_decoded_messages(topics=["/vilc/panda/state"]):
             assert schema.name == "vilc.State" and schema.encoding == "protobuf"
             seqs.append(proto.seq)
             times.append(proto.time)

@@ -71,7 +71,7 @@ def test_history_is_charged_by_the_states_it_asks_for_from_the_senders_share():
     with pytest.raises(Refusal, match="ask in parts"):
         adm.charge("history", share + 1, b"a")
     adm.charge("history", share, b"a")
-    with pytest.raises(Refusal, match=f"rate limit 6000 states/s per sender on key vilc/panda/history exceeded"):
+    with pytest.raises(Refusal, match="rate limit 6000 states/s per sender on key vilc/panda/history exceeded"):
         adm.charge("history", 1000, b"a")
     adm.charge("history", share, b"b")  # another sender has its own share...
     with pytest.raises(Refusal, match="rate limit 12000 states/s on key vilc/panda/history exceeded"):
