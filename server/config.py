@@ -25,6 +25,7 @@ SCENES = ("table", "duplo")
 ROBOT_MODELS = ("panda", "fr3")
 REALTIME = ("ignore", "enforce")  # libfranka.realtime
 GATE_MODES = ("clip", "refuse")  # stream_gate.mode
+KERNELS = ("compiled", "reference")  # the tick's numeric path (vilc.server.kernels)
 
 
 @dataclass
@@ -129,6 +130,7 @@ class ServerConfig:
     step_lease_s: float = 2.0  # lockstep: a stepping client that is silent this long is let go [s]
     joint_stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # idle hold [Nm/rad]
     nullspace_stiffness: float = 10.0  # [Nm/rad] default posture stiffness of Cartesian controllers
+    kernels: str = "compiled"  # the tick's numbers: "compiled" (numba kernels) or "reference" (numpy)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     stream_gate: StreamGateConfig = field(default_factory=StreamGateConfig)
     mujoco: MujocoConfig = field(default_factory=MujocoConfig)
@@ -139,6 +141,7 @@ class ServerConfig:
     def validate(self) -> "ServerConfig":
         _choice("backend", self.backend, BACKENDS)
         _choice("clock", self.clock, CLOCKS)
+        _choice("kernels", self.kernels, KERNELS)
         _choice("robot_model", self.robot_model, ROBOT_MODELS)
         _choice("mujoco.scene", self.mujoco.scene, SCENES)
         _choice("lease.on_loss", self.lease.on_loss, LEASE_ON_LOSS)

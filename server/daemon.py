@@ -27,6 +27,7 @@ from vilc.protocol import (codec, common_pb2, geometry, lease_pb2, limits, robot
                            stream_pb2)
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
+from vilc.server import kernels
 from vilc.server import description as description_mod
 from vilc.server.backends.base import Backend
 from vilc.server.config import ServerConfig
@@ -126,6 +127,14 @@ class Server:
             # the hand holds the brick: model and simulator lock/drive the fingers at its width
             config.mujoco.gripper_width = min(config.mujoco.gripper_width, GEOMETRY.grip_width)
         self.config = config
+        # the tick's numeric path, chosen before anything of the tick is built; compiled kernels are loaded
+        # from numba's cache (or compiled, the first time) here, not in a tick
+        kernels.configure(config.kernels)
+        if kernels.compiled():
+            t0 = time.perf_counter()
+            kernels.warm_up(freeze=True)
+            log.info("compiled kernels ready in %.2f s (cache %s)", time.perf_counter() - t0,
+                     os.environ.get("NUMBA_CACHE_DIR"))
         self.keys = Keys(config.robot)
         self.desc = description_mod.load(config.robot_model)
         self.backend = make_backend(config, self.desc)
@@ -553,6 +562,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--link-lease-ms", type=int, help="router mode: Zenoh's link lease [ms] (default 1000)")
     p.add_argument("--robot-ip", help="the robot's address (libfranka backend)")
     p.add_argument("--scene", choices=config_mod.SCENES, help="simulated scene (default table)")
+    p.add_argument("--kernels", choices=config_mod.KERNELS,
+                   help="the tick's numbers: compiled (numba kernels, default) or reference (the numpy code)")
     p.add_argument("--seed", type=int, help="simulator seed (noise, mismatch)")
     p.add_argument("--config", help="a TOML or JSON file with any of the settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -566,7 +577,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def config_from_args(args: argparse.Namespace) -> ServerConfig:
     flags: dict = {}
-    for key in ("robot", "robot_model", "backend", "clock"):
+    for key in ("robot", "robot_model", "backend", "clock", "kernels"):
         if getattr(args, key) is not None:
             flags[key] = getattr(args, key)
     net = _network_flags(args)

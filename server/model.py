@@ -17,6 +17,7 @@ import eigenpy
 import numpy as np
 import pinocchio as pin
 
+from vilc.server import kernels
 from vilc.server.description import RobotDescription
 
 # Regularisation of J M^-1 J^T before inverting it for Lambda: keeps Lambda finite at singularities.
@@ -86,6 +87,15 @@ class RobotModel:
         self._ee_rotation, self._ee_translation = ee.rotation, ee.translation
         #: (q, dq) bytes of the last compute(); None: the outputs are not the URDF model's at any (q, dq)
         self._key: tuple[bytes, bytes] | None = None
+        #: the compiled kernels (vilc.server.kernels) or the numpy reference below them
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import dynamics as kdyn
+
+            self._k = kdyn
+            self._L_M = np.zeros((n, n))  # Cholesky factors, scratch
+            self._L_6 = np.zeros((6, 6))
+            self._col = np.zeros(n)
 
     def update(self, q: np.ndarray, dq: np.ndarray, seq: int = 0) -> None:
         """Recompute for joint positions ``q`` [rad] and velocities ``dq`` [rad/s], shape (7,), for tick ``seq``.
@@ -113,6 +123,15 @@ class RobotModel:
         pin.crba(model, data, self.q)  # M, upper triangle
         pin.computeGeneralizedGravity(model, data, self.q)
         pin.updateFramePlacements(model, data)
+        if self._fast:
+            self._k.outputs(self._data_M, self._data_C, self._data_g,
+                            pin.getFrameJacobian(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED),
+                            self._ee_rotation, self._ee_translation, self.dq, self.M, self.C, self.gravity,
+                            self.coriolis, self.J, self.O_T_EE, self.twist)
+            self._dyn_seq = -1
+            self._links_seq = -1
+            self._key = key
+            return
         self.J[:] = pin.getFrameJacobian(model, data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
         self.rotation[:] = self._ee_rotation
         self.position[:] = self._ee_translation
@@ -130,6 +149,12 @@ class RobotModel:
     def dynamics(self) -> None:
         """Lambda = (J M^-1 J^T)^-1, M^-1 J^T and J̇ q̇ for this tick (computed once, on first call)."""
         if self._dyn_seq == self.seq:
+            return
+        if self._fast:
+            dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+            self._k.operational(self.M, self.J, dJ, self.dq, LAMBDA_EPS, self._L_M, self.Minv_Jt, self.Lambda_inv,
+                                self._L_6, self.Lambda, self._col, self.dJ_dq)
+            self._dyn_seq = self.seq
             return
         self.M_llt = eigenpy.LLT(self.M)
         self.Minv_Jt[:] = self.M_llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
@@ -150,7 +175,7 @@ class RobotModel:
     def M_inv(self) -> np.ndarray:
         """M^-1 (7, 7) of this tick (a new array; the tick's own code uses ``Minv_Jt``)."""
         self.dynamics()
-        return self.M_llt.solve(self._eye_n)
+        return eigenpy.LLT(self.M).solve(self._eye_n)
 
     @property
     def quaternion(self) -> np.ndarray:

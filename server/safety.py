@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vilc.server import kernels
 from vilc.server.config import SafetyConfig
 from vilc.server.description import RobotDescription
 from vilc.server.skills.base import Impedance
@@ -95,6 +96,23 @@ class Safety:
         self._damping_term = np.zeros(6)
         self._tmp = np.zeros(desc.dof)
         self._tmp2 = np.zeros(desc.dof)
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import impedance as kimp
+            from vilc.server.kernels import torque as ktorque
+
+            self._kt, self._ki = ktorque, kimp
+            # a kernel's result bits → the counters they increment (the floor and the rise both count as rate)
+            self._torque_bits = ((ktorque.JOINT_POSITION, _I["joint_position"]),
+                                 (ktorque.JOINT_VELOCITY, _I["joint_velocity"]),
+                                 (ktorque.TORQUE_CLAMP, _I["torque_clamp"]), (ktorque.TORQUE_RATE, _I["torque_rate"]))
+            self._stiffness_bits = ((kimp.BOUND, _I["stiffness_bound"]), (kimp.FLOOR, _I["stiffness_rate"]),
+                                    (kimp.RISE, _I["stiffness_rate"]))
+
+    def _count_bits(self, hit: int, bits: tuple[tuple[int, int], ...]) -> None:
+        for bit, i in bits:
+            if hit & bit:
+                self.counts[i] += 1
 
     def count(self, name: str, n: int = 1) -> None:
         self.counts[_I[name]] += n
@@ -109,6 +127,17 @@ class Safety:
 
     def limit_stiffness(self, imp: Impedance) -> None:
         K = imp.K
+        if self._fast:
+            if not imp.diagonal and (self._clip_K[0](K[:3, :3]) | self._clip_K[1](K[3:, 3:])):
+                self.count("stiffness_bound")
+            ki = self._ki
+            hit = ki.limit_stiffness(K, imp.diagonal, self.k_lo, self.k_hi, self.floor and self.alpha > 0,
+                                     self.rise_limited and self.alpha > 0 and self._has_prev, self.K_prev, imp.zeta,
+                                     imp.mass, self.alpha, self.dt, RISE_FLOOR)
+            if hit:
+                self._count_bits(hit, self._stiffness_bits)
+            self._has_prev = True
+            return
         if imp.diagonal:
             k = K.diagonal()
             if _nz(k < self.k_lo) or _nz(k > self.k_hi):
@@ -178,6 +207,13 @@ class Safety:
 
     def limit_damping(self, imp: Impedance) -> None:
         D = imp.D
+        if self._fast:
+            hit = self._ki.limit_damping_diagonal(D, imp.diagonal, self.d_lo, self.d_hi)
+            if hit < 0:
+                hit = self._clip_D[0](D[:3, :3]) | self._clip_D[1](D[3:, 3:])
+            if hit:
+                self.count("damping_bound")
+            return
         d = D.diagonal()
         # a diagonal damping (also the ratio rule's for a full stiffness) has its diagonal as eigenvalues
         if imp.diagonal or np.count_nonzero(D) == np.count_nonzero(d):
@@ -194,6 +230,14 @@ class Safety:
     def filter_torque(self, tau: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
         """Soft joint limits, torque clamp, torque rate — in place on ``tau`` (finite by now)."""
         cfg = self.cfg
+        if self._fast:
+            kt = self._kt
+            hit = kt.filter_torque(tau, q, dq, self.q_soft_lo, self.q_soft_hi, cfg.joint_position_stiffness,
+                                   self.dq_soft, cfg.joint_velocity_damping, self.desc.tau_max, self.tau_prev,
+                                   self._dtau)
+            if hit:
+                self._count_bits(hit, self._torque_bits)
+            return
         tmp = self._tmp
         # soft position limits: a spring back into the allowed range
         if _nz(q < self.q_soft_lo) or _nz(q > self.q_soft_hi):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import eigenpy
 import numpy as np
 
+from vilc.server import kernels
 from vilc.server.description import RobotDescription
 from vilc.server.model import RobotModel
 
@@ -42,6 +43,13 @@ class MomentumObserver:
         self._Jtau = np.zeros(6)
         self._JJt = np.zeros((6, 6))
         self._JJt_diag = self._JJt.reshape(36)[::7]  # a writable view of the diagonal
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import observer as kobs
+
+            self._step = kobs.step
+            self._L6 = np.zeros((6, 6))
+            self._work = np.zeros((2, n))
 
     def reset(self) -> None:
         self.r[:] = 0.0
@@ -52,6 +60,12 @@ class MomentumObserver:
         """One step with the measured joints and the total motor torque (gravity included) [Nm]."""
         m = self.model
         m.compute(q, dq)
+        if self._fast:
+            self._step(m.M, m.C, m.gravity, m.J, dq, tau_m, self.gain, self.dt, WRENCH_DAMPING, self._started, self.r,
+                       self._integral, self._p0, self.tau_ext_hat, self.O_F_ext_hat_K, self._work, self._JJt,
+                       self._L6, self._Jtau)
+            self._started = True
+            return
         p = self._p
         np.dot(m.M, dq, out=p)
         if not self._started:

@@ -6,6 +6,7 @@ import numpy as np
 
 from vilc.protocol import codec, skill_pb2
 from vilc.server import config as config_mod
+from vilc.server import kernels
 from vilc.server import description
 from vilc.server.backends.mujoco import MujocoBackend
 from vilc.server.skills import build
@@ -16,6 +17,7 @@ from vilc.server.telemetry import Telemetry
 class Harness:
     def __init__(self, **overrides) -> None:
         self.cfg = config_mod.load(overrides=[overrides] if overrides else None)
+        kernels.configure(self.cfg.kernels)  # as the server does, before anything of the tick is built
         self.desc = description.panda()
         self.backend = MujocoBackend(self.desc, self.cfg)
         self.model = self.backend.make_model(self.cfg.mujoco.gripper_width)  # as the server does

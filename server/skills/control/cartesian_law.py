@@ -39,6 +39,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from vilc.server import kernels
 from vilc.server.skills.base import Command, Desired, Impedance, TickContext
 
 
@@ -85,6 +86,20 @@ class CartesianLaw:
         self._h = np.zeros(6)
         self._tmp6 = np.zeros(6)
         self._tn = np.zeros(7)
+        # the compiled law (vilc.server.kernels.law); the geometric stiffness stays numpy
+        self._fast = kernels.compiled() and not geometric
+        if self._fast:
+            from vilc.server.kernels import law as klaw
+
+            self._torque = klaw.torque
+            self._flags = ((klaw.INERTIA_SHAPING if inertia_shaping else 0)
+                           | (klaw.ACCELERATION_FEEDFORWARD if acceleration_feedforward else 0)
+                           | (klaw.CORIOLIS if coriolis else 0))
+            self._limits = np.array([self.max_error[0], self._max_p2, self._max_eps, self._max_eps2])
+            self._K_M_inv = np.eye(6) if self.K_M_inv is None else np.ascontiguousarray(self.K_M_inv)
+            self._R = np.zeros((3, 3))
+            self._e6 = np.zeros(6)
+            self._a = np.zeros(6)
 
     def start(self, ctx: TickContext) -> None:
         if self.q_null is None:
@@ -127,6 +142,14 @@ class CartesianLaw:
     def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
         model, state = ctx.model, ctx.state
         model.dynamics()
+        if self._fast:
+            out.pose_error_clipped = self._torque(
+                model.position, model.rotation, model.twist, desired.position, desired.rotation, desired.twist,
+                desired.accel, imp.K, imp.D, self._K_M_inv, state.O_F_ext_hat_K, model.Lambda, model.Minv_Jt,
+                model.dJ_dq, model.J, model.coriolis, state.q, state.dq, self.q_null, self.K_null, self.D_null,
+                self._limits, self._flags, self._R, self._e6, self.dx, self.dv, self._h, self._a, self._tn,
+                out.wrench, out.coriolis_wrench, out.tau)
+            return
         out.pose_error_clipped = self.pose_error(model, desired)
         np.subtract(desired.twist, model.twist, out=self.dv)
         h = self._h

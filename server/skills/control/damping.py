@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vilc.server import kernels
 from vilc.server.skills.base import Impedance, TickContext
 
 
@@ -27,6 +28,11 @@ class DampingRule:
         self._lam = np.ones(6)
         self._sqrt_key: bytes | None = None  # the full stiffness whose square root _sqrt_D holds
         self._sqrt_D = np.zeros((6, 6))
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels.impedance import diagonal_damping
+
+            self._diagonal_damping = diagonal_damping
 
     def prepare(self, ctx: TickContext, imp: Impedance) -> None:
         """Phase 1: explicit damping, and the (zeta, mass) per axis for the rise-rate bound."""
@@ -50,6 +56,9 @@ class DampingRule:
     def derive(self, imp: Impedance) -> None:
         """Phase 2: damping from the (bounded) stiffness."""
         if not imp.derive_damping:
+            return
+        if self._fast and (imp.diagonal or self.kind == "ratio"):
+            self._diagonal_damping(imp.K, imp.D, self.kind == "ratio", self.zeta, self._lam)
             return
         if imp.diagonal:
             k = np.maximum(imp.K.diagonal(), 0.0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vilc.server import kernels
 from vilc.server.skills.base import Command, Desired, FeedbackController, Impedance, Space, TickContext
 
 
@@ -23,8 +24,18 @@ class JointImpedance(FeedbackController):
         self.coriolis = coriolis
         self.acceleration_feedforward = acceleration_feedforward
         self._e = np.zeros(self.K.size)
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import joint as kjoint
+
+            self._k = kjoint
+            self._D = self.K if self.D is None else self.D  # a placeholder the kernel does not read
+            self._flags = (1 if coriolis else 0) | (2 if acceleration_feedforward else 0)
 
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
+        if self._fast:
+            self._k.impedance(self.K, self._D, self.D is None, ctx.model.M, out.K_q, out.D_q, out.K, out.D)
+            return
         out.K_q[:] = self.K
         if self.D is not None:
             out.D_q[:] = self.D
@@ -36,6 +47,11 @@ class JointImpedance(FeedbackController):
         out.D[:] = 0.0
 
     def torque(self, ctx: TickContext, desired: Desired, imp: Impedance, out: Command) -> None:
+        if self._fast:
+            s = ctx.state
+            self._k.torque(desired.q, desired.dq, desired.ddq, s.q, s.dq, imp.K_q, imp.D_q, ctx.model.coriolis,
+                           ctx.model.M, self._flags, out.tau, out.wrench, out.coriolis_wrench)
+            return
         e = self._e
         s = ctx.state
         np.subtract(desired.q, s.q, out=e)

@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from vilc.protocol import codec, geometry, limits, model_pb2
+from vilc.server import kernels
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
 from vilc.server.skills.base import Desired, FeedbackController, Impedance, TickContext
@@ -119,6 +120,13 @@ class MLP:
         self.features = np.zeros(N_FEATURES)
         self.k = np.zeros(3)
         self._scale = self.k_max - self.k_min
+        self._fast = kernels.compiled()
+        if self._fast:  # the whole chain in one kernel call (vilc.server.kernels.mlp)
+            from vilc.server.kernels import mlp as kmlp
+
+            self._k = kmlp
+            self._flat, self._table, self._work = kmlp.pack(self.Wb, self.act)
+            self._q4 = np.zeros(4)
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         """Stiffness (3,) [N/m] for features (18,). The returned array is reused by the next call.
@@ -126,6 +134,10 @@ class MLP:
         Written for a 1 kHz tick: the cost of a small network is the number of numpy calls, not the
         arithmetic, so every step is one in-place call on a preallocated buffer.
         """
+        if self._fast:
+            self._k.forward(np.asarray(features, dtype=float), self.inv_std, self._shift, self.clip, self._flat, self._table, self._work,
+                            self.k_min, self._scale, self.k)
+            return self.k
         z = self._zv
         np.multiply(features, self.inv_std, out=z)
         z += self._shift
@@ -161,6 +173,9 @@ class MLP:
     def features_of(self, O_T_EE: np.ndarray, twist: np.ndarray, wrench: np.ndarray) -> np.ndarray:
         """The 18 inputs (model.proto), the same definition as vilc.protocol.geometry.impedance_features."""
         f = self.features
+        if self._fast:
+            self._k.features(O_T_EE, self._R_ref_T, twist, wrench, self._R_rel, self._q4, f)
+            return f
         f[:3] = O_T_EE[:3, 3]
         np.dot(self._R_ref_T, O_T_EE[:3, :3], out=self._R_rel)
         f[3:6] = pin.log3(self._R_rel)  # = geometry.rotation_log_one, in C++

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vilc.server import kernels
 from vilc.server.skills.base import Desired, Space, TickContext, TrajectoryGenerator
 
 
@@ -16,6 +17,11 @@ class Hold(TrajectoryGenerator):
         self.q = None if q is None else np.asarray(q, float).copy()
         self.position = None if position is None else np.asarray(position, float).copy()
         self.rotation = None if rotation is None else np.asarray(rotation, float).copy()
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import trajectory as ktraj
+
+            self._hold = ktraj.hold
 
     def start(self, ctx: TickContext) -> None:
         if self.q is None:
@@ -26,6 +32,14 @@ class Hold(TrajectoryGenerator):
 
     def step(self, ctx: TickContext, out: Desired) -> None:
         out.space = self.space
+        if self._fast:
+            self._hold(self.q, self.position, self.rotation, out.q, out.dq, out.ddq, out.position, out.rotation,
+                       out.twist, out.accel)
+            out.finished = True
+            out.goal_q = self.q
+            out.goal_position = self.position
+            out.goal_rotation = self.rotation
+            return
         out.q[:] = self.q
         out.dq[:] = 0.0
         out.ddq[:] = 0.0

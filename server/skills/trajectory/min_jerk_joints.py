@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vilc.server import kernels
 from vilc.server.skills.base import Desired, Space, TickContext, TrajectoryGenerator
 from vilc.server.skills.trajectory.profiles import min_jerk
 
@@ -16,12 +17,24 @@ class MinJerkJoints(TrajectoryGenerator):
         self.duration = float(duration)
         self.q0 = np.zeros_like(self.q_goal)
         self._delta = np.zeros_like(self.q_goal)
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import trajectory as ktraj
+
+            self._step = ktraj.joint_interpolation
+            self._profile = ktraj.MIN_JERK
 
     def start(self, ctx: TickContext) -> None:
         self.q0[:] = ctx.state.q
         np.subtract(self.q_goal, self.q0, out=self._delta)
 
     def step(self, ctx: TickContext, out: Desired) -> None:
+        if self._fast:
+            self._step(ctx.t, self.duration, self._profile, self.q0, self._delta, out.q, out.dq, out.ddq)
+            out.space = Space.JOINT
+            out.finished = ctx.t >= self.duration
+            out.goal_q = self.q_goal
+            return
         s, ds, dds = min_jerk(ctx.t, self.duration)
         out.space = Space.JOINT
         np.multiply(self._delta, s, out=out.q)

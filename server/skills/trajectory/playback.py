@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from vilc.server import kernels
 from vilc.server.skills.base import Desired, Space, TickContext, TrajectoryGenerator
 from vilc.server.skills.trajectory.profiles import min_jerk
 
@@ -37,6 +38,15 @@ class PosePlayback(TrajectoryGenerator):
         self._velocity = np.diff(self.positions, axis=0) * self.rate if self.n > 1 else np.zeros((0, 3))
         self.goal_position = self.positions[-1] + self.goal_offset
         self.goal_rotation = self.rotations[-1]
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import trajectory as ktraj
+
+            self._interpolate = ktraj.sample_interpolation
+            self.positions = np.ascontiguousarray(self.positions)
+            self.rotations = np.ascontiguousarray(self.rotations)
+            self._omega = np.ascontiguousarray(self._omega, dtype=float)
+            self._E = np.zeros((3, 3))
 
     def step(self, ctx: TickContext, out: Desired) -> None:
         t = ctx.t
@@ -47,8 +57,11 @@ class PosePlayback(TrajectoryGenerator):
             x = t * self.rate
             i = int(x)
             a = x - i
-            out.position[:] = self.positions[i] + a * (self.positions[i + 1] - self.positions[i])
-            np.dot(self.rotations[i], pin.exp3(self._omega[i] * a), out=out.rotation)
+            if self._fast:
+                self._interpolate(self.positions, self.rotations, self._omega, i, a, out.position, out.rotation, self._E)
+            else:
+                out.position[:] = self.positions[i] + a * (self.positions[i + 1] - self.positions[i])
+                np.dot(self.rotations[i], pin.exp3(self._omega[i] * a), out=out.rotation)
             if self.velocity_feedforward:
                 out.twist[:3] = self._velocity[i]
                 out.twist[3:] = self.rotations[i] @ self._omega[i] * self.rate

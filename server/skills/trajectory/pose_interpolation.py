@@ -12,6 +12,7 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
+from vilc.server import kernels
 from vilc.server.skills.base import Desired, Space, TickContext, TrajectoryGenerator
 from vilc.server.skills.trajectory.profiles import linear, min_jerk
 
@@ -33,6 +34,13 @@ class PoseInterpolation(TrajectoryGenerator):
         self._dp = np.zeros(3)
         self._omega_body = np.zeros(3)  # log(R0^T R1)
         self._omega_world = np.zeros(3)  # R0 log(R0^T R1)
+        self._fast = kernels.compiled() and profile in (linear, min_jerk)
+        if self._fast:
+            from vilc.server.kernels import trajectory as ktraj
+
+            self._step = ktraj.pose_interpolation
+            self._profile = ktraj.LINEAR if profile is linear else ktraj.MIN_JERK
+            self._E = np.zeros((3, 3))
 
     @abstractmethod
     def goal_from_start(self, p0: np.ndarray, R0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,6 +57,14 @@ class PoseInterpolation(TrajectoryGenerator):
         np.dot(self.R0, self._omega_body, out=self._omega_world)
 
     def step(self, ctx: TickContext, out: Desired) -> None:
+        if self._fast:
+            self._step(ctx.t, self.duration, self._profile, self.p0, self._dp, self.R0, self._omega_body,
+                       self._omega_world, out.position, out.rotation, out.twist, out.accel, self._E)
+            out.space = Space.CARTESIAN
+            out.finished = ctx.t >= self.duration
+            out.goal_position = self.p1
+            out.goal_rotation = self.R1
+            return
         s, ds, dds = self.profile(ctx.t, self.duration)
         out.space = Space.CARTESIAN
         np.multiply(self._dp, s, out=out.position)

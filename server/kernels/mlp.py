@@ -1,0 +1,106 @@
+"""Kernels of the learned impedance (:class:`vilc.server.skills.control.learned.MLP`): the 18 features
+of the state and the dense network's forward pass, every layer in one call.
+
+The network is packed once, when the skill is built: every layer's weights, with the bias as an extra
+column, one after the other in one flat array; per layer (rows, columns + 1, offset, activation code).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vilc.server.kernels.linalg import log3, matmul3, nmax, nmin
+from vilc.server.kernels.registry import kernel, warmer
+
+IDENTITY, RELU, TANH, SIGMOID, ELU, SOFTPLUS = 0, 1, 2, 3, 4, 5
+ACTIVATIONS = {"identity": IDENTITY, "relu": RELU, "tanh": TANH, "sigmoid": SIGMOID, "elu": ELU, "softplus": SOFTPLUS}
+
+
+@kernel
+def features(O_T_EE, R_ref_T, twist, wrench, R_rel, q4, f):
+    """f (18,) = [p, log(R_ref^T R), twist, wrench] (model.proto); R_rel (3, 3), q4 (4,): scratch."""
+    for i in range(3):
+        f[i] = O_T_EE[i, 3]
+    matmul3(R_ref_T, O_T_EE[:3, :3], R_rel)
+    log3(R_rel, q4, f, 3)
+    for i in range(6):
+        f[6 + i] = twist[i]
+        f[12 + i] = wrench[i]
+
+
+@kernel
+def forward(features, inv_std, shift, clip, Wb, layers, work, k_min, scale, k):
+    """k (3,) [N/m] = k_min + scale sigmoid(network(clip((features * inv_std) + shift))). ``layers``: int64
+    (L, 4) rows (rows, columns + 1, offset into Wb, activation); ``work``: (2, max width + 1) scratch.
+    The last layer is a sigmoid (checked when the model was built); its NaN reaches k."""
+    n0 = features.shape[0]
+    x = work[0]
+    for i in range(n0):
+        z = features[i] * inv_std[i]
+        z += shift[i]
+        if clip > 0:
+            z = nmax(nmin(z, clip), -clip)
+        x[i] = z
+    width = n0
+    src = 0
+    L = layers.shape[0]
+    for layer in range(L):
+        rows, cols, off, act = layers[layer, 0], layers[layer, 1], layers[layer, 2], layers[layer, 3]
+        x = work[src]
+        y = work[1 - src]
+        x[width] = 1.0  # the bias column's input
+        for r in range(rows):
+            s = 0.0
+            base = off + r * cols
+            for c in range(cols):
+                s += Wb[base + c] * x[c]
+            if layer == L - 1:  # the sigmoid, scaled: k = k_min + scale / (1 + exp(-h))
+                y[r] = s
+            elif act == RELU:
+                y[r] = nmax(s, 0.0)
+            elif act == TANH:
+                y[r] = math.tanh(s)
+            elif act == SIGMOID:
+                y[r] = 1.0 / (math.exp(-s) + 1.0)
+            elif act == ELU:
+                y[r] = s if s > 0 else math.expm1(nmin(s, 0.0))
+            elif act == SOFTPLUS:
+                # np.logaddexp(0, s)
+                if s == 0.0:
+                    y[r] = math.log(2.0)
+                elif s > 0.0:
+                    y[r] = s + math.log1p(math.exp(-s))
+                elif s < 0.0:
+                    y[r] = 0.0 + math.log1p(math.exp(s))
+                else:
+                    y[r] = s
+            else:
+                y[r] = s
+        width = rows
+        src = 1 - src
+    h = work[src]
+    for i in range(3):
+        k[i] = scale / (math.exp(-h[i]) + 1.0) + k_min
+
+
+def pack(Wb: list[np.ndarray], activations: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(flat weights, layer table (L, 4) int64, work (2, max width + 1)) for :func:`forward`."""
+    flat = np.concatenate([w.ravel() for w in Wb])
+    table = np.zeros((len(Wb), 4), dtype=np.int64)
+    off = 0
+    for i, (w, act) in enumerate(zip(Wb, activations)):
+        table[i] = (w.shape[0], w.shape[1], off, ACTIVATIONS[act])
+        off += w.size
+    width = max(max(w.shape[0], w.shape[1]) for w in Wb)
+    return flat, table, np.zeros((2, width + 1))
+
+
+@warmer
+def _warm() -> None:
+    flat, table, work = pack([np.ones((4, 19)), np.ones((3, 5))], ["relu", "sigmoid"])
+    z = np.zeros(18)
+    forward(z, z + 1, z, 4.0, flat, table, work, 0.0, 1.0, np.zeros(3))
+    O_T_EE = np.eye(4)
+    features(O_T_EE, np.eye(3), np.zeros(6), np.zeros(6), np.zeros((3, 3)), np.zeros(4), np.zeros(18))
