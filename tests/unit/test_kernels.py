@@ -477,3 +477,147 @@ def test_log3_of_rotations_near_pi_and_zero_is_pinocchios():
             kmlp.features(T, np.eye(3), np.zeros(6), np.zeros(6), np.zeros((3, 3)), np.zeros(4), f)
             assert_close(f[3:6], pin.log3(R), 1e-9 if angle > 3.1 else TOL, what=f"log3 at {angle}")
 
+
+# ---------------------------------------------------------------------------------------------------- episodes
+def episode(mode: str, freeze: bool = False) -> tuple[dict, list]:
+    """Every kind of skill one after the other on an in-process server (seeded noise), on the ``mode`` path:
+    the telemetry columns and the statuses. ``freeze``: the kernels may not compile after the warm-up
+    (the server's setting), so a call with argument types the warm-up did not foresee raises."""
+    from tests.unit.harness import Harness
+    from vilc.protocol import geometry, skill_pb2
+    from vilc.server.skills.base import StreamSample
+
+    if freeze:
+        kernels.warm_up(freeze=True)
+    h = Harness(kernels=mode, mujoco={"seed": 3})
+    h.backend.reset(seed=7)
+    h.engine.reset(h.backend.state)
+    rng = np.random.default_rng(11)
+    h.run(20)
+    T = h.model.O_T_EE.copy()
+    quat = geometry.matrix_to_quat(T[:3, :3])
+
+    def pose(msg, dp=(0.0, 0.01, -0.005)):
+        msg.position[:] = T[:3, 3] + np.asarray(dp)
+        msg.quaternion[:] = quat
+
+    def req(**kw):
+        r = skill_pb2.SkillRequest(name="k", **{k: v for k, v in kw.items() if k != "term"})
+        if "term" in kw:
+            r.termination.CopyFrom(kw["term"])
+        return r
+
+    time_limit = skill_pb2.Termination(time=skill_pb2.TimeLimit(seconds=0.25))
+    q_goal = PANDA.home + np.array([0.02, -0.02, 0.01, -0.02, 0.01, 0.02, -0.02])
+    runs = []
+    runs.append(req(min_jerk_joints=skill_pb2.MinJerkJoints(q_goal=q_goal, duration=0.25),
+                    joint_impedance=skill_pb2.JointImpedance()))
+    r = req(min_jerk_pose=skill_pb2.MinJerkPose(duration=0.25),
+            cartesian_impedance=skill_pb2.CartesianImpedance(stiffness=[600] * 3 + [40] * 3, damping_ratio=1.0))
+    pose(r.min_jerk_pose.goal)
+    runs.append(r)
+    r = req(linear_pose=skill_pb2.LinearPose(duration=0.25), cartesian_impedance=skill_pb2.CartesianImpedance(
+        stiffness=[800] * 3 + [50] * 3, damping_ratio=0.8, nullspace=skill_pb2.NullSpace(stiffness=[5.0])))
+    pose(r.linear_pose.goal, (0.0, -0.01, 0.0))
+    runs.append(r)
+    K = spd(rng, 6, 50.0, 300.0, diagonal=False)
+    K[:3, :3] *= 5
+    r = req(relative_pose=skill_pb2.RelativePose(duration=0.25, linear=True),
+            cartesian_impedance=skill_pb2.CartesianImpedance(stiffness=K.ravel(), acceleration_feedforward=True,
+                                                             no_coriolis=True, damping_ratio=1.0))
+    r.relative_pose.delta.position[:] = [0.005, 0.0, 0.005]
+    r.relative_pose.delta.quaternion[:] = geometry.matrix_to_quat(pin.exp3(np.array([0.0, 0.0, 0.05])))
+    runs.append(r)
+    r = req(relative_pose=skill_pb2.RelativePose(duration=0.25, frame=skill_pb2.POSE_FRAME_EE),
+            cartesian_impedance=skill_pb2.CartesianImpedance(stiffness=[600] * 3 + [40] * 3, inertia_shaping=True,
+                                                             inertia=[4.0] * 3 + [0.2] * 3))
+    r.relative_pose.delta.position[:] = [0.0, 0.01, 0.0]
+    r.relative_pose.delta.quaternion[:] = [1.0, 0.0, 0.0, 0.0]
+    runs.append(r)
+    r = req(relative_pose=skill_pb2.RelativePose(duration=0.25),
+            cartesian_impedance=skill_pb2.CartesianImpedance(stiffness=[600] * 3 + [40] * 3, geometric_stiffness=True))
+    r.relative_pose.delta.position[:] = [0.0, -0.01, 0.0]
+    r.relative_pose.delta.quaternion[:] = [1.0, 0.0, 0.0, 0.0]
+    runs.append(r)
+    n = 4
+    playback = skill_pb2.PosePlayback(rate_hz=20.0, extend_s=0.1, goal_offset=[0.0, 0.0, -0.01])
+    playback.positions[:] = (T[:3, 3] + np.outer(np.arange(n), [0.0, 0.002, 0.0])).ravel()
+    playback.quaternions[:] = np.tile(quat, n)
+    playback.stiffness[:] = np.tile([700.0, 700.0, 400.0], n)
+    runs.append(req(pose_playback=playback, cartesian_impedance=skill_pb2.CartesianImpedance(
+        stiffness=[800] * 3 + [50] * 3, damping_ratio=1.0)))
+    runs.append(req(hold=skill_pb2.Hold(), term=time_limit, learned_impedance=skill_pb2.LearnedImpedance(
+        model=random_model(rng, [32, 16]), damping_ratio=1.0)))
+    runs.append(req(hold=skill_pb2.Hold(), term=time_limit, guide_mode=skill_pb2.GuideMode(damping=[1.0] * 7)))
+    streams = [req(pose_stream=skill_pb2.PoseStream(), term=time_limit,
+                   cartesian_impedance=skill_pb2.CartesianImpedance(stiffness=[800] * 3 + [50] * 3, variable=True,
+                                                                    damping_ratio=1.0)),
+               req(joint_stream=skill_pb2.JointStream(), term=time_limit, joint_impedance=skill_pb2.JointImpedance())]
+    for r in runs:
+        h.submit(r)
+        h.run(300)
+    seq = 0
+    for i, r in enumerate(streams):
+        sid = h.submit(r)
+        h.run(1)
+        for k in range(250):
+            seq += 1
+            s = StreamSample(sid, 1, seq, 0.0)
+            if i == 0:
+                s.position = T[:3, 3] + [0.0, 0.01 * math.sin(k * 0.02), 0.0]
+                s.rotation = T[:3, :3].copy()
+                Kk = np.diag([800.0, 800.0, 600.0 + 300.0 * math.sin(k * 0.01), 50.0, 50.0, 50.0])
+                full = k % 50 >= 25  # diagonal, then full stiffness messages
+                if full:
+                    Kk[0, 1] = Kk[1, 0] = 60.0
+                s.stiffness, s.stiffness_diagonal = Kk, not full
+            else:
+                s.q = h.state.q + 0.01 * math.sin(k * 0.02)
+            if k % 2 == 0:
+                h.engine.inbox.offer(s)
+            h.run(1)
+        h.run(100)
+    statuses = [(s.skill_id, s.state, s.reason, s.start_seq, s.end_seq, s.detail) for s in h.statuses]
+    return h.columns(), statuses
+
+
+def test_an_episode_of_every_skill_is_the_same_on_both_paths():
+    """The same seeded episode: the same skill statuses (states, reasons, the ticks they ended at, the
+    details) and the same states, to rounding that stays at 1e-9 over the 3 500 closed-loop ticks."""
+    cols_c, st_c = episode("compiled")
+    cols_r, st_r = episode("reference")
+    kernels.configure("compiled")
+    assert st_c == st_r
+    assert len(st_c) >= 2 * 11  # every skill started and ended
+    assert not any("error" in s[5] for s in st_c), [s for s in st_c if "error" in s[5]]
+    for name in ("q", "dq", "tau_J", "tau_ext_hat", "O_T_EE", "O_F_ext_hat_K", "tau_c", "O_F_c", "K", "D",
+                 "K_q", "D_q", "safety"):
+        if name in cols_c:
+            assert_close(cols_c[name], cols_r[name], 1e-9, what=name)
+
+
+def test_frozen_kernels_run_every_skill():
+    """As the server runs them: warmed up, then not allowed to compile. A kernel called with argument types
+    the warm-up did not foresee would raise (the skill would end as a controller error): none does, so no
+    compile can land in a tick. In a fresh process, since freezing is for the whole process."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-m", "tests.unit.test_kernels"], cwd=root, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    statuses = json.loads(out.stdout.strip().splitlines()[-1])["statuses"]
+    assert len(statuses) >= 2 * 11
+    assert not [s for s in statuses if "error" in s[5]], statuses
+
+
+if __name__ == "__main__":  # the frozen run, in its own process (test_frozen_kernels_run_every_skill)
+    import json
+    import sys
+
+    _, statuses = episode("compiled", freeze=True)
+    print(json.dumps({"statuses": [list(s) for s in statuses]}))
+    sys.exit(0)
