@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from vilc.server import kernels
 from vilc.server.backends import scene as scene_mod
 from vilc.server.backends.base import Backend, Gripper, GripperReply, RobotState
 from vilc.server.backends.observer import MomentumObserver
@@ -89,6 +90,14 @@ class MujocoBackend(Backend):
         self._noise = np.zeros((NOISE_BLOCK, len(noisy), description.dof))
         self._noise_std = np.array([std for _, std in noisy]).reshape(-1, 1)
         self._noise_next = NOISE_BLOCK  # row of the next tick's noise (NOISE_BLOCK: draw a new block)
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import measurement as kmeas
+
+            self._measure_kernel = kmeas.measure
+            order = {id(st.tau_J): kmeas.TAU_J, id(st.q): kmeas.Q, id(st.dq): kmeas.DQ}
+            self._noise_which = np.array([order[id(a)] for a in self._noisy], dtype=np.int64)
+            self._no_noise = np.zeros((0, description.dof))
         self.time = 0.0
         self.wrench: _Wrench | None = None
         self.gripper_target = cfg.gripper_width / 2  # per finger [m], what the servo is commanded now
@@ -151,6 +160,22 @@ class MujocoBackend(Backend):
     # ------------------------------------------------------------------ measurement
     def _measure(self) -> None:
         d, s = self.d, self.state
+        if self._fast:
+            if self._noisy:
+                if self._noise_next == NOISE_BLOCK:
+                    self._draw_noise()
+                row = self._noise[self._noise_next]
+                self._noise_next += 1
+            else:
+                row = self._no_noise
+            self._measure_kernel(self._q_src, self._dq_src, self._force_src, self._gravcomp_src, row,
+                                 self._noise_which, self._ee_xmat, self._ee_xpos, s.q, s.dq, s.tau_J, s.O_T_EE)
+            self.observer.update(s.q, s.dq, s.tau_J)
+            s.tau_ext_hat[:] = self.observer.tau_ext_hat
+            s.O_F_ext_hat_K[:] = self.observer.O_F_ext_hat_K
+            s.time = self.time
+            s.gripper_width = float(d.qpos[self.finger_qadr[0]] + d.qpos[self.finger_qadr[1]])
+            return
         s.q[:] = self._q_src
         s.dq[:] = self._dq_src
         # Link-side joint torque: what the motor delivers, gravity compensation included.

@@ -2,7 +2,8 @@
 of the state and the dense network's forward pass, every layer in one call.
 
 The network is packed once, when the skill is built: every layer's weights, with the bias as an extra
-column, one after the other in one flat array; per layer (rows, columns + 1, offset, activation code).
+column, transposed, one after the other in one flat array; per layer (rows, columns + 1, offset,
+activation code).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import math
 import numpy as np
 
 from vilc.server.kernels.linalg import log3, matmul3, nmax, nmin
-from vilc.server.kernels.registry import kernel, warmer
+from vilc.server.kernels.registry import inline, kernel, warmer
 
 IDENTITY, RELU, TANH, SIGMOID, ELU, SOFTPLUS = 0, 1, 2, 3, 4, 5
 ACTIVATIONS = {"identity": IDENTITY, "relu": RELU, "tanh": TANH, "sigmoid": SIGMOID, "elu": ELU, "softplus": SOFTPLUS}
@@ -31,10 +32,15 @@ def features(O_T_EE, R_ref_T, twist, wrench, R_rel, q4, f):
 
 
 @kernel
-def forward(features, inv_std, shift, clip, Wb, layers, work, k_min, scale, k):
-    """k (3,) [N/m] = k_min + scale sigmoid(network(clip((features * inv_std) + shift))). ``layers``: int64
-    (L, 4) rows (rows, columns + 1, offset into Wb, activation); ``work``: (2, max width + 1) scratch.
-    The last layer is a sigmoid (checked when the model was built); its NaN reaches k."""
+def forward(features, inv_std, shift, clip, Wt, layers, work, k_min, scale, k):
+    """k (3,) [N/m] = k_min + scale sigmoid(network(clip((features * inv_std) + shift))). ``Wt``: each layer's
+    weights with the bias as a last column, transposed (column after column), one layer after the other;
+    ``layers``: int64 (L, 4) rows (rows, columns + 1, offset into Wt, activation); ``work``: (2, max width + 1)
+    scratch. The last layer is a sigmoid (checked when the model was built); a NaN reaches k.
+
+    Each output sums its products in column order, as a dot product does, but the loop runs over the
+    outputs for each input, so the compiler vectorises it (a dot product's sum is a dependency chain):
+    as fast as BLAS for the 256-wide layers, and no BLAS call's overhead for the small ones."""
     n0 = features.shape[0]
     x = work[0]
     for i in range(n0):
@@ -51,43 +57,66 @@ def forward(features, inv_std, shift, clip, Wb, layers, work, k_min, scale, k):
         x = work[src]
         y = work[1 - src]
         x[width] = 1.0  # the bias column's input
-        for r in range(rows):
-            s = 0.0
-            base = off + r * cols
-            for c in range(cols):
-                s += Wb[base + c] * x[c]
-            if layer == L - 1:  # the sigmoid, scaled: k = k_min + scale / (1 + exp(-h))
-                y[r] = s
-            elif act == RELU:
-                y[r] = nmax(s, 0.0)
-            elif act == TANH:
-                y[r] = math.tanh(s)
-            elif act == SIGMOID:
-                y[r] = 1.0 / (math.exp(-s) + 1.0)
-            elif act == ELU:
-                y[r] = s if s > 0 else math.expm1(nmin(s, 0.0))
-            elif act == SOFTPLUS:
-                # np.logaddexp(0, s)
-                if s == 0.0:
-                    y[r] = math.log(2.0)
-                elif s > 0.0:
-                    y[r] = s + math.log1p(math.exp(-s))
-                elif s < 0.0:
-                    y[r] = 0.0 + math.log1p(math.exp(s))
-                else:
-                    y[r] = s
-            else:
-                y[r] = s
+        affine(Wt, off, rows, cols, x, y)
+        if layer < L - 1:
+            for r in range(rows):
+                y[r] = activation(y[r], act)
         width = rows
         src = 1 - src
-    h = work[src]
+    h = work[src]  # the last layer's sigmoid, scaled: k = k_min + scale / (1 + exp(-h))
     for i in range(3):
         k[i] = scale / (math.exp(-h[i]) + 1.0) + k_min
 
 
+@inline
+def affine(Wt, off, rows, cols, x, y):
+    """y[:rows] = W x[:cols], W (rows, cols) stored transposed at Wt[off:]. Four columns per pass over the
+    outputs (a quarter of the loads and stores of y), the sum still in column order: bit for bit the
+    one-column loop."""
+    for r in range(rows):
+        y[r] = 0.0
+    c = 0
+    while c + 4 <= cols:
+        x0, x1, x2, x3 = x[c], x[c + 1], x[c + 2], x[c + 3]
+        b = off + c * rows
+        w0, w1, w2, w3 = Wt[b:b + rows], Wt[b + rows:b + 2 * rows], Wt[b + 2 * rows:b + 3 * rows], \
+            Wt[b + 3 * rows:b + 4 * rows]
+        for r in range(rows):
+            y[r] = (((y[r] + w0[r] * x0) + w1[r] * x1) + w2[r] * x2) + w3[r] * x3
+        c += 4
+    while c < cols:
+        xc = x[c]
+        w = Wt[off + c * rows:off + (c + 1) * rows]
+        for r in range(rows):
+            y[r] += w[r] * xc
+        c += 1
+
+
+@inline
+def activation(s, act):
+    """A hidden layer's activation of one value, as the reference's numpy expressions compute it."""
+    if act == RELU:
+        return nmax(s, 0.0)
+    if act == TANH:
+        return math.tanh(s)
+    if act == SIGMOID:
+        return 1.0 / (math.exp(-s) + 1.0)
+    if act == ELU:
+        return s if s > 0 else math.expm1(nmin(s, 0.0))
+    if act == SOFTPLUS:  # np.logaddexp(0, s)
+        if s == 0.0:
+            return math.log(2.0)
+        if s > 0.0:
+            return s + math.log1p(math.exp(-s))
+        if s < 0.0:
+            return 0.0 + math.log1p(math.exp(s))
+        return s
+    return s
+
+
 def pack(Wb: list[np.ndarray], activations: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(flat weights, layer table (L, 4) int64, work (2, max width + 1)) for :func:`forward`."""
-    flat = np.concatenate([w.ravel() for w in Wb])
+    """(transposed weights, layer table (L, 4) int64, work (2, max width + 1)) for :func:`forward`."""
+    flat = np.concatenate([w.T.ravel() for w in Wb])
     table = np.zeros((len(Wb), 4), dtype=np.int64)
     off = 0
     for i, (w, act) in enumerate(zip(Wb, activations)):

@@ -31,7 +31,7 @@ def warmer(fn: Callable[[], None]) -> Callable[[], None]:
 
 
 def warm_up() -> None:
-    from vilc.server.kernels import dynamics, impedance, joint, law, mlp, observer, torque, trajectory  # noqa: F401
+    from vilc.server.kernels import dynamics, impedance, joint, law, measurement, mlp, observer, torque, trajectory  # noqa: F401,E501
 
     for fn in _WARMERS:
         fn()

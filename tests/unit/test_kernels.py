@@ -478,6 +478,25 @@ def test_log3_of_rotations_near_pi_and_zero_is_pinocchios():
             assert_close(f[3:6], pin.log3(R), 1e-9 if angle > 3.1 else TOL, what=f"log3 at {angle}")
 
 
+# ---------------------------------------------------------------------------------------------------- measurement
+@pytest.mark.parametrize("noise", [{}, {"q_std": 1e-4, "dq_std": 1e-3}, {"tau_J_std": 0.0}])
+def test_measurement_is_the_reference_bit_for_bit(noise):
+    """Copies, a sum and the seeded noise added in the same order: the same bits on both paths."""
+    from tests.unit.harness import Harness
+
+    runs = []
+    for mode in ("compiled", "reference"):
+        h = Harness(kernels=mode, mujoco={"noise": noise})
+        h.backend.write(np.full(7, 0.5))
+        states = []
+        for _ in range(3):
+            s = h.backend.read()
+            states.append(np.concatenate([s.q, s.dq, s.tau_J, s.O_T_EE.ravel()]))
+        runs.append(np.array(states))
+    kernels.configure("compiled")
+    assert np.array_equal(runs[0], runs[1])
+
+
 # ---------------------------------------------------------------------------------------------------- episodes
 def episode(mode: str, freeze: bool = False) -> tuple[dict, list]:
     """Every kind of skill one after the other on an in-process server (seeded noise), on the ``mode`` path:
