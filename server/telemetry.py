@@ -13,8 +13,10 @@ import time
 import numpy as np
 
 from vilc.protocol.codec import LAYOUT, StateEncoder, record_seqs
+from vilc.server import kernels
 from vilc.server.backends.base import RobotState
 from vilc.server.model import RobotModel
+from vilc.server.safety import COUNTERS as SAFETY_COUNTERS
 from vilc.server.skills.base import Command, Desired, Impedance, Space
 
 U32 = (1 << 32) - 1  # masks of the State's fixed32 / fixed64 fields
@@ -34,11 +36,18 @@ class Telemetry:
         self._K = e.K.reshape(6, 6)
         self._D = e.D.reshape(6, 6)
         self._O_T_EE_d[3, :] = (0.0, 0.0, 0.0, 1.0)
-        self._safety = [e.views[f"safety.{n}"] for n in (
-            "torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite",
-            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output", "pose_error")]
+        self._safety = [e.views[f"safety.{n}"] for n in SAFETY_COUNTERS]
         self._gate = [e.views[f"safety.{n}"] for n in ("stream_stale", "stream_jump", "stream_lead")]
         self._gate_last = (0, 0, 0)
+        self._fast = kernels.compiled()
+        if self._fast:  # the float fields in one kernel call (vilc.server.kernels.telemetry)
+            from vilc.server.kernels import telemetry as ktel
+
+            self._record = ktel.record
+            self._offsets = np.array([LAYOUT.slots[f].offset for f in ktel.FIELDS], dtype=np.int64)
+            self._scratch = np.zeros(1)
+            self._safety_offsets = np.array([LAYOUT.slots[f"safety.{n}"].offset for n in SAFETY_COUNTERS],
+                                            dtype=np.int64)
 
     def record(self, seq: int, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance, cmd: Command,
                tau: np.ndarray, skill_id: int, skill_state: int, compute_ns: int, period_ns: int, backend_ns: int,
@@ -48,6 +57,15 @@ class Telemetry:
         its field's width (counters wrap; a client's sequence number fills its 64 bits)."""
         e = self.enc
         e.seq[0] = seq
+        if self._fast:
+            self._record(e.u8, self._offsets, state.time, time.time(), state.q, state.dq, state.tau_J, state.tau_ext_hat,
+                         state.O_T_EE, state.O_F_ext_hat_K, model.twist, model.Lambda, model.dynamics_ready, tau,
+                         cmd.wrench, cmd.coriolis_wrench, desired.space == Space.CARTESIAN, desired.rotation,
+                         desired.position, desired.q, imp.K, imp.D, imp.K_q, imp.D_q, stream_sent_time,
+                         state.gripper_width, safety_counts, self._safety_offsets, self._scratch)
+            self._record_integers(seq, skill_id, skill_state, compute_ns, period_ns, backend_ns, deadline_misses,
+                                  stream_seq, None, stream_refused, stream_superseded, stream_gate)
+            return
         e.time[0] = state.time
         e.wall_time[0] = time.time()
         e.q[:] = state.q
@@ -75,6 +93,17 @@ class Telemetry:
         self._D[:] = imp.D
         e.K_q[:] = imp.K_q
         e.D_q[:] = imp.D_q
+        e.stream_sent_time[0] = stream_sent_time
+        e.gripper_width[0] = state.gripper_width
+        self._record_integers(seq, skill_id, skill_state, compute_ns, period_ns, backend_ns, deadline_misses,
+                              stream_seq, safety_counts, stream_refused, stream_superseded, stream_gate)
+
+    def _record_integers(self, seq: int, skill_id: int, skill_state: int, compute_ns: int, period_ns: int,
+                         backend_ns: int, deadline_misses: int, stream_seq: int, safety_counts: np.ndarray | None,
+                         stream_refused: int, stream_superseded: int, stream_gate: tuple[int, int, int]) -> None:
+        """The integer fields (the safety counters unless None: the kernel wrote them), then the record into
+        the ring."""
+        e = self.enc
         e.skill_id[0] = skill_id & U32
         e.skill_state[0] = skill_state
         e.compute_ns[0] = min(compute_ns, 0xFFFFFFFF)
@@ -82,16 +111,15 @@ class Telemetry:
         e.backend_ns[0] = min(backend_ns, 0xFFFFFFFF)
         e.deadline_misses[0] = deadline_misses & U64
         e.stream_seq[0] = stream_seq & U64
-        e.stream_sent_time[0] = stream_sent_time
-        for view, n in zip(self._safety, safety_counts):
-            view[0] = n  # numpy uint64 → uint32 wraps by itself (a Python int would raise)
+        if safety_counts is not None:
+            for view, n in zip(self._safety, safety_counts):
+                view[0] = n  # numpy uint64 → uint32 wraps by itself (a Python int would raise)
         if stream_gate != self._gate_last:  # they rarely change, and the buffer keeps what was written
             self._gate_last = stream_gate
             for view, n in zip(self._gate, stream_gate):
                 view[0] = n & U32
         e.safety_stream_refused[0] = stream_refused & U32
         e.safety_stream_superseded[0] = stream_superseded & U32
-        e.gripper_width[0] = state.gripper_width
         e.publish_ns[0] = min(self.publish_ns, 0xFFFFFFFF)
         e.model_ns[0] = min(self.model_ns, 0xFFFFFFFF)
         self.ring[seq % self.capacity] = e.u8

@@ -31,7 +31,8 @@ def warmer(fn: Callable[[], None]) -> Callable[[], None]:
 
 
 def warm_up() -> None:
-    from vilc.server.kernels import dynamics, impedance, joint, law, measurement, mlp, observer, torque, trajectory  # noqa: F401,E501
+    from vilc.server.kernels import (dynamics, impedance, joint, law, measurement, mlp, observer,  # noqa: F401
+                                      telemetry, torque, trajectory)
 
     for fn in _WARMERS:
         fn()

@@ -20,6 +20,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from vilc.protocol import codec, model_pb2
+from vilc.protocol.codec import LAYOUT
 from vilc.server import config as config_mod
 from vilc.server import description, kernels
 from vilc.server.backends.observer import MomentumObserver
@@ -42,6 +43,7 @@ SEEDS = st.integers(0, 2**32 - 1)
 TOL = 1e-12
 PANDA = description.panda()
 CFG = config_mod.load()
+LAYOUT_SLOTS = LAYOUT.slots
 
 
 @contextmanager
@@ -328,9 +330,10 @@ def test_damping_rules(models, seed, kind, diagonal):
         rule.prepare(TickContext(state=_state(*_posture(seed), rng), model=model), imp)
         rule.derive(imp)
         out.append(imp)
-    assert_close(out[0].D, out[1].D, what="D")
+    cond = np.linalg.cond(models[1].Lambda_inv)  # the ratio rule's masses are Lambda's diagonal
+    assert_close(out[0].D, out[1].D, cond * TOL if kind == "ratio" else TOL, what="D")
     assert_close(out[0].zeta, out[1].zeta, what="zeta")
-    assert_close(out[0].mass, out[1].mass, np.linalg.cond(models[1].Lambda_inv) * TOL, what="mass")
+    assert_close(out[0].mass, out[1].mass, cond * TOL, what="mass")
 
 
 # ---------------------------------------------------------------------------------------------------- joints
@@ -495,6 +498,40 @@ def test_measurement_is_the_reference_bit_for_bit(noise):
         runs.append(np.array(states))
     kernels.configure("compiled")
     assert np.array_equal(runs[0], runs[1])
+
+
+# ---------------------------------------------------------------------------------------------------- telemetry
+@pytest.mark.parametrize("cartesian", [True, False])
+def test_state_record_is_the_reference_bit_for_bit(models, cartesian):
+    """The same bytes on both paths (the wall time aside), counters past 2^32 wrapping as numpy's do."""
+    from vilc.server.telemetry import Telemetry
+    from vilc.server.skills.base import Space
+
+    rng = np.random.default_rng(4)
+    q, dq = _posture(3)
+    state = _state(q, dq, rng)
+    state.tau_J[:], state.tau_ext_hat[:], state.time, state.gripper_width = rng.standard_normal(7), 1.0, 12.345, 0.07
+    des, imp, cmd = Desired(), Impedance(), Command()
+    des.space = Space.CARTESIAN if cartesian else Space.JOINT
+    des.q[:], des.position[:], des.rotation[:] = joints(rng), rng.standard_normal(3), rotation(rng)
+    imp.K[:], imp.D[:], imp.K_q[:], imp.D_q[:] = rng.standard_normal((6, 6)), rng.random((6, 6)), 3.0, 4.0
+    cmd.wrench[:], cmd.coriolis_wrench[:] = rng.standard_normal(6), rng.standard_normal(6)
+    counts = np.array([0, 1, 2**32 + 5, 7, 0, 9, 10, 11, 2**40 + 3, 13], dtype=np.uint64)
+    records = []
+    model = models[1]  # one model for both records: this is the record's test, not the model's
+    model.update(q, dq, 3)
+    if cartesian:
+        model.dynamics()
+    for mode in ("compiled", "reference"):
+        with path(mode):
+            t = Telemetry(1.0, 0.001)
+        t.record(5, state, model, des, imp, cmd, rng.standard_normal(7) * 0 + 1.5, 3, 2, 100, 1000, 50, 1, 2**64 - 1,
+                 0.5, counts, 4, 6, (1, 2, 3))
+        rec = t.ring[5].copy()
+        wall = LAYOUT_SLOTS["wall_time"].offset
+        rec[wall:wall + 8] = 0
+        records.append(rec)
+    assert np.array_equal(records[0], records[1])
 
 
 # ---------------------------------------------------------------------------------------------------- episodes

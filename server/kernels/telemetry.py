@@ -1,0 +1,89 @@
+"""Kernel of the tick's State record (:meth:`vilc.server.telemetry.Telemetry.record`): its floating-point
+fields written into the fixed-layout protobuf bytes (the fields are unaligned in the message, so byte by
+byte through one aligned scratch value). The integer fields stay numpy: a client's 64-bit seq needs
+Python's integers."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vilc.server.kernels.registry import inline, kernel, warmer
+
+#: the float fields the kernel writes, in the order of its ``offsets`` argument
+FIELDS = ("time", "wall_time", "q", "dq", "tau_J", "tau_ext_hat", "O_T_EE", "O_F_ext_hat_K", "O_dP_EE",
+          "Lambda_diag", "tau_c", "O_F_c", "O_F_coriolis", "O_T_EE_d", "q_d", "K", "D", "K_q", "D_q",
+          "stream_sent_time", "gripper_width")
+
+
+@inline
+def put(u8, off, x, scratch, bytes8):
+    scratch[0] = x
+    for j in range(8):
+        u8[off + j] = bytes8[j]
+
+
+@inline
+def put_vector(u8, off, v, scratch, bytes8):
+    for i in range(v.shape[0]):
+        put(u8, off + 8 * i, v[i], scratch, bytes8)
+
+
+@inline
+def put_column_major(u8, off, T, rows, scratch, bytes8):
+    """T's first ``rows`` rows into a column-major 4x4 slot."""
+    for j in range(4):
+        for i in range(rows):
+            put(u8, off + 8 * (4 * j + i), T[i, j], scratch, bytes8)
+
+
+@kernel
+def record(u8, off, t, wall_time, q, dq, tau_J, tau_ext_hat, O_T_EE, F, twist, Lambda, lambda_ready, tau, wrench,
+           coriolis_wrench, cartesian, R_d, p_d, q_d, K, D, K_q, D_q, sent_time, gripper_width, counts, counts_off,
+           scratch):
+    """The State's float fields at byte offsets ``off`` (int64, FIELDS' order) of the record ``u8``. The
+    desired pose (``cartesian``) or joints, the other NaN; Lambda's diagonal if ``lambda_ready``, else 0.
+    The safety counters ``counts`` (uint64) as fixed32 (wrapping) at ``counts_off``. ``scratch``: (1,) float64."""
+    b = scratch.view(np.uint8)
+    for k in range(counts.shape[0]):
+        c = counts[k]
+        for j in range(4):  # little-endian low 4 bytes: the value modulo 2^32
+            u8[counts_off[k] + j] = (c >> np.uint64(8 * j)) & np.uint64(0xFF)
+    put(u8, off[0], t, scratch, b)
+    put(u8, off[1], wall_time, scratch, b)
+    put_vector(u8, off[2], q, scratch, b)
+    put_vector(u8, off[3], dq, scratch, b)
+    put_vector(u8, off[4], tau_J, scratch, b)
+    put_vector(u8, off[5], tau_ext_hat, scratch, b)
+    put_column_major(u8, off[6], O_T_EE, 4, scratch, b)
+    put_vector(u8, off[7], F, scratch, b)
+    put_vector(u8, off[8], twist, scratch, b)
+    for i in range(6):
+        put(u8, off[9] + 8 * i, Lambda[i, i] if lambda_ready else 0.0, scratch, b)
+    put_vector(u8, off[10], tau, scratch, b)
+    put_vector(u8, off[11], wrench, scratch, b)
+    put_vector(u8, off[12], coriolis_wrench, scratch, b)
+    for i in range(q_d.shape[0]):
+        put(u8, off[14] + 8 * i, np.nan if cartesian else q_d[i], scratch, b)
+    for j in range(4):
+        for i in range(3):
+            x = np.nan
+            if cartesian:
+                x = R_d[i, j] if j < 3 else p_d[i]
+            put(u8, off[13] + 8 * (4 * j + i), x, scratch, b)
+    for i in range(6):
+        for j in range(6):
+            put(u8, off[15] + 8 * (6 * i + j), K[i, j], scratch, b)
+            put(u8, off[16] + 8 * (6 * i + j), D[i, j], scratch, b)
+    put_vector(u8, off[17], K_q, scratch, b)
+    put_vector(u8, off[18], D_q, scratch, b)
+    put(u8, off[19], sent_time, scratch, b)
+    put(u8, off[20], gripper_width, scratch, b)
+
+
+@warmer
+def _warm() -> None:
+    z7, z6 = np.zeros(7), np.zeros(6)
+    T = np.eye(4)
+    record(np.zeros(4096, dtype=np.uint8), np.arange(len(FIELDS), dtype=np.int64) * 8, 0.0, 0.0, z7, z7, z7, z7, T, z6,
+           z6, np.eye(6), True, z7, z6, z6, True, np.eye(3), np.zeros(3), z7, np.eye(6), np.eye(6), z7, z7, 0.0, 0.0,
+           np.zeros(10, dtype=np.uint64), np.arange(10, dtype=np.int64) * 4 + 2000, np.zeros(1))
