@@ -48,6 +48,9 @@ class Telemetry:
             self._scratch = np.zeros(1)
             self._safety_offsets = np.array([LAYOUT.slots[f"safety.{n}"].offset for n in SAFETY_COUNTERS],
                                             dtype=np.int64)
+            for name, width in ktel.INTEGERS:
+                assert np.dtype(LAYOUT.slots[name].dtype).itemsize == width, name
+            self._int_offsets = np.array([LAYOUT.slots[n].offset for n, _ in ktel.INTEGERS], dtype=np.int64)
 
     def record(self, seq: int, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance, cmd: Command,
                tau: np.ndarray, skill_id: int, skill_state: int, compute_ns: int, period_ns: int, backend_ns: int,
@@ -56,16 +59,19 @@ class Telemetry:
         """Encode tick ``seq``'s State into the ring. Never raises on an integer: each is written modulo
         its field's width (counters wrap; a client's sequence number fills its 64 bits)."""
         e = self.enc
-        e.seq[0] = seq
         if self._fast:
             self._record(e.u8, self._offsets, state.time, time.time(), state.q, state.dq, state.tau_J, state.tau_ext_hat,
                          state.O_T_EE, state.O_F_ext_hat_K, model.twist, model.Lambda, model.dynamics_ready, tau,
                          cmd.wrench, cmd.coriolis_wrench, desired.space == Space.CARTESIAN, desired.rotation,
                          desired.position, desired.q, imp.K, imp.D, imp.K_q, imp.D_q, stream_sent_time,
-                         state.gripper_width, safety_counts, self._safety_offsets, self._scratch)
-            self._record_integers(seq, skill_id, skill_state, compute_ns, period_ns, backend_ns, deadline_misses,
-                                  stream_seq, None, stream_refused, stream_superseded, stream_gate)
+                         state.gripper_width, safety_counts, self._safety_offsets, self._scratch, self._int_offsets,
+                         seq, skill_id & U32, skill_state, compute_ns, period_ns, backend_ns,
+                         np.uint64(deadline_misses & U64), np.uint64(stream_seq & U64), stream_refused & U32,
+                         stream_superseded & U32, stream_gate[0] & U32, stream_gate[1] & U32, stream_gate[2] & U32,
+                         self.publish_ns, self.model_ns, self.ring, seq % self.capacity)
+            self.latest = seq
             return
+        e.seq[0] = seq
         e.time[0] = state.time
         e.wall_time[0] = time.time()
         e.q[:] = state.q
@@ -99,10 +105,9 @@ class Telemetry:
                               stream_seq, safety_counts, stream_refused, stream_superseded, stream_gate)
 
     def _record_integers(self, seq: int, skill_id: int, skill_state: int, compute_ns: int, period_ns: int,
-                         backend_ns: int, deadline_misses: int, stream_seq: int, safety_counts: np.ndarray | None,
+                         backend_ns: int, deadline_misses: int, stream_seq: int, safety_counts: np.ndarray,
                          stream_refused: int, stream_superseded: int, stream_gate: tuple[int, int, int]) -> None:
-        """The integer fields (the safety counters unless None: the kernel wrote them), then the record into
-        the ring."""
+        """The integer fields, then the record into the ring."""
         e = self.enc
         e.skill_id[0] = skill_id & U32
         e.skill_state[0] = skill_state
@@ -111,9 +116,8 @@ class Telemetry:
         e.backend_ns[0] = min(backend_ns, 0xFFFFFFFF)
         e.deadline_misses[0] = deadline_misses & U64
         e.stream_seq[0] = stream_seq & U64
-        if safety_counts is not None:
-            for view, n in zip(self._safety, safety_counts):
-                view[0] = n  # numpy uint64 → uint32 wraps by itself (a Python int would raise)
+        for view, n in zip(self._safety, safety_counts):
+            view[0] = n  # numpy uint64 → uint32 wraps by itself (a Python int would raise)
         if stream_gate != self._gate_last:  # they rarely change, and the buffer keeps what was written
             self._gate_last = stream_gate
             for view, n in zip(self._gate, stream_gate):
