@@ -52,11 +52,22 @@ class BlockClip:
         self._key: bytes | None = None
         self._hit = False
         self._clipped = np.zeros((3, 3))
+        self._fast = kernels.compiled()
+        if self._fast:  # Jacobi rotations in a kernel (vilc.server.kernels.impedance)
+            from vilc.server.kernels.impedance import clip_eigenvalues
+
+            self._clip = clip_eigenvalues
+            self._w, self._V, self._B = np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3))
 
     def __call__(self, block: np.ndarray) -> bool:
         """Clip ``block`` in place; True if anything changed."""
         key = block.tobytes()
-        if key != self._key:
+        if key != self._key and self._fast:
+            if _nz(np.isfinite(block)) != block.size:  # numpy's eigh fails on most such (the engine holds)
+                raise np.linalg.LinAlgError(f"a stiffness or damping block is not finite: {block.tolist()}")
+            self._hit = self._clip(block, self.lo, self.hi, self._clipped, self._w, self._V, self._B)
+            self._key = key
+        elif key != self._key:
             w, v = np.linalg.eigh(block)
             self._hit = not (np.all(w >= self.lo) and np.all(w <= self.hi))
             if self._hit:

@@ -1,7 +1,8 @@
 """Kernels of the impedance path: the safety layer's stiffness and damping bounds and Theorem 1's guard
 (:class:`vilc.server.safety.Safety`), and the damping rules' diagonal cases
-(:class:`vilc.server.skills.control.damping.DampingRule`). A full (non-diagonal) matrix's eigenvalue
-clip and square root stay numpy, decomposed once per new value (a stream message), not per tick."""
+(:class:`vilc.server.skills.control.damping.DampingRule`); a full (non-diagonal) matrix's eigenvalue clip and
+square root, by Jacobi rotations (the callers still decompose once per new value, a stream message, not
+once per tick)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import math
 
 import numpy as np
 
-from vilc.server.kernels.linalg import nclip, nmax
+from vilc.server.kernels.linalg import eigh_jacobi, nclip, nmax, reconstruct
 from vilc.server.kernels.registry import kernel, warmer
 
 #: bits of limit_stiffness's result
@@ -105,6 +106,31 @@ def diagonal_damping(K, D, ratio, zeta, lam):
         D[i, i] = 2.0 * zeta * math.sqrt(k * lam[i]) if ratio else 2.0 * math.sqrt(k)
 
 
+@kernel
+def clip_eigenvalues(block, lo, hi, out, w, V, B):
+    """out = V clip(w, lo, hi) V^T for the symmetric ``block`` = V diag(w) V^T; True if any eigenvalue was
+    outside [lo, hi] (``out`` is written only then). w (n,), V, B (n, n): scratch."""
+    eigh_jacobi(block, w, V, B)
+    hit = False
+    for i in range(w.shape[0]):
+        if not (w[i] >= lo and w[i] <= hi):
+            hit = True
+    if hit:
+        for i in range(w.shape[0]):
+            w[i] = nclip(w[i], lo, hi)
+        reconstruct(V, w, out)
+    return hit
+
+
+@kernel
+def sqrt_damping(K, D, w, V, B):
+    """D = 2 K^(1/2) = V diag(2 sqrt(max(w, 0))) V^T for the symmetric K; w (n,), V, B (n, n): scratch."""
+    eigh_jacobi(K, w, V, B)
+    for i in range(w.shape[0]):
+        w[i] = 2.0 * math.sqrt(nmax(w[i], 0.0))
+    reconstruct(V, w, D)
+
+
 @warmer
 def _warm() -> None:
     K = np.eye(6)
@@ -112,3 +138,6 @@ def _warm() -> None:
     limit_stiffness(K, True, z, z + 1, True, True, np.eye(6), z + 1, z + 1, 20.0, 1e-3, 10.0)
     limit_damping_diagonal(K, True, z, z + 1)
     diagonal_damping(K, np.zeros((6, 6)), True, 1.0, z + 1)
+    # a 3x3 block of the impedance's K or D (a strided view); the square root of the whole K
+    clip_eigenvalues(K[:3, :3], 0.0, 1.0, np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)))
+    sqrt_damping(K, np.zeros((6, 6)), np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)))

@@ -198,3 +198,64 @@ def log3(R, q, out, off):
     out[off] = f * x
     out[off + 1] = f * y
     out[off + 2] = f * z
+
+
+@inline
+def eigh_jacobi(A, w, V, B):
+    """Eigenvalues w (n,) and eigenvectors V (n, n) (columns) of the symmetric A (n, n), by cyclic Jacobi
+    rotations until the off-diagonal part is below rounding (quadratic convergence: 5–8 sweeps for 6x6);
+    B (n, n) scratch. Accurate to rounding for any symmetric input; the order of w is not sorted."""
+    n = A.shape[0]
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            B[i, j] = A[i, j]
+            V[i, j] = 1.0 if i == j else 0.0
+            scale += A[i, j] * A[i, j]
+    for _ in range(60):
+        off = 0.0
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                off += B[p, q] * B[p, q]
+        if not off > 1e-34 * scale:  # also ends on NaN: the NaN stays in w
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = B[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (B[q, q] - B[p, p]) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    if theta < 0.0:
+                        t = -t
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):
+                    bkp, bkq = B[k, p], B[k, q]
+                    B[k, p] = c * bkp - s * bkq
+                    B[k, q] = s * bkp + c * bkq
+                for k in range(n):
+                    bpk, bqk = B[p, k], B[q, k]
+                    B[p, k] = c * bpk - s * bqk
+                    B[q, k] = s * bpk + c * bqk
+                for k in range(n):
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    for i in range(n):
+        w[i] = B[i, i]
+
+
+@inline
+def reconstruct(V, f, out):
+    """out = V diag(f) V^T."""
+    n = V.shape[0]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += V[i, k] * f[k] * V[j, k]
+            out[i, j] = s

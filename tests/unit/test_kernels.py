@@ -272,21 +272,48 @@ def test_stiffness_and_damping_limits(seed, diagonal, rise, floor, nan):
         r = np.random.default_rng([seed, step])
         ic, ir = _impedance(r, diagonal, nan and step == 3), _impedance(np.random.default_rng([seed, step]),
                                                                           diagonal, nan and step == 3)
-        raised = []
-        for s, imp in ((sc, ic), (sr, ir)):
-            try:
-                s.limit_stiffness(imp)
-                raised.append(None)
-            except np.linalg.LinAlgError:  # a full K with a NaN: eigh fails on both paths (the engine holds)
-                raised.append("LinAlgError")
-        assert raised[0] == raised[1]
-        if raised[0]:
+        in_block = not (np.isfinite(ic.K[:3, :3]).all() and np.isfinite(ic.K[3:, 3:]).all())
+        if in_block and not diagonal:
+            # a full K with a NaN in a block (no stream message can carry one: they are validated): the
+            # compiled path refuses to decompose it, and the engine holds (test_a_non_finite_full_stiffness_
+            # holds_the_arm_on_both_paths). numpy's eigh raises, or returns NaN, or for some inputs finite
+            # eigenvectors of nothing, which the reference then takes as the clipped K: not compared.
+            with pytest.raises(np.linalg.LinAlgError):
+                sc.limit_stiffness(ic)
             return
+        sc.limit_stiffness(ic)
+        sr.limit_stiffness(ir)
         assert_close(ic.K, ir.K, what=f"K, tick {step}")
         sc.limit_damping(ic)
         sr.limit_damping(ir)
         assert_close(ic.D, ir.D, what=f"D, tick {step}")
         assert np.array_equal(sc.counts, sr.counts), dict(zip(COUNTERS, zip(sc.counts, sr.counts)))
+
+
+def test_a_non_finite_full_stiffness_holds_the_arm_on_both_paths():
+    """A streamed full stiffness with a NaN, put past the stream's validation: on both paths the skill ends
+    as non-finite and the arm holds (the idle skill, a finite command) on the next ticks."""
+    from tests.unit.harness import Harness
+    from vilc.protocol import common_pb2, skill_pb2
+    from vilc.server.skills.base import StreamSample
+
+    ends = []
+    for mode in ("compiled", "reference"):
+        h = Harness(kernels=mode)
+        h.run(10)
+        sid = h.submit(skill_pb2.SkillRequest(name="v", pose_stream=skill_pb2.PoseStream(),
+                                              cartesian_impedance=skill_pb2.CartesianImpedance(
+                                                  stiffness=[800] * 3 + [50] * 3, variable=True)))
+        h.run(5)
+        K = np.diag([800.0, 800, 800, 50, 50, 50])
+        K[0, 1] = K[1, 0] = np.nan
+        h.engine.inbox.offer(StreamSample(sid, 1, 1, 0.0, stiffness=K, stiffness_diagonal=False))
+        h.run(20)
+        end = h.last_status(sid)
+        ends.append((end.state, end.reason))
+        assert h.engine.current.id == 0 and np.isfinite(h.engine.tau).all()
+    kernels.configure("compiled")
+    assert ends[0] == ends[1] == (common_pb2.SKILL_FAILED, common_pb2.TERMINATION_NON_FINITE), ends
 
 
 @PROPS

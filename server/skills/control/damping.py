@@ -30,9 +30,10 @@ class DampingRule:
         self._sqrt_D = np.zeros((6, 6))
         self._fast = kernels.compiled()
         if self._fast:
-            from vilc.server.kernels.impedance import diagonal_damping
+            from vilc.server.kernels.impedance import diagonal_damping, sqrt_damping
 
-            self._diagonal_damping = diagonal_damping
+            self._diagonal_damping, self._sqrt_damping = diagonal_damping, sqrt_damping
+            self._w, self._V, self._B = np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6))
 
     def prepare(self, ctx: TickContext, imp: Impedance) -> None:
         """Phase 1: explicit damping, and the (zeta, mass) per axis for the rise-rate bound."""
@@ -74,7 +75,12 @@ class DampingRule:
         else:
             # 2 K^(1/2): decomposed once per new stiffness (a stream message), not once per tick
             key = imp.K.tobytes()
-            if key != self._sqrt_key:
+            if key != self._sqrt_key and self._fast:
+                if np.count_nonzero(np.isfinite(imp.K)) != imp.K.size:  # as numpy's eigh fails (the engine holds)
+                    raise np.linalg.LinAlgError("the stiffness is not finite")
+                self._sqrt_damping(imp.K, self._sqrt_D, self._w, self._V, self._B)
+                self._sqrt_key = key
+            elif key != self._sqrt_key:
                 w, v = np.linalg.eigh(imp.K)
                 np.matmul(v * (2.0 * np.sqrt(np.maximum(w, 0.0))), v.T, out=self._sqrt_D)
                 self._sqrt_key = key
