@@ -14,8 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from vilc.protocol.codec import LAYOUT, StateEncoder, record_seqs, state_seq
+from vilc.server import kernels
 from vilc.server.backends.base import RobotState
 from vilc.server.model import RobotModel
+from vilc.server.safety import COUNTERS as SAFETY_COUNTERS
 from vilc.server.skills.base import Command, Desired, Impedance, Space
 
 U32 = (1 << 32) - 1  # masks of the State's fixed32 / fixed64 fields
@@ -57,11 +59,21 @@ class Telemetry:
         self._K = e.K.reshape(6, 6)
         self._D = e.D.reshape(6, 6)
         self._O_T_EE_d[3, :] = (0.0, 0.0, 0.0, 1.0)
-        self._safety = [e.views[f"safety.{n}"] for n in (
-            "torque_clamp", "torque_rate", "joint_position", "joint_velocity", "non_finite",
-            "stiffness_bound", "damping_bound", "stiffness_rate", "model_output", "pose_error")]
+        self._safety = [e.views[f"safety.{n}"] for n in SAFETY_COUNTERS]
         self._gate = [e.views[f"safety.{n}"] for n in ("stream_stale", "stream_jump", "stream_lead")]
         self._gate_last = (0, 0, 0)
+        self._fast = kernels.compiled()
+        if self._fast:  # the float fields in one kernel call (vilc.server.kernels.telemetry)
+            from vilc.server.kernels import telemetry as ktel
+
+            self._record = ktel.record
+            self._offsets = np.array([LAYOUT.slots[f].offset for f in ktel.FIELDS], dtype=np.int64)
+            self._scratch = np.zeros(1)
+            self._safety_offsets = np.array([LAYOUT.slots[f"safety.{n}"].offset for n in SAFETY_COUNTERS],
+                                            dtype=np.int64)
+            for name, width in ktel.INTEGERS:
+                assert np.dtype(LAYOUT.slots[name].dtype).itemsize == width, name
+            self._int_offsets = np.array([LAYOUT.slots[n].offset for n, _ in ktel.INTEGERS], dtype=np.int64)
 
     def record(self, tick: TickRecord, state: RobotState, model: RobotModel, desired: Desired, imp: Impedance,
                cmd: Command, tau: np.ndarray, safety_counts: np.ndarray) -> None:
@@ -71,6 +83,19 @@ class Telemetry:
         width (counters wrap; a client's sequence number fills its 64 bits)."""
         e = self.enc
         seq = tick.seq
+        if self._fast:
+            self._record(e.u8, self._offsets, state.time, time.time(), state.q, state.dq, state.tau_J, state.tau_ext_hat,
+                         state.O_T_EE, state.O_F_ext_hat_K, model.twist, model.Lambda, model.dynamics_ready, tau,
+                         cmd.wrench, cmd.coriolis_wrench, desired.space == Space.CARTESIAN, desired.rotation,
+                         desired.position, desired.q, imp.K, imp.D, imp.K_q, imp.D_q, tick.stream_sent_time,
+                         state.gripper_width, safety_counts, self._safety_offsets, self._scratch, self._int_offsets,
+                         seq, tick.skill_id & U32, tick.skill_state, tick.compute_ns, tick.period_ns, tick.backend_ns,
+                         np.uint64(tick.deadline_misses & U64), np.uint64(tick.stream_seq & U64),
+                         tick.stream_refused & U32, tick.stream_superseded & U32, tick.stream_stale & U32,
+                         tick.stream_jump & U32, tick.stream_lead & U32, tick.publish_ns, tick.model_ns, self.ring,
+                         seq % self.capacity)
+            self.latest = seq
+            return
         e.seq[0] = seq
         e.time[0] = state.time
         e.wall_time[0] = time.time()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from vilc.server import kernels
 from vilc.server.skills.base import Capabilities, Desired, Space, TickContext, TrajectoryGenerator
 from vilc.server.skills.trajectory.profiles import min_jerk
 
@@ -38,6 +39,15 @@ class PosePlayback(TrajectoryGenerator):
         self.goal_position = self.positions[-1] + self.goal_offset
         self.goal_rotation = self.rotations[-1]
         self.caps = Capabilities(varying=stiffness is not None)  # its own stiffness profile varies
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels import trajectory as ktraj
+
+            self._interpolate = ktraj.sample_interpolation
+            self.positions = np.ascontiguousarray(self.positions)
+            self.rotations = np.ascontiguousarray(self.rotations)
+            self._omega = np.ascontiguousarray(self._omega, dtype=float)
+            self._E = np.zeros((3, 3))
 
     def outside(self, lower: np.ndarray, upper: np.ndarray) -> tuple[str, str] | None:
         inside = np.all((self.positions >= lower) & (self.positions <= upper), axis=1)
@@ -56,8 +66,11 @@ class PosePlayback(TrajectoryGenerator):
             x = t * self.rate
             i = int(x)
             a = x - i
-            out.position[:] = self.positions[i] + a * (self.positions[i + 1] - self.positions[i])
-            np.dot(self.rotations[i], pin.exp3(self._omega[i] * a), out=out.rotation)
+            if self._fast:
+                self._interpolate(self.positions, self.rotations, self._omega, i, a, out.position, out.rotation, self._E)
+            else:
+                out.position[:] = self.positions[i] + a * (self.positions[i + 1] - self.positions[i])
+                np.dot(self.rotations[i], pin.exp3(self._omega[i] * a), out=out.rotation)
             if self.velocity_feedforward:
                 out.twist[:3] = self._velocity[i]
                 out.twist[3:] = self.rotations[i] @ self._omega[i] * self.rate
