@@ -77,10 +77,12 @@ class TokenBucket:
         self.rate = rate
         self.burst = max(1.0, burst)
         self.tokens = self.burst
-        self.stamp = time.monotonic()
+        self.stamp: float | None = None  # the time of the last refill; the first take starts the clock
 
     def take(self, now: float, n: float = 1.0) -> bool:
-        if now > self.stamp:  # (a ``now`` read before the bucket was made is not a refill backwards)
+        if self.stamp is None:
+            self.stamp = now
+        elif now > self.stamp:  # (an earlier ``now`` from another thread is not a refill backwards)
             self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
             self.stamp = now
         if self.tokens >= n:
@@ -103,8 +105,10 @@ _refusal = codec.refusal_bytes
 class Admission:
     """Decides, before decoding, whether a query is handled; counts what it refused."""
 
-    def __init__(self, root: str, limits: dict[str, Limit] | None = None) -> None:
+    def __init__(self, root: str, limits: dict[str, Limit] | None = None, clock=time.monotonic) -> None:
+        """``clock``: seconds, monotonic (the buckets' time; a test may pass its own)."""
         self.root = root
+        self._clock = clock
         self.limits = dict(DEFAULT_LIMITS if limits is None else limits)
         self._keys = {name: _KeyState(f"{root}/{name}", lim) for name, lim in self.limits.items()}
         self._costs = {name: _KeyState(f"{root}/{name}", lim, unit) for name, (lim, unit) in DEFAULT_COSTS.items()}
@@ -122,7 +126,7 @@ class Admission:
         ks = self._keys.get(name)
         if ks is None:
             return None
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             refusal = ks.admit(now, sender)
         if refusal is not None:
@@ -142,7 +146,7 @@ class Admission:
             raise Refusal("range", f"{n:.0f} {ks.unit} is more than one query of {self.root}/{name} may ask for "
                                    f"({most:.0f}); ask in parts (since_seq, until_seq)")
         with self._lock:
-            refusal = ks.admit(time.monotonic(), sender, n)
+            refusal = ks.admit(self._clock(), sender, n)
         if refusal is not None:
             self.refused_rate += 1
             raise Refusal("rate", f"{codec.decode(common_pb2.Refusal, refusal).reason} ({n:.0f} asked)")

@@ -7,13 +7,18 @@ from vilc.server import ratelimit as rl
 from vilc.server.errors import Refusal
 
 
+def frozen() -> float:
+    """A clock that stands still: no bucket refills however slow the machine is."""
+    return 100.0
+
+
 def _reason(data: bytes) -> str:
     return codec.decode(common_pb2.Refusal, data).reason
 
 
 def test_a_bucket_passes_its_burst_then_refills_at_its_rate():
     b = rl.TokenBucket(rate=10.0, burst=3.0)
-    t = b.stamp
+    t = 50.0  # the first take starts the bucket's clock
     assert [b.take(t) for _ in range(4)] == [True, True, True, False]
     assert not b.take(t + 0.05)  # half a token
     assert b.take(t + 0.11)  # one more token after 1/rate
@@ -22,21 +27,25 @@ def test_a_bucket_passes_its_burst_then_refills_at_its_rate():
 
 
 def test_a_key_is_refused_beyond_its_burst_with_the_limit_named():
-    adm = rl.Admission("vilc/panda")
+    now = [100.0]
+    adm = rl.Admission("vilc/panda", clock=lambda: now[0])  # time stands still: no refill, however slow the machine
     burst = int(rl.DEFAULT_LIMITS["info"].burst)
     # three senders, each within its share: the key's own bucket refuses
     answers = [adm.check("info", 0, b"abc"[i % 3:i % 3 + 1]) for i in range(burst + 5)]
     assert all(a is None for a in answers[:burst])
     refused = [a for a in answers[burst:] if a is not None]
-    assert len(refused) >= 3  # the bucket refills by 0.4 per ms meanwhile, at most two more pass
+    assert len(refused) == 5
     assert _reason(refused[0]).startswith("rate limit 400/s on key vilc/panda/info exceeded")
     assert codec.decode(common_pb2.Refusal, refused[0]).field == "rate"
     assert adm.refused_rate == len(refused)
     assert adm.check("skill", 0) is None  # another key has its own bucket
+    now[0] += 1.5 / rl.DEFAULT_LIMITS["info"].rate  # a token and a half later: one more passes
+    assert adm.check("info", 0, b"d") is None
+    assert adm.check("info", 0, b"e") is not None
 
 
 def test_a_flooding_sender_leaves_the_others_their_share():
-    adm = rl.Admission("vilc/panda")
+    adm = rl.Admission("vilc/panda", clock=frozen)
     share = int(rl.DEFAULT_LIMITS["history"].burst * rl.PER_SENDER_FRACTION)
     flood = [adm.check("history", 0, b"attacker") for _ in range(share + 5)]
     assert all(a is None for a in flood[:share])
@@ -46,14 +55,14 @@ def test_a_flooding_sender_leaves_the_others_their_share():
 
 
 def test_senders_are_remembered_within_a_bound():
-    adm = rl.Admission("vilc/panda", {"skill": rl.Limit(1e6, 1e6)})
+    adm = rl.Admission("vilc/panda", {"skill": rl.Limit(1e6, 1e6)}, clock=frozen)
     for i in range(rl.MAX_SENDERS * 3):
         adm.check("skill", 0, f"id{i}".encode())
     assert len(adm._keys["skill"].senders) == rl.MAX_SENDERS
 
 
 def test_an_oversized_payload_is_refused_before_decoding():
-    adm = rl.Admission("vilc/panda")
+    adm = rl.Admission("vilc/panda", clock=frozen)
     assert adm.check("sim/reset", limits.MAX_BYTES_SIM_REQUEST) is None
     big = adm.check("sim/reset", limits.MAX_BYTES_SIM_REQUEST + 1)
     assert _reason(big) == f"{limits.MAX_BYTES_SIM_REQUEST + 1} bytes is over the {limits.MAX_BYTES_SIM_REQUEST}-byte " \
@@ -64,7 +73,7 @@ def test_an_oversized_payload_is_refused_before_decoding():
 
 
 def test_history_is_charged_by_the_states_it_asks_for_from_the_senders_share():
-    adm = rl.Admission("vilc/panda")
+    adm = rl.Admission("vilc/panda", clock=frozen)
     cost, unit = rl.DEFAULT_COSTS["history"]
     share = cost.burst * rl.PER_SENDER_FRACTION
     assert share >= 30_000  # one sender may fetch a whole 30 s ring at once
