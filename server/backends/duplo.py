@@ -62,13 +62,20 @@ SOLIMP = (0.95, 0.99, 0.0005, 0.5, 2.0)
 # with these numbers a slow push needs about 12 N to start the insertion and 16 N to seat the brick
 # (measured), so the thesis's 800 N/m against a goal 3 cm below (24 N) presses it home with margin
 STUD_SOLREF = (0.06, 1.0)
+# The contact's cost, cut where the physics allows (measured by tests/unit/test_duplo_contact.py: the
+# press fit's force along a slow push is the same within 1 %, the tick in the fit ~3x cheaper):
+# condim 3 (the fit's torsional friction changes no force), the CG solver (1-2 iterations here, as
+# Newton's, each cheaper on 60 rows), and one 1 ms physics step per tick (the fit's time constant is 60 ms,
+# the resting contacts' 2 ms is 2 steps).
+CONDIM = 3
+TIMESTEP = 0.001
 
 
 def _geom(body, name, gtype, size, pos, rgba, world: bool, g: DuploGeometry, margin: float = 0.0,
           solref=SOLREF, priority: int = 0):
     contype, conaffinity = (WORLD_CONTYPE, WORLD_CONAFFINITY) if world else (ARM_CONTYPE, ARM_CONAFFINITY)
     return body.add_geom(name=name, type=gtype, size=size, pos=pos, rgba=rgba, contype=contype,
-                         conaffinity=conaffinity, condim=4, friction=[g.friction, 0.005, 0.0001],
+                         conaffinity=conaffinity, condim=CONDIM, friction=[g.friction, 0.005, 0.0001],
                          solref=list(solref), solimp=list(SOLIMP), margin=margin, priority=priority)
 
 
@@ -91,6 +98,8 @@ def _studs(g: DuploGeometry) -> list[tuple[float, float]]:
 def add_duplo(spec: mujoco.MjSpec, g: DuploGeometry = GEOMETRY) -> DuploGeometry:
     """Add the base brick to the table and the held brick to the hand; returns the geometry."""
     box, cyl = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CYLINDER
+    spec.option.timestep = max(spec.option.timestep, TIMESTEP)  # a finer configured step is coarsened
+    spec.option.solver = mujoco.mjtSolver.mjSOL_CG
     # --- base brick, fixed to the table (its bottom on the table top at z = 0)
     base = spec.worldbody.add_body(name="brick_base", pos=[*g.base_xy, 0.0])
     _geom(base, "brick_base_body", box, [g.half_width, g.half_width, g.height / 2], [0, 0, g.height / 2], BLUE, True, g)

@@ -59,7 +59,11 @@ class MujocoBackend(Backend):
         self.spec = spec
         self.m = spec.compile()
         self.d = mujoco.MjData(self.m)
-        self.substeps = int(round(config.tick_s / cfg.timestep))
+        # the scene may set its own physics step (the Duplo scene's is the tick)
+        self.substeps = int(round(config.tick_s / self.m.opt.timestep))
+        if self.substeps < 1 or abs(self.substeps * self.m.opt.timestep - config.tick_s) > 1e-12:
+            raise ConfigError(f"mujoco.timestep: the scene's physics step {self.m.opt.timestep} s must divide "
+                              f"tick_s {config.tick_s} s")
         m = self.m
         joints = [m.joint(n) for n in description.arm_joints]
         self.qadr = np.array([j.qposadr[0] for j in joints])
