@@ -162,7 +162,9 @@ class Server:
     def _notify(self) -> None:
         if self.transport is not None:
             t0 = time.perf_counter_ns()
-            self.transport.publish_states()
+            # inside a held lockstep step only its first and last states go out: a put and each
+            # subscriber's wake-up cost ~45 us of CPU per tick, more than the physics
+            self.transport.publish_states(skip=self.loop.gate.inside_step)
             self.telemetry.publish_ns = time.perf_counter_ns() - t0
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:

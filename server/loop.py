@@ -11,7 +11,9 @@ runs or a simulated wrench acts; while the arm only idles it is paced like realt
 burnt on nothing, the state stream stays at 1 kHz). A client *holds* the clock with step requests
 (``vilc/<robot>/sim/step``): each advances exactly N ticks after the stream messages it names have
 arrived, then the loop waits — so a client in step with the simulator gets the same result every
-run. A holder silent for ``step_lease_s`` is let go.
+run. A holder silent for ``step_lease_s`` is let go. Of a step's states only the first and the last
+are published (the reply carries the last); the others are in the history, where a recorder fetches
+them: a simulator stepped at 10x real time would otherwise send 10 000 states a second.
 """
 
 from __future__ import annotations
@@ -112,6 +114,7 @@ class StepGate:
         self.seen = seen
         self.holding = False
         self.budget = 0
+        self.step_ticks = 0  # ticks of the step now running
         self._requests: deque[tuple[int, list[tuple[int, int]], Callable[[], None], Callable[[], None] | None]] = deque()
         self._pending_reply: Callable[[], None] | None = None
         self._event = threading.Event()
@@ -125,6 +128,11 @@ class StepGate:
         self.holding = True
         self._last_request = time.monotonic()
         self._event.set()
+
+    @property
+    def inside_step(self) -> bool:
+        """After a tick that was neither the first nor the last of a held step."""
+        return 0 < self.budget < self.step_ticks - 1
 
     @property
     def pending(self) -> int:
@@ -157,7 +165,7 @@ class StepGate:
                 self._wait_for(sync, run_commands)
                 if before is not None:
                     before()
-                self.budget = ticks
+                self.budget = self.step_ticks = ticks
                 self._pending_reply = reply
                 continue
             if not self.holding:

@@ -101,6 +101,7 @@ class ServerTransport:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self.published = 0
+        self.unpublished = 0  # states left in the history inside lockstep steps
         self.publish_skipped = 0
         self._next_seq = 0
         s = self.session
@@ -149,10 +150,15 @@ class ServerTransport:
             self._pump.start()
 
     # ------------------------------------------------------------------ from the loop thread
-    def publish_states(self) -> None:
+    def publish_states(self, skip: bool = False) -> None:
         """Publish the state records written since the last call (the loop calls this between ticks),
-        and wake the outbox for what the tick queued."""
-        self._publish_states()
+        and wake the outbox for what the tick queued. ``skip``: leave them in the history unpublished
+        (the inside of a lockstep step; a recorder fetches them from the history)."""
+        if skip:
+            self.unpublished += max(0, self.telemetry.latest + 1 - self._next_seq)
+            self._next_seq = max(self._next_seq, self.telemetry.latest + 1)
+        else:
+            self._publish_states()
         if self._pump is not None:
             self._pump.tick_done.set()
         if self._outbox:
