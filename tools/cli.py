@@ -23,15 +23,17 @@ def main(argv: list[str] | None = None) -> int:
                        "(libfranka: the FR3 backend against franky-sim, in a private network namespace; inertia: when "
                        "inertia shaping stays stable; router: through the Control PC's router over TLS; faults: how "
                        "fast a dead client or server is noticed; fuzz: hostile messages on every key while a client "
-                       "holds the arm)")
+                       "holds the arm; sim: the lockstep clock's simulated seconds per wall second, and vilc duplo's phases)")
     b.add_argument("what", choices=["loop", "skills", "record", "model", "router", "libfranka", "inertia", "faults",
-                                    "fuzz", "all"], nargs="?", default="loop")
+                                    "fuzz", "sim", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     b.add_argument("--messages", type=int, default=100_000, help="fuzz: hostile messages to send (default 100000)")
     b.add_argument("--rate", type=float, default=1000.0, help="fuzz: messages a second (default 1000; 0: as fast as "
                    "the server answers)")
     b.add_argument("--seed", type=int, default=0, help="fuzz: the seed of the message sequence (default 0)")
+    b.add_argument("--workers", type=int, default=0, help="sim: the small vilc duplo run's workers (default: the number "
+                   "of cores)")
     b.add_argument("--markdown-from", metavar="JSON", help="measure nothing: print the targets table of an earlier "
                    "run's --json file")
     c = sub.add_parser("certs", help="a lab's certificates for two machines: the CA, the Control PC's, and commander / "
@@ -84,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         from vilc.tools import bench
 
         return bench.run(args.what, args.seconds, args.json_path, args.markdown_from, fuzz_messages=args.messages,
-                         seed=args.seed, fuzz_rate=args.rate)
+                         seed=args.seed, fuzz_rate=args.rate, workers=args.workers)
     return 2
 
 

@@ -87,3 +87,24 @@ def test_the_fuzz_rows_follow_the_figures():
     assert _verdict(bad, "fuzz: limit violations") == "**gap**"
     assert _verdict(bad, "fuzz: server RSS growth") == "**gap**"
     assert "0, 0, 3 in 150000 ticks" in bad
+
+
+def _case(scene: str, controller: str, rate: float) -> dict:
+    return {"scene": scene, "controller": controller, "sim_s": 10.0, "wall_s": 10.0 / rate, "cpu_s": 5.0, "rate": rate,
+            "rate_cpu": 2.0, "load": "1.00, 1.00, 1.00"}
+
+
+def test_the_sim_rows_and_the_calibration_follow_the_figures():
+    r = {"calibration": {"python_us": 700.0, "numpy_us": 2100.0, "load": "0.50, 0.40, 0.30"},
+         "sim": {"cases": [_case("table", "joint", 10.5), _case("table", "cartesian", 9.0),
+                           _case("duplo", "cartesian", 5.2)],
+                 "duplo": {"config": "--demos 1 --online-runs 2", "load": "2.00, 2.00, 2.00",
+                           "timings": {"start_s": 8.0, "teach_execute_s": 25.0, "train_s": 13.0, "online_s": 51.0,
+                                       "workers": 2, "total_s": 107.0}}}}
+    table = bench.markdown(r)
+    assert "700 / 2100 µs; load 0.50, 0.40, 0.30" in table
+    assert _verdict(table, "lockstep, table scene, joint") == "met"  # 10.5x against >= 10x
+    assert _verdict(table, "lockstep, table scene, cartesian") == "**gap**"
+    assert _verdict(table, "lockstep, duplo scene, cartesian") == "met"  # 5.2x against >= 5x
+    assert "≥ 5 × real time" in table
+    assert "107 s: start 8 s, teach + execute 25 s, train 13 s, online 51 s" in table
