@@ -155,6 +155,7 @@ class Server:
             streams_on_loop=streams_on_loop)
         if streams_on_loop:
             self.loop.clock.idle = self.transport.poll_stream
+        self.transport.reply_here = config.clock == "lockstep"
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)

@@ -102,6 +102,10 @@ class ServerTransport:
         self._stop = threading.Event()
         self.published = 0
         self.unpublished = 0  # states left in the history inside lockstep steps
+        # Deferred replies sent by the thread that makes them instead of the outbox thread: under the
+        # lockstep clock the loop has nothing else to do while its client waits for a step's reply, and
+        # the hand-over to the outbox costs a thread switch per step (milliseconds on a loaded machine).
+        self.reply_here = False
         self.publish_skipped = 0
         self._next_seq = 0
         s = self.session
@@ -382,7 +386,10 @@ class ServerTransport:
 
         def reply(data: bytes) -> None:
             sent.append(True)
-            self.later(lambda: self._reply(query, data))
+            if self.reply_here:
+                self._reply(query, data)
+            else:
+                self.later(lambda: self._reply(query, data))
 
         return reply, lambda: bool(sent)
 
