@@ -326,11 +326,12 @@ class Arm:
         return result is not None and result.finished
 
     def wait_for_skill(self, timeout: float | None = None, skill_id: int | None = None) -> SkillResult:
-        """Block until the skill ended; returns its result (raises Timeout, ServerGone)."""
+        """Block until the skill ended; returns its result (raises Timeout, ServerGone). ``timeout`` [s]:
+        wall time, or robot time under a held lockstep clock."""
         skill_id = skill_id or self._last_skill
         if not skill_id:
             raise ValueError("no skill was submitted from this Arm")
-        deadline = None if timeout is None else time.monotonic() + timeout
+        since = self._since()
         ended_at = None  # lockstep: when a stepped state showed the skill no longer running
         with self._cond:
             while True:
@@ -338,7 +339,7 @@ class Arm:
                 if result is not None and result.finished:
                     return result
                 now = time.monotonic()
-                if deadline is not None and now > deadline:
+                if timeout is not None and self._elapsed(since) > timeout:
                     raise Timeout(f"skill {skill_id} still running after {timeout:g} s; "
                                   "call arm.stop_skill() to stop it or wait longer")
                 if not self._alive or (self.stepper is None and now - self._latest_wall > STATE_SILENCE_S):
@@ -360,6 +361,16 @@ class Arm:
                         self._cond.acquire()
                     if state is not None and state.skill_id != skill_id:
                         ended_at = time.monotonic()
+
+    def _since(self) -> tuple[float, int]:
+        return time.monotonic(), self.stepper.ticks if self.stepper is not None else 0
+
+    def _elapsed(self, since: tuple[float, int]) -> float:
+        """Seconds since ``since`` (from :meth:`_since`): robot time under a held lockstep clock (a loaded
+        machine may step slower than real time, and the skill's end comes with its ticks), else wall time."""
+        if self.stepper is not None:
+            return (self.stepper.ticks - since[1]) * self.info.tick_s
+        return time.monotonic() - since[0]
 
     def _run(self, request: skill_pb2.SkillRequest, block: bool, timeout: float | None) -> SkillResult | int:
         skill_id = self.submit(request)
@@ -525,7 +536,7 @@ class Arm:
         stream = self._followed(ImpedanceStream(self, skill_id))
         ticks = max(1, int(round(1.0 / (profile_rate_hz * self.info.tick_s))))
         period = 1.0 / profile_rate_hz
-        deadline = None if timeout is None else time.monotonic() + timeout
+        since = self._since()
         t_start = None
         try:
             while not self.is_skill_done(skill_id):
@@ -540,7 +551,7 @@ class Arm:
                     self.stepper.step(ticks)
                 else:
                     time.sleep(period)
-                if deadline is not None and time.monotonic() > deadline:
+                if timeout is not None and self._elapsed(since) > timeout:
                     raise Timeout(f"playback with a stiffness profile still running after {timeout:g} s")
         finally:
             if self.stepper is not None and stream in self.stepper.streams:

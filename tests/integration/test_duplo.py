@@ -58,6 +58,33 @@ def test_the_pipeline_at_a_small_size(tmp_path):
     assert np.abs(ref - got).max() <= 1e-9
 
 
+TIMINGS = {"wall_time_s", "timings", "train_time_s", "tick_p99_us", "model_p99_us", "model_p99_max_us"}
+
+
+def _without_timings(node, out: str):
+    """results.json with its timings dropped and the run's folder taken out of its paths."""
+    if isinstance(node, dict):
+        return {k: _without_timings(v, out) for k, v in node.items() if k not in TIMINGS}
+    if isinstance(node, list):
+        return [_without_timings(v, out) for v in node]
+    return node.replace(out, "OUT") if isinstance(node, str) else node
+
+
+@pytest.mark.timeout(900)
+def test_two_workers_give_the_results_of_one_bit_for_bit(tmp_path):
+    saved = {}
+    for n in (1, 2):
+        out = tmp_path / f"w{n}"
+        cfg = experiment.ExperimentConfig(demos=1, seed=5, out=out, epochs=2, models=("32x16",), online_runs=3,
+                                          quiet=True, workers=n)
+        experiment.run(cfg)
+        raw = json.loads((out / "results.json").read_text())
+        assert raw["timings"]["workers"] == n
+        saved[n] = _without_timings(raw, str(out))
+    assert saved[1]["execution"]["runs"] == 2 and len(saved[1]["online"][0]["detail"]) == 3
+    assert saved[2] == saved[1]  # floats compared exactly: json keeps every bit of a float64
+
+
 def _soft_in_contact(t, state) -> np.ndarray:
     """The true profile: 1100 N/m in free space, 400 N/m once the contact force exceeds a few newtons."""
     f = float(np.linalg.norm(state.O_F_ext_hat_K[:3]))

@@ -1,10 +1,11 @@
 """``vilc duplo``: teach → execute → train → evaluate, with a report.
 
-    vilc duplo [--demos 9] [--seed 0] [--out DIR] [--realtime] [--connect EP]
+    vilc duplo [--demos 9] [--seed 0] [--out DIR] [--workers N] [--realtime] [--connect EP]
 
-Starts its own simulated Panda (``vilc-server --scene duplo``) unless ``--connect`` names one, and
-runs under the lockstep clock by default — every tick stepped from here, so the same seed gives the
-same numbers; ``--realtime`` drives a wall-clock server instead (slower, not repeatable).
+Starts its own simulated Pandas (``vilc-server --scene duplo``, one per worker: ``--workers``, default
+the number of cores) unless ``--connect`` names one, and runs under the lockstep clock by default —
+every tick stepped from here, so the same seed gives the same numbers, whatever the number of
+workers; ``--realtime`` drives a wall-clock server instead (slower, not repeatable).
 """
 
 from __future__ import annotations
@@ -17,11 +18,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from vilc.client import Arm, Refused, Sim
+from vilc.client import Arm, Sim
 from vilc.client.recording import load
 from vilc.tools.duplo import pipeline as P
 from vilc.tools.duplo import report as R
-from vilc.tools.duplo.operator import OperatorConfig
+from vilc.tools.duplo import workers as W
 from vilc.tools.embedded import EmbeddedServer
 
 THESIS_SUBSETS = (1, 3, 9)
@@ -41,9 +42,12 @@ class ExperimentConfig:
     online_runs: int = 20
     quiet: bool = False
     subsets: tuple[int, ...] = field(default=())
+    workers: int = 0  # simulators (and processes driving them) at once; 0: the number of cores
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
+        if self.workers < 0:
+            raise ValueError(f"workers: {self.workers}; use 1 or more (0: the number of cores)")
         if not self.subsets:
             self.subsets = tuple(n for n in THESIS_SUBSETS if n <= self.demos) or (self.demos,)
 
@@ -77,84 +81,93 @@ def run(cfg: ExperimentConfig) -> dict:
     (cfg.out / "recordings").mkdir(exist_ok=True)
     (cfg.out / "plots").mkdir(exist_ok=True)
     t_start = time.monotonic()
-    server = None
-    endpoint = cfg.connect
-    if endpoint is None:
-        _log(cfg, f"starting a simulated Panda with the Duplo scene ({'realtime' if cfg.realtime else 'lockstep'})")
-        # a long step lease: the simulator stays held (and idle, at no CPU) while this process trains
-        server = EmbeddedServer(clock="realtime" if cfg.realtime else "lockstep", scene="duplo", seed=cfg.seed,
-                                log_path=cfg.out / "server.log", extra=["--set", "step_lease_s=3600"])
-        endpoint = server.endpoint
-    try:
-        with Arm("panda", connect=endpoint) as arm, Sim("panda", connect=endpoint) as sim:
-            results = _run(cfg, arm, sim)
-    finally:
-        if server is not None:
-            server.stop()
+    if cfg.connect is None and not cfg.realtime:
+        n = cfg.workers or W.default_workers()
+        _log(cfg, f"starting {n} simulated Panda{'s' if n > 1 else ''} with the Duplo scene (lockstep)")
+        episodes = W.Pool(n, cfg.seed, cfg.out)
+        try:
+            results = _run(cfg, episodes, t_start)
+        finally:
+            episodes.close()
+    else:
+        results = _run_here(cfg, t_start)
     results["wall_time_s"] = time.monotonic() - t_start
+    results["timings"]["total_s"] = results["wall_time_s"]
     P.write_json(cfg.out / "results.json", results)
     (cfg.out / "report.md").write_text(render_report(cfg, results))
     _log(cfg, f"done in {results['wall_time_s']:.0f} s: {cfg.out / 'report.md'}, {cfg.out / 'results.json'}")
     return results
 
 
-def _picture(sim: Sim, path: Path, camera: str) -> str:
+def _run_here(cfg: ExperimentConfig, t_start: float) -> dict:
+    """The episodes in this process, on the server at ``--connect`` or on a realtime one started here."""
+    server = None
+    endpoint = cfg.connect
+    if endpoint is None:
+        _log(cfg, "starting a simulated Panda with the Duplo scene (realtime)")
+        server = EmbeddedServer(clock="realtime", scene="duplo", seed=cfg.seed, log_path=cfg.out / "server.log")
+        endpoint = server.endpoint
     try:
-        path.write_bytes(sim.render(1024, 768, camera))
-        return path.name
-    except Refused as exc:
-        return f"(no picture: {exc.reason})"
-
-
-def _run(cfg: ExperimentConfig, arm: Arm, sim: Sim) -> dict:
-    if arm.info.backend != "mujoco":
-        raise SystemExit(f"vilc duplo needs a simulated arm with the duplo scene; {arm.info.robot} runs "
-                         f"the {arm.info.backend} backend")
-    stepped = not cfg.realtime and arm.info.clock == "lockstep"
-    n_total = cfg.demos + 1
-    if stepped:  # held from here on: the task is read at one tick, whatever the server ran before
-        ctx = sim.lockstep(arm, chunk=25)
-        clock = ctx.__enter__()
-    else:
-        ctx, clock = None, RealtimeClock(arm, sim)
-    try:
-        sim.reset(seed=P.episode_seed("teach", cfg.seed))
-        try:
-            task = P.Task.from_sim(arm, sim)
-        except Refused as exc:
-            raise SystemExit(f"the server has no Duplo scene ({exc.reason}); start it with --scene duplo") from None
-        results: dict = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
-                         "server": {"backend": arm.info.backend, "clock": arm.info.clock, "version": arm.info.version}}
-        pictures = {"scene": _picture(sim, cfg.out / "plots" / "scene.png", "front"),
-                    "closeup": _picture(sim, cfg.out / "plots" / "closeup.png", "duplo")}
-        results["pictures"] = pictures
-        demos: list[P.Demonstration] = []
-        for i in tqdm(range(n_total), desc="teach  ", disable=cfg.quiet, unit="demo"):
-            d = P.teach(arm, sim, clock, task, i, seed=cfg.seed * 1000 + i, cfg=OperatorConfig())
-            d.save(cfg.out / "recordings")
-            demos.append(d)
-        executions: list[P.Execution] = []
-        for d in tqdm(demos, desc="execute", disable=cfg.quiet, unit="run"):
-            executions.append(P.execute(arm, sim, d, cfg.out / "recordings" / f"execution_{d.index:02d}.mcap"))
-        results["demonstrations"] = [{"index": d.index, "success": d.success, "depth_mm": d.depth * 1e3,
-                                      "lateral_mm": d.lateral * 1e3} for d in demos]
-        results["execution"] = {"runs": len(executions),
-                                "success_rate": float(np.mean([e.success for e in executions])),
-                                "runs_detail": [asdict(e) for e in executions]}
-        _log(cfg, f"teaching: {sum(d.success for d in demos)}/{len(demos)} inserted; execution: "
-                  f"{sum(e.success for e in executions)}/{len(executions)} seated")
-        # training runs while the clock stays held: the simulator waits for the next step, idle
-        learn = _learn(cfg, [e.recording for e in executions], task)
-        results.update(learn["results"])
-        if cfg.online:
-            from vilc.tools.duplo import online
-
-            results["online"] = online.evaluate(cfg, arm, sim, clock, task, demos, learn["models"],
-                                                 plot_path=cfg.out / "plots" / "online.png")
+        with Arm("panda", connect=endpoint) as arm, Sim("panda", connect=endpoint) as sim:
+            if arm.info.backend != "mujoco":
+                raise SystemExit(f"vilc duplo needs a simulated arm with the duplo scene; {arm.info.robot} runs "
+                                 f"the {arm.info.backend} backend")
+            if not cfg.realtime and arm.info.clock == "lockstep":
+                with sim.lockstep(arm, chunk=W.CHUNK) as clock:  # held from here on
+                    return _run(cfg, W.Here(arm, sim, clock, cfg.seed), t_start)
+            return _run(cfg, W.Here(arm, sim, RealtimeClock(arm, sim), cfg.seed), t_start)
     finally:
-        if ctx is not None:
-            ctx.__exit__(None, None, None)
+        if server is not None:
+            server.stop()
+
+
+def _bar(cfg: ExperimentConfig, total: int, desc: str, unit: str):
+    return tqdm(total=total, desc=desc, disable=cfg.quiet, unit=unit)
+
+
+def _run(cfg: ExperimentConfig, episodes, t_start: float) -> dict:
+    timings = {"start_s": time.monotonic() - t_start}
+    t = time.monotonic()
+    task = episodes.task
+    results: dict = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()
+                                if k != "workers"},
+                     "server": episodes.server}
+    results["pictures"] = episodes.pictures(cfg.out / "plots", cfg.seed)
+    n_total = cfg.demos + 1
+    with _bar(cfg, n_total, "teach + execute", "demo") as bar:
+        pairs = episodes.demos([(i, cfg.seed * 1000 + i) for i in range(n_total)], cfg.out / "recordings", bar.update)
+    demos = [d for d, _ in pairs]
+    executions = [e for _, e in pairs]
+    timings["teach_execute_s"] = time.monotonic() - t
+    results["demonstrations"] = [{"index": d.index, "success": d.success, "depth_mm": d.depth * 1e3,
+                                  "lateral_mm": d.lateral * 1e3} for d in demos]
+    results["execution"] = {"runs": len(executions),
+                            "success_rate": float(np.mean([e.success for e in executions])),
+                            "runs_detail": [asdict(e) for e in executions]}
+    _log(cfg, f"teaching: {sum(d.success for d in demos)}/{len(demos)} inserted; execution: "
+              f"{sum(e.success for e in executions)}/{len(executions)} seated")
+    # training runs while the clocks stay held: the simulators wait for the next step, idle
+    t = time.monotonic()
+    learn = _learn(cfg, [e.recording for e in executions], task)
+    timings["train_s"] = time.monotonic() - t
+    results.update(learn["results"])
+    if cfg.online:
+        from vilc.client.learning import export
+        from vilc.tools.duplo import online
+
+        t = time.monotonic()
+        key = online.chosen_model(cfg, learn["models"])
+        results["online"] = []
+        if key is not None:
+            net = learn["models"][key].net
+            proto = export.to_proto(net, name=f"{key[1]}/{key[2]}/{key[0]}demos")
+            with _bar(cfg, cfg.online_runs, "online ", "start") as bar:
+                starts = episodes.online(cfg.seed, online.start_seeds(cfg), net, proto, bar.update)
+            results["online"] = online.summarize(starts, proto.name, plot_path=cfg.out / "plots" / "online.png")
+        timings["online_s"] = time.monotonic() - t
     R.plot_demonstrations(demos, task.goal, cfg.out / "plots" / "demonstrations.png")
+    timings["workers"] = episodes.workers
+    results["timings"] = timings
     return results
 
 
@@ -282,12 +295,14 @@ def main(argv: list[str] | None = None) -> int:
     online.add_argument("--online", action="store_true", help="run the in-loop (VILC) evaluation (the default)")
     online.add_argument("--no-online", action="store_true", help="skip the in-loop (VILC) evaluation")
     p.add_argument("--online-runs", type=int, default=20)
+    p.add_argument("--workers", type=int, default=0, help="simulators run at once, each driven by its own process "
+                   "(default: the number of cores); the results do not depend on it")
     a = p.parse_args(argv)
     if a.demos < 1:
         p.error("--demos must be at least 1")
     cfg = ExperimentConfig(demos=a.demos, seed=a.seed, out=Path(a.out), epochs=a.epochs, realtime=a.realtime,
                            connect=a.connect, models=tuple(a.models.split(",")), variants=tuple(a.variants.split(",")),
-                           online=not a.no_online, online_runs=a.online_runs)
+                           online=not a.no_online, online_runs=a.online_runs, workers=a.workers)
     run(cfg)
     return 0
 

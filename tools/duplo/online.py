@@ -48,7 +48,8 @@ def planned_path(start: np.ndarray, goal: np.ndarray, seconds: float = PATH_S, r
 
 def _metrics(cols: dict, goal: np.ndarray, clips0: int, model_ns: bool) -> dict:
     # time since the start on the tick grid (a difference of absolute times varies in its last bits)
-    dt = float(np.median(np.diff(cols["time"]))) if cols["time"].size > 1 else 0.001
+    # (the tick itself rounded to 1 ns: the median of differences varies in its last bits too)
+    dt = round(float(np.median(np.diff(cols["time"]))), 9) if cols["time"].size > 1 else 0.001
     t = np.round((cols["time"] - cols["time"][0]) / dt) * dt
     p = cols["O_T_EE"][:, 12:15]
     pd = cols["O_T_EE_d"][:, 12:15]
@@ -79,48 +80,74 @@ def _trace(cols: dict, goal: np.ndarray, every: int = 10) -> dict:
             "depth": cols["O_T_EE"][::every, 14] - goal[2, 3]}
 
 
-def evaluate(cfg, arm, sim, clock, task, demos, models, plot_path=None) -> list[dict]:
-    """The three modes from ``cfg.online_runs`` start poses; a figure of the first at ``plot_path``."""
-    from vilc.client.learning import export, train
-
+def chosen_model(cfg, models) -> tuple | None:
+    """The (demos, model, variant) run in the loop: the largest subset's, improved first, 32x16 first."""
     n = max(cfg.subsets)
-    key = next(((n, m, v) for v in ("improved", "faithful") for m in ("32x16", "256x128x64") if (n, m, v) in models), None)
-    if key is None:
-        return []
-    net = models[key].net
-    proto = export.to_proto(net, name=f"{key[1]}/{key[2]}/{n}demos")
+    return next(((n, m, v) for v in ("improved", "faithful") for m in ("32x16", "256x128x64") if (n, m, v) in models),
+                None)
+
+
+def start_seeds(cfg) -> list[int]:
+    """One seed per start pose, drawn in order (so a start's pose does not depend on who runs it)."""
+    rng = np.random.default_rng(cfg.seed + 7919)
+    return [int(rng.integers(1 << 31)) for _ in range(cfg.online_runs)]
+
+
+def run_start(arm, sim, task, seed: int, run: int, start_seed: int, net, proto) -> tuple[dict[str, dict], dict]:
+    """The three modes from one seeded start pose: each mode's metrics, and (run 0) the traces to plot."""
+    from vilc.client.learning import train
+
     r_ref = np.diag([1.0, -1.0, -1.0])
 
     def client_profile(t, state):
         f = geometry.impedance_features(state.O_T_EE, state.O_dP_EE, state.O_F_ext_hat_K, r_ref)
         return train.predict(net, f[None])[0]
 
-    per_mode: dict[str, list[dict]] = {m: [] for m in MODES}
-    traces: dict[str, dict] = {}
-    rng = np.random.default_rng(cfg.seed + 7919)
-    for run in tqdm(range(cfg.online_runs), desc="online ", disable=cfg.quiet, unit="start"):
-        start = P.random_start(np.random.default_rng(rng.integers(1 << 31)), task)
-        q_start = P.move_to_start(arm, sim, start, P.episode_seed("online_start", cfg.seed * 1000 + run))
-        path = planned_path(arm.get_pose(), task.goal)
-        for mode in MODES:
-            sim.reset(q_start, seed=P.episode_seed("online", cfg.seed * 1000 + run))  # the same noise in every mode
-            clips0 = arm.state.safety["stiffness_rate"]
-            kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=P.EXTEND_S, name=f"online_{mode}_{run}")
-            if mode == "constant":
-                r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=THESIS_STIFFNESS, **kw)
-            elif mode == "server":
-                r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=THESIS_STIFFNESS, learned_model=proto, **kw)
-            else:
-                r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=client_profile, profile_rate_hz=CLIENT_RATE_HZ,
-                                                **kw)
-            arm.wait_for_state(r.end_seq + 5)
-            depth, lateral = P.insertion(sim)
-            cols = arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)  # end_seq: the hold took over
-            m = _metrics(cols, task.goal, clips0, mode == "server")
-            if run == 0:
-                traces[mode] = _trace(cols, task.goal)
-            m.update(run=run, success=P.seated(depth, lateral), depth_mm=depth * 1e3, lateral_mm=lateral * 1e3)
-            per_mode[mode].append(m)
+    start = P.random_start(np.random.default_rng(start_seed), task)
+    q_start = P.move_to_start(arm, sim, start, P.episode_seed("online_start", seed * 1000 + run))
+    path = planned_path(arm.get_pose(), task.goal)
+    metrics, traces = {}, {}
+    for mode in MODES:
+        sim.reset(q_start, seed=P.episode_seed("online", seed * 1000 + run))  # the same noise in every mode
+        clips0 = arm.state.safety["stiffness_rate"]
+        kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=P.EXTEND_S, name=f"online_{mode}_{run}")
+        if mode == "constant":
+            r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=THESIS_STIFFNESS, **kw)
+        elif mode == "server":
+            r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=THESIS_STIFFNESS, learned_model=proto, **kw)
+        else:
+            r = arm.execute_pose_trajectory(path, RATE_HZ, stiffness=client_profile, profile_rate_hz=CLIENT_RATE_HZ,
+                                            **kw)
+        arm.wait_for_state(r.end_seq + 5)
+        depth, lateral = P.insertion(sim)
+        cols = arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)  # end_seq: the hold took over
+        m = _metrics(cols, task.goal, clips0, mode == "server")
+        if run == 0:
+            traces[mode] = _trace(cols, task.goal)
+        m.update(run=run, success=P.seated(depth, lateral), depth_mm=depth * 1e3, lateral_mm=lateral * 1e3)
+        metrics[mode] = m
+    return metrics, traces
+
+
+def evaluate(cfg, arm, sim, clock, task, demos, models, plot_path=None) -> list[dict]:
+    """The three modes from ``cfg.online_runs`` start poses, here, one after the other; a figure of the
+    first at ``plot_path``."""
+    from vilc.client.learning import export
+
+    key = chosen_model(cfg, models)
+    if key is None:
+        return []
+    net = models[key].net
+    proto = export.to_proto(net, name=f"{key[1]}/{key[2]}/{key[0]}demos")
+    runs = [run_start(arm, sim, task, cfg.seed, run, s, net, proto)
+            for run, s in enumerate(tqdm(start_seeds(cfg), desc="online ", disable=cfg.quiet, unit="start"))]
+    return summarize(runs, proto.name, plot_path)
+
+
+def summarize(starts: list[tuple[dict[str, dict], dict]], model_name: str, plot_path=None) -> list[dict]:
+    """Each mode's row over the starts (``run_start``'s results, in run order)."""
+    per_mode: dict[str, list[dict]] = {m: [r[0][m] for r in starts] for m in MODES}
+    traces = starts[0][1] if starts else {}
     summary = []
     for mode, runs in per_mode.items():
         row = {"mode": mode, "runs": len(runs), "success_rate": float(np.mean([r["success"] for r in runs])),
@@ -131,7 +158,7 @@ def evaluate(cfg, arm, sim, clock, task, demos, models, plot_path=None) -> list[
                "tracking_rmse_m": float(np.mean([r["tracking_rmse_m"] for r in runs])),
                "guard_clips": int(np.sum([r["guard_clips"] for r in runs])),
                "tick_p99_us": float(np.percentile([r["tick_p99_us"] for r in runs], 50)),
-               "model": proto.name if mode != "constant" else "",
+               "model": model_name if mode != "constant" else "",
                "detail": runs}
         if mode == "server":
             p99s = [r["model_p99_us"] for r in runs]

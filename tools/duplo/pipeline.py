@@ -156,6 +156,14 @@ def execute(arm: Arm, sim: Sim, demo: Demonstration, path: Path,
                      float(np.sqrt(np.mean(np.sum((T - Td) ** 2, axis=1)))))
 
 
+def teach_and_execute(arm: Arm, sim: Sim, clock, task: Task, index: int, seed: int,
+                      folder: Path) -> tuple[Demonstration, Execution]:
+    """Demonstration ``index`` taught (its npz saved in ``folder``) and played back (recorded there)."""
+    demo = teach(arm, sim, clock, task, index, seed=seed, cfg=OperatorConfig())
+    demo.save(folder)
+    return demo, execute(arm, sim, demo, folder / f"execution_{index:02d}.mcap")
+
+
 @dataclass
 class Stage:
     """What a run keeps of each stage, for results.json and the report."""
