@@ -150,12 +150,14 @@ class Arm:
                 self._raw, self._seq = payload, seq
             self._cond.notify_all()
 
-    def accept_state(self, msg: state_pb2.State) -> None:
-        """Take a state that arrived another way (a lockstep step's reply) if it is the newest."""
+    def accept_state(self, msg: state_pb2.State) -> bool:
+        """Take a state that arrived another way (a lockstep step's reply) if it is the newest; returns
+        whether :attr:`state` is now that state."""
         with self._cond:
             if self._newer(msg.seq):
                 self._latest, self._raw, self._seq = msg, None, msg.seq
             self._cond.notify_all()
+            return self._seq == msg.seq
 
     def _newer(self, seq: int) -> bool:
         """Under the lock: whether a state ``seq`` is the newest; if so the cached reading is dropped."""

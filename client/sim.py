@@ -43,9 +43,13 @@ class Sim:
         """The state a reply carries, handed first to this process's open arms on the same server."""
         if not reply.HasField("state"):
             return None
+        taker = None
         for arm in {*arms, *open_arms(self.connect, self.robot)}:
-            arm.accept_state(reply.state)
-        return ArmState.from_message(reply.state)
+            if arm.accept_state(reply.state) and taker is None:
+                taker = arm
+        # an arm's own reading of it (decoded once per state, however often it is read: a stepped
+        # client reads every step's state twice, and a decode costs about 0.3 ms)
+        return taker.state if taker is not None else ArmState.from_message(reply.state)
 
     def reset(self, joints: npt.ArrayLike | None = None, *, keep_objects: bool = False,
               seed: int | None = None) -> ArmState | None:
