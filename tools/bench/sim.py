@@ -20,9 +20,8 @@ import numpy as np
 from vilc.client import Arm, Sim
 from vilc.tools.bench.calibrate import load
 from vilc.tools.bench.common import POSTURES, _cpu_seconds
+from vilc.tools.duplo.workers import CHUNK  # ticks per step while a blocking call waits, as vilc duplo steps
 from vilc.tools.embedded import EmbeddedServer
-
-CHUNK = 25  # ticks per step while a blocking call waits, as vilc duplo steps
 
 
 def _joint_moves(arm: Arm, sim: Sim, clock, seconds: float) -> None:

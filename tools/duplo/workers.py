@@ -19,8 +19,10 @@ from vilc.client import Arm, Refused, Sim
 from vilc.tools.duplo import online
 from vilc.tools.duplo import pipeline as P
 
-#: ticks per step while a blocking call waits for a skill to end (each step is a query and its reply)
-CHUNK = 25
+#: ticks per step while a blocking call waits for a skill to end: each step is a query and its reply
+#: (measured: 100 instead of 25 cuts the CPU per simulated second by a fifth, joint impedance, empty
+#: scene; the skill's end is seen up to 99 ticks late, which is the same on every run)
+CHUNK = 100
 
 
 def default_workers() -> int:
