@@ -152,7 +152,7 @@ class Arm(ArmLink):
         stream = self._followed(ImpedanceStream(self, skill_id))
         ticks = max(1, int(round(1.0 / (profile_rate_hz * self.info.tick_s))))
         period = 1.0 / profile_rate_hz
-        deadline = None if timeout is None else time.monotonic() + timeout
+        since = self._since()
         t_start = None
         try:
             while not self.is_skill_done(skill_id):
@@ -167,7 +167,7 @@ class Arm(ArmLink):
                     self.stepper.step(ticks)
                 else:
                     time.sleep(period)
-                if deadline is not None and time.monotonic() > deadline:
+                if timeout is not None and self._elapsed(since) > timeout:
                     raise Timeout(f"playback with a stiffness profile still running after {timeout:g} s")
         finally:
             if self.stepper is not None and stream in self.stepper.streams:

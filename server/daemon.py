@@ -111,6 +111,7 @@ class Server:
             streams_on_loop=streams_on_loop)
         if streams_on_loop:
             self.loop.clock.idle = self.transport.poll_stream
+        self.transport.reply_here = config.clock == "lockstep"
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
@@ -118,7 +119,9 @@ class Server:
     def _notify(self) -> None:
         if self.transport is not None:
             t0 = time.perf_counter_ns()
-            self.transport.publish_states()
+            # inside a held lockstep step only its first and last states go out: a put and each
+            # subscriber's wake-up cost ~45 us of CPU per tick, more than the physics
+            self.transport.publish_states(skip=self.loop.gate.inside_step)
             self.engine.record.publish_ns = time.perf_counter_ns() - t0
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:
