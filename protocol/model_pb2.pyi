@@ -39,7 +39,7 @@ class DenseLayer(_message.Message):
     def __init__(self, in_features: _Optional[int] = ..., out_features: _Optional[int] = ..., weight: _Optional[_Iterable[float]] = ..., bias: _Optional[_Iterable[float]] = ..., activation: _Optional[_Union[Activation, str]] = ...) -> None: ...
 
 class ImpedanceModel(_message.Message):
-    __slots__ = ("protocol_version", "name", "input_names", "input_mean", "input_std", "orientation_reference", "layers", "k_min", "k_max", "content_hash", "input_clip")
+    __slots__ = ("protocol_version", "name", "input_names", "input_mean", "input_std", "orientation_reference", "layers", "k_min", "k_max", "content_hash", "input_clip", "residual")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     INPUT_NAMES_FIELD_NUMBER: _ClassVar[int]
@@ -51,6 +51,7 @@ class ImpedanceModel(_message.Message):
     K_MAX_FIELD_NUMBER: _ClassVar[int]
     CONTENT_HASH_FIELD_NUMBER: _ClassVar[int]
     INPUT_CLIP_FIELD_NUMBER: _ClassVar[int]
+    RESIDUAL_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     name: str
     input_names: _containers.RepeatedScalarFieldContainer[str]
@@ -62,4 +63,23 @@ class ImpedanceModel(_message.Message):
     k_max: float
     content_hash: str
     input_clip: float
-    def __init__(self, protocol_version: _Optional[int] = ..., name: _Optional[str] = ..., input_names: _Optional[_Iterable[str]] = ..., input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., orientation_reference: _Optional[_Iterable[float]] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., k_min: _Optional[float] = ..., k_max: _Optional[float] = ..., content_hash: _Optional[str] = ..., input_clip: _Optional[float] = ...) -> None: ...
+    residual: ResidualPolicy
+    def __init__(self, protocol_version: _Optional[int] = ..., name: _Optional[str] = ..., input_names: _Optional[_Iterable[str]] = ..., input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., orientation_reference: _Optional[_Iterable[float]] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., k_min: _Optional[float] = ..., k_max: _Optional[float] = ..., content_hash: _Optional[str] = ..., input_clip: _Optional[float] = ..., residual: _Optional[_Union[ResidualPolicy, _Mapping]] = ...) -> None: ...
+
+class ResidualPolicy(_message.Message):
+    __slots__ = ("input_mean", "input_std", "input_clip", "layers", "action_clip", "log_range", "phase_duration_s")
+    INPUT_MEAN_FIELD_NUMBER: _ClassVar[int]
+    INPUT_STD_FIELD_NUMBER: _ClassVar[int]
+    INPUT_CLIP_FIELD_NUMBER: _ClassVar[int]
+    LAYERS_FIELD_NUMBER: _ClassVar[int]
+    ACTION_CLIP_FIELD_NUMBER: _ClassVar[int]
+    LOG_RANGE_FIELD_NUMBER: _ClassVar[int]
+    PHASE_DURATION_S_FIELD_NUMBER: _ClassVar[int]
+    input_mean: _containers.RepeatedScalarFieldContainer[float]
+    input_std: _containers.RepeatedScalarFieldContainer[float]
+    input_clip: float
+    layers: _containers.RepeatedCompositeFieldContainer[DenseLayer]
+    action_clip: float
+    log_range: float
+    phase_duration_s: float
+    def __init__(self, input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., input_clip: _Optional[float] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., action_clip: _Optional[float] = ..., log_range: _Optional[float] = ..., phase_duration_s: _Optional[float] = ...) -> None: ...

@@ -56,8 +56,14 @@ def main(argv: list[str] | None = None) -> int:
     rt.add_argument("--link-lease-ms", type=int, help="Zenoh's link lease [ms] (default 1000)")
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
                    add_help=False)
+    sub.add_parser("rl", help="RL on the impedance from imitation: sweep, train, evaluate, report (vilc rl --help; "
+                              "the rl extra)", add_help=False)
     if argv is None:
         argv = sys.argv[1:]
+    if argv and argv[0] == "rl":
+        from vilc.tools.rl import run as rl_run
+
+        return rl_run.main(argv[1:])
     if argv and argv[0] == "duplo":
         from vilc.tools.duplo import experiment
 

@@ -39,6 +39,36 @@ _ACT = {
 }
 
 
+def check_layers(field: str, layers, n_in: int, known: dict) -> tuple[list, list, list]:
+    """(weights, biases, activation names) of DenseLayer messages that chain from ``n_in`` inputs, each
+    checked (shapes, unit limit, finite numbers, an activation of ``known``); refusals name ``field[i]``."""
+    Ws, bs, acts = [], [], []
+    width = n_in
+    for i, layer in enumerate(layers):
+        f = f"{field}[{i}]"
+        if layer.in_features != width:
+            raise Refusal(f"{f}.in_features", f"is {layer.in_features} but the previous layer gives {width}: "
+                                              "the layer shapes do not chain")
+        n_out = layer.out_features
+        if not 1 <= n_out <= limits.MAX_MODEL_UNITS:
+            raise Refusal(f"{f}.out_features", f"{n_out} is outside 1..{limits.MAX_MODEL_UNITS} (the limit)")
+        if len(layer.weight) != n_out * width:
+            raise Refusal(f"{f}.weight", f"has {len(layer.weight)} values; expected {n_out} x {width} = {n_out * width}")
+        W = np.asarray(layer.weight, dtype=float).reshape(n_out, width)
+        bad = np.flatnonzero(~np.isfinite(W.ravel()))
+        if bad.size:
+            raise Refusal(f"{f}.weight[{bad[0]}]", f"{W.ravel()[bad[0]]} is not finite")
+        b = v.vector(f"{f}.bias", layer.bias, n_out)
+        if layer.activation not in known:
+            raise Refusal(f"{f}.activation", f"{layer.activation} is not a known activation; valid: "
+                                             f"{', '.join(model_pb2.Activation.Name(a) for a in known)}")
+        Ws.append(W)
+        bs.append(b)
+        acts.append(known[layer.activation])
+        width = n_out
+    return Ws, bs, acts
+
+
 class MLP:
     """A checked, preallocated dense network: ``__call__`` reuses its buffers (no allocation per call
     beyond numpy's temporaries of the activations)."""
@@ -69,30 +99,8 @@ class MLP:
         if k_bounds is not None and (self.k_min < k_bounds[0] or self.k_max > k_bounds[1]):
             raise Refusal("model.k_max", f"the output range [{self.k_min}, {self.k_max}] N/m is outside the server's "
                                          f"translational stiffness bounds [{k_bounds[0]}, {k_bounds[1]}] N/m")
-        self.W, self.b, self.act = [], [], []
-        width = N_FEATURES
-        for i, layer in enumerate(model.layers):
-            f = f"model.layers[{i}]"
-            if layer.in_features != width:
-                raise Refusal(f"{f}.in_features", f"is {layer.in_features} but the previous layer gives {width}: "
-                                                  "the layer shapes do not chain")
-            n_out = layer.out_features
-            if not 1 <= n_out <= limits.MAX_MODEL_UNITS:
-                raise Refusal(f"{f}.out_features", f"{n_out} is outside 1..{limits.MAX_MODEL_UNITS} (the limit)")
-            if len(layer.weight) != n_out * width:
-                raise Refusal(f"{f}.weight", f"has {len(layer.weight)} values; expected {n_out} x {width} = {n_out * width}")
-            W = np.asarray(layer.weight, dtype=float).reshape(n_out, width)
-            bad = np.flatnonzero(~np.isfinite(W.ravel()))
-            if bad.size:
-                raise Refusal(f"{f}.weight[{bad[0]}]", f"{W.ravel()[bad[0]]} is not finite")
-            b = v.vector(f"{f}.bias", layer.bias, n_out)
-            if layer.activation not in _ACT:
-                raise Refusal(f"{f}.activation", f"{layer.activation} is not a known activation; valid: "
-                                                 f"{', '.join(model_pb2.Activation.Name(a) for a in _ACT)}")
-            self.W.append(W)
-            self.b.append(b)
-            self.act.append(_ACT[layer.activation])
-            width = n_out
+        self.W, self.b, self.act = check_layers("model.layers", model.layers, N_FEATURES, _ACT)
+        width = self.W[-1].shape[0]
         if width != 3:
             raise Refusal(f"model.layers[{len(model.layers) - 1}].out_features", f"is {width}; the model must give 3 "
                                                                                 "stiffnesses (k_x, k_y, k_z)")
@@ -119,6 +127,12 @@ class MLP:
         self.features = np.zeros(N_FEATURES)
         self.k = np.zeros(3)
         self._scale = self.k_max - self.k_min
+        # an RL policy's residual on this model's stiffness (vilc rl), evaluated after it
+        self.residual = None
+        if model.HasField("residual"):
+            from vilc.server.skills.control.residual import Residual
+
+            self.residual = Residual(model.residual)
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         """Stiffness (3,) [N/m] for features (18,). The returned array is reused by the next call.
@@ -185,7 +199,10 @@ class LearnedImpedance(CartesianLawController):
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         t0 = time.perf_counter_ns()
         s = ctx.state
-        k = self.mlp(self.mlp.features_of(s.O_T_EE, ctx.model.twist, s.O_F_ext_hat_K))
+        features = self.mlp.features_of(s.O_T_EE, ctx.model.twist, s.O_F_ext_hat_K)
+        k = self.mlp(features)
+        if self.mlp.residual is not None:
+            self.mlp.residual.scale(k, features, ctx.t)
         out.model_fault = not math.isfinite(k[0] + k[1] + k[2])  # NaN or inf anywhere makes the sum so
         if out.model_fault:  # keep the previous stiffness; the engine counts it (model_output)
             self.non_finite += 1

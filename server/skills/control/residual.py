@@ -1,0 +1,83 @@
+"""A learned residual on the learned stiffness (``ResidualPolicy`` in model.proto): the policy that RL
+trained on top of the imitation model, evaluated in the tick after it.
+
+``k = k_model * exp(log_range * clip(a, -action_clip, action_clip))``, ``a`` the network's output for
+the 18 features and the phase (the skill's time over ``phase_duration_s``, at most 1). Checked once,
+when the skill is built; evaluated in numpy, float64, on preallocated buffers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from vilc.protocol import limits, model_pb2
+from vilc.server.errors import Refusal
+from vilc.server.skills import validate as v
+from vilc.server.skills.control.learned import check_layers
+
+N_INPUTS = 19  # the 18 features and the phase
+_ACT = {model_pb2.ACTIVATION_IDENTITY: "identity", model_pb2.ACTIVATION_RELU: "relu",
+        model_pb2.ACTIVATION_TANH: "tanh"}
+
+
+class Residual:
+    """A checked dense network 19 → 3 and its scaling; ``scale(k, features, t)`` rescales k in place."""
+
+    def __init__(self, m: model_pb2.ResidualPolicy) -> None:
+        f = "model.residual"
+        self.mean = v.vector(f"{f}.input_mean", m.input_mean, N_INPUTS)
+        std = v.vector(f"{f}.input_std", m.input_std, N_INPUTS)
+        bad = np.flatnonzero(~(std > 0))
+        if bad.size:
+            raise Refusal(f"{f}.input_std[{bad[0]}]", f"{std[bad[0]]} is not a positive spread")
+        self.inv_std = 1.0 / std
+        self.clip = v.non_negative(f"{f}.input_clip", m.input_clip)
+        for name in ("action_clip", "log_range", "phase_duration_s"):
+            value = v.finite_number(f"{f}.{name}", getattr(m, name))
+            if not value > 0:
+                raise Refusal(f"{f}.{name}", f"{value} must be positive")
+        if m.log_range > np.log(limits.MAX_IMPEDANCE):
+            raise Refusal(f"{f}.log_range", f"{m.log_range} would scale the stiffness by more than "
+                                            f"{limits.MAX_IMPEDANCE:g}")
+        self.action_clip, self.log_range, self.phase_s = m.action_clip, m.log_range, m.phase_duration_s
+        if not 1 <= len(m.layers) <= limits.MAX_MODEL_LAYERS:
+            raise Refusal(f"{f}.layers", f"has {len(m.layers)} layers; allowed 1..{limits.MAX_MODEL_LAYERS}")
+        self.W, self.b, self.act = check_layers(f"{f}.layers", m.layers, N_INPUTS, _ACT)
+        width = self.W[-1].shape[0]
+        if width != 3:
+            raise Refusal(f"{f}.layers[{len(m.layers) - 1}].out_features", f"is {width}; the residual gives 3 "
+                                                                          "log-factors (x, y, z)")
+        if self.act[-1] != "identity":
+            raise Refusal(f"{f}.layers[{len(m.layers) - 1}].activation", "the last layer must be the identity "
+                                                                        "(its output is clipped and scaled)")
+        self._x = np.zeros(N_INPUTS)
+        self._h = [np.zeros(W.shape[0]) for W in self.W]
+        self._shift = -self.mean * self.inv_std
+        self.a = self._h[-1]
+
+    def action(self, features: np.ndarray, t: float) -> np.ndarray:
+        """The clipped action (3,) for features (18,) at skill time ``t`` [s] (a reused buffer)."""
+        x = self._x
+        x[:18] = features
+        x[18] = min(t / self.phase_s, 1.0)
+        x *= self.inv_std
+        x += self._shift
+        if self.clip > 0:
+            np.clip(x, -self.clip, self.clip, out=x)
+        for W, b, act, h in zip(self.W, self.b, self.act, self._h):
+            np.dot(W, x, out=h)
+            h += b
+            if act == "tanh":
+                np.tanh(h, out=h)
+            elif act == "relu":
+                np.maximum(h, 0.0, out=h)
+            x = h
+        np.clip(x, -self.action_clip, self.action_clip, out=x)
+        return x
+
+    def scale(self, k: np.ndarray, features: np.ndarray, t: float) -> np.ndarray:
+        """k (3,) [N/m] times exp(log_range * a), in place."""
+        a = self.action(features, t)
+        a *= self.log_range
+        np.exp(a, out=a)
+        k *= a
+        return k

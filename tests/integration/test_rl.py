@@ -1,0 +1,181 @@
+"""vilc.gym and vilc rl: the environment over the ordinary client on a lockstep simulator, its seeding,
+its reward from the server's own telemetry and the simulator's body poses, the RL policy exported and
+run inside the server's loop, a short PPO run that improves on imitation, the vector form and Ray."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+
+from vilc.gym import models
+from vilc.gym import task as T
+from vilc.gym.env import DuploInsertEnv, RewardWeights, make_vector, step_reward
+
+SEED = 10_003
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = DuploInsertEnv()
+    yield e
+    e.close()
+
+
+def _episode(env, seed, policy, max_steps=None):
+    obs, _ = env.reset(seed=seed)
+    out = {"obs": [obs], "r": [], "info": []}
+    while True:
+        obs, r, term, trunc, info = env.step(policy(obs))
+        out["obs"].append(obs)
+        out["r"].append(r)
+        out["info"].append(info)
+        if term or (max_steps and len(out["r"]) >= max_steps):
+            break
+    return {k: (np.array(v) if k != "info" else v) for k, v in out.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_check_env_and_registration(env):
+    import vilc.gym  # noqa: F401  (registers the id)
+    from gymnasium.utils.env_checker import check_env
+
+    assert "vilc/DuploInsert-v0" in gym.envs.registry
+    check_env(env, skip_render_check=True)
+    assert env.observation_space.shape == (19,) and env.action_space.shape == (3,)
+    obs, _ = env.reset(seed=SEED)
+    assert obs[18] == 0.0  # the phase at the start
+    np.testing.assert_allclose(obs[:3], env.arm.get_pose()[:3, 3], atol=1e-6)  # the position feature
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_seed_repeats_an_episode_bit_for_bit(env):
+    acts = np.random.default_rng(0).uniform(-1, 1, (40, 3))
+    it = iter(acts)
+    a = _episode(env, SEED, lambda o: next(it), max_steps=40)
+    _episode(env, SEED + 1, lambda o: np.zeros(3), max_steps=10)  # something else ran in between
+    it = iter(acts)
+    b = _episode(env, SEED, lambda o: next(it), max_steps=40)
+    np.testing.assert_array_equal(a["obs"], b["obs"])
+    np.testing.assert_array_equal(a["r"], b["r"])
+    ep1, ep2 = env.scene.episode(SEED), env.scene.episode(SEED + 1)
+    assert not np.array_equal(ep1.goal_error, ep2.goal_error) and ep1.push_t != ep2.push_t
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_reward_and_success_come_from_the_server_and_the_simulator(env):
+    """The step's reward is recomputed here from the server's history of its ticks; the success from the
+    simulator's body poses: a soft policy is pushed out of the corridor and fails whatever it 'says'."""
+    obs, _ = env.reset(seed=SEED)
+    run = env.run
+    for _ in range(30):
+        seq0 = env.arm.state.seq
+        t0 = max(0.0, (run.tick - 1) * env.arm.info.tick_s)
+        obs, r, term, _, info = env.step(np.array([-1.0, -1.0, -1.0]))
+        cols = env.arm.history(since_seq=seq0 + 1, until_seq=env.arm.state.seq)
+        r_ref, dev, force = step_reward(cols, t0, env.arm.info.tick_s, env.task_cfg.transport_s, RewardWeights())
+        assert r == pytest.approx(r_ref, abs=1e-12)
+        assert info["deviation_m"] == dev and info["peak_force_n"] == force
+        np.testing.assert_allclose(info["stiffness"], 800.0 / 3.0, rtol=1e-6)  # K = 800 * exp(-log 3)
+    while not term:
+        obs, r, term, _, info = env.step(np.array([-1.0, -1.0, -1.0]))
+    m = info["metrics"]
+    seated, depth, lateral = T.seated_now(env.sim)
+    assert m["seated"] == seated and m["depth_mm"] == pytest.approx(depth * 1e3)
+    assert m["deviation_m"] > env.task_cfg.corridor_m and not m["success"]  # 267 N/m: pushed out
+    # the last reward carries no success bonus
+    assert r < 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_policy_in_the_server_loop_equals_the_reference(env):
+    """The RL model (imitation × exp(residual)) run inside the 1 kHz loop: the stiffness in every tick's
+    state equals the client's reference evaluated on that tick's recorded state."""
+    from vilc.client.learning.dataset import R_REF
+    from vilc.protocol import geometry
+
+    rng = np.random.default_rng(5)
+    layers, width = [], 19
+    for i, h in enumerate((16, 3)):
+        layers.append(models.model_pb2.DenseLayer(
+            in_features=width, out_features=h, weight=(rng.normal(size=h * width) * 0.4).tolist(),
+            bias=(rng.normal(size=h) * 0.4).tolist(),
+            activation=models.model_pb2.ACTIVATION_TANH if i == 0 else models.model_pb2.ACTIVATION_IDENTITY))
+        width = h
+    res = models.model_pb2.ResidualPolicy(input_mean=models.OBS_MEAN.tolist(), input_std=models.OBS_STD.tolist(),
+                                          input_clip=models.OBS_CLIP, layers=layers, action_clip=1.0,
+                                          log_range=np.log(2.0), phase_duration_s=env.task_cfg.duration_s)
+    proto = models.with_residual(models.constant_model(), res)
+    env._end_run()
+    m = T.run_episode(env.scene, SEED, ("model", proto))
+    r = env.arm.skill_result()
+    cols = env.arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)
+    T_ee = cols["O_T_EE"].reshape(-1, 4, 4).transpose(0, 2, 1)
+    f = geometry.impedance_features(T_ee, cols["O_dP_EE"], cols["O_F_ext_hat_K"], R_REF)
+    t = (cols["seq"] - cols["seq"][0]) * env.arm.info.tick_s
+    obs = np.column_stack([f, np.minimum(t / env.task_cfg.duration_s, 1.0)])
+    k_ref = models.stiffness(proto, obs)
+    k = cols["K"][:, [0, 7, 14]]
+    inside = (k_ref > 1.0).all(axis=1) & (k_ref < 2900).all(axis=1)  # away from the safety bounds
+    # the guard (Theorem 1) may clip a fast rise; every other tick carries the model's own number
+    clipped = np.r_[0, np.diff(cols["safety.stiffness_rate"])] > 0
+    use = inside & ~clipped
+    assert use.mean() > 0.9
+    np.testing.assert_allclose(k[use], k_ref[use], rtol=1e-6)
+    assert np.ptp(k[use][:, 0]) > 100  # it varies along the episode
+    assert m["model_p99_us"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_short_ppo_run_improves_on_imitation(env):
+    """A few thousand steps of PPO from the imitation residual raise the deterministic return on fixed
+    seeds above the imitation policy's."""
+    from vilc.tools.rl.policy import make_ppo
+
+    seeds = [20_001, 20_002]
+
+    def ret(policy):
+        return float(np.mean([_episode(env, s, policy)["r"].sum() for s in seeds]))
+
+    base = ret(lambda o: np.zeros(3))
+    model = make_ppo(env, seed=0, n_steps=256, learning_rate=1e-3)
+    model.learn(1536)
+    after = ret(lambda o: model.predict(o, deterministic=True)[0])
+    assert after > base + 1.0, (base, after)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_vector_env_runs_n_servers_in_n_processes(env):
+    vec = make_vector(2)
+    try:
+        obs, _ = vec.reset(seed=[SEED, SEED + 1])
+        assert obs.shape == (2, 19)
+        single, _ = env.reset(seed=SEED + 1)
+        np.testing.assert_array_equal(obs[1], single)
+        obs2, r, term, trunc, _ = vec.step(np.zeros((2, 3), np.float32))
+        assert obs2.shape == (2, 19) and r.shape == (2,) and not term.any()
+    finally:
+        vec.close()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_ray_workers_on_a_local_cluster_equal_a_local_run(env):
+    from vilc.tools.rl.distributed import run_ray
+    from vilc.tools.rl.evaluate import run_local
+
+    env._end_run()
+    jobs = [("constant_2000", ("constant", 2000.0), [SEED, SEED + 1])]
+    remote = run_ray(jobs, workers=2)
+    local = run_local(type("E", (), {"run": lambda self, c, s, t=None: [T.run_episode(env.scene, x, c) for x in s]})(),
+                      jobs)
+    for a, b in zip(remote["constant_2000"], local["constant_2000"]):
+        for key in ("success", "peak_force_n", "deviation_m", "depth_mm"):
+            assert a[key] == b[key], key

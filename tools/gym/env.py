@@ -1,0 +1,215 @@
+"""``vilc/DuploInsert-v0``: the Duplo insertion with uncertainty (:mod:`vilc.gym.task`) as a Gymnasium
+environment over the ordinary client.
+
+* **Server.** It starts a lockstep simulator (``vilc-server --scene duplo``) or connects to one
+  (``connect=``), and holds its clock: each ``step`` advances exactly ``1000 / rate_hz`` ticks.
+* **Action** (after VICES, Martín-Martín et al. 2019): the translational stiffness, as a residual on
+  the imitation model, ``K = K_imitation(x) * exp(log_range * a)``, ``a`` in [-1, 1]^3, at ``rate_hz``
+  (20–100 Hz), streamed into a running pose-playback skill — the server's safety layer and Theorem 1's
+  guard act on it as on any stream.
+* **Observation**: the thesis's 18 features (:func:`vilc.protocol.geometry.impedance_features`) and the
+  phase (the skill's time over its duration), float32 (19,).
+* **Reward**, from the server's telemetry of the step's ticks and the simulator's body poses: minus the
+  peak deviation across the corridor during the transport, minus the peak contact force after it above
+  what seating takes, plus ``success_bonus`` when the episode ends in success (seated, inside the
+  corridor), minus ``wall_penalty`` when the walls ended it.
+* ``reset(seed=s)`` repeats an episode bit for bit (the same start, goal error, push and sensor noise).
+
+Against a server whose backend is not the simulator (a libfranka arm) there is no reset and no
+lockstep: the episode starts where the arm is (``reset`` moves it back to where it began, under
+impedance), runs on the wall clock, has no push and no success test, and its reward is the force and
+deviation terms only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from vilc.client import Arm, Sim
+from vilc.client.learning.dataset import R_REF
+from vilc.client.stream import ImpedanceStream
+from vilc.gym import models
+from vilc.gym import task as T
+from vilc.protocol import geometry, model_pb2
+
+LOG_RANGE = math.log(3.0)  # the residual scales the imitation's stiffness by 1/3 .. 3
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    deviation_m: float = 0.01  # a deviation of this much (during the transport) costs 1 per step
+    force_free_n: float = 15.0  # the force seating takes (about 16 N, see the scene) is not penalised ...
+    force_n: float = 10.0  # ... each force_n above it costs `force` per step
+    force: float = 0.1
+    success_bonus: float = 20.0
+    wall_penalty: float = 10.0
+
+
+def step_reward(cols: dict, t0: float, tick_s: float, transport_s: float, w: RewardWeights) -> tuple[float, float, float]:
+    """(reward, peak deviation [m], peak force [N]) of one step's telemetry (server history columns);
+    ``t0``: the skill time of its first row [s]. Deviation counts during the transport, force after."""
+    if cols["seq"].size == 0:
+        return 0.0, 0.0, 0.0
+    t = t0 + (cols["seq"] - cols["seq"][0]) * tick_s
+    transport = t < transport_s
+    dev = float(T.deviation(cols)[transport].max()) if transport.any() else 0.0
+    force = float(T.contact_force(cols)[~transport].max()) if (~transport).any() else 0.0
+    return -dev / w.deviation_m - w.force * max(0.0, force - w.force_free_n) / w.force_n, dev, force
+
+
+class DuploInsertEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, connect: str | None = None, *, task: T.TaskConfig = T.TaskConfig(), rate_hz: float = 20.0,
+                 imitation: model_pb2.ImpedanceModel | None = None, log_range: float = LOG_RANGE,
+                 weights: RewardWeights = RewardWeights(), server_log: str | None = None,
+                 episode_seconds: float | None = None) -> None:
+        if not 20.0 <= rate_hz <= 100.0:
+            raise ValueError(f"rate_hz {rate_hz}: the policy runs at 20..100 Hz")
+        self.task_cfg, self.rate_hz, self.log_range, self.weights = task, rate_hz, log_range, weights
+        self.imitation = imitation if imitation is not None else models.constant_model()
+        self.episode_seconds = episode_seconds  # a real arm: how long one episode streams
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (19,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self._server = None
+        if connect is None:
+            from vilc.tools.embedded import EmbeddedServer
+
+            self._server = EmbeddedServer(scene="duplo", log_path=server_log, extra=["--set", "step_lease_s=3600"])
+            connect = self._server.endpoint
+        self.arm = Arm("panda", connect)
+        self.simulated = self.arm.info.backend == "mujoco"
+        self.sim = Sim("panda", connect) if self.simulated else None
+        self._lockstep = None
+        if self.simulated:
+            self._lockstep = self.sim.lockstep(self.arm, chunk=25)
+            clock = self._lockstep.__enter__()
+            self.scene = T.Scene(self.arm, self.sim, clock, task)
+        else:
+            self.scene = None
+            self.home = self.arm.get_pose()
+        self.run: T.Run | None = None
+        self._real: ImpedanceStream | None = None
+        self.episode: T.Episode | None = None
+        self._k = np.full(3, models.THESIS_K)
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._end_run()
+        ep_seed = seed if seed is not None else int(self.np_random.integers(1 << 31))
+        if self.simulated:
+            self.episode = self.scene.episode(ep_seed)
+            self.run = T.Run(self.scene, self.episode, ("stream", models.THESIS_K), rate_hz=self.rate_hz)
+        else:
+            self._reset_real()
+        self._return = 0.0
+        obs = self._obs()
+        self._k = self._stiffness(obs, np.zeros(3))
+        return obs, {"episode_seed": ep_seed}
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, float).reshape(3), -1.0, 1.0)
+        obs = self._obs()
+        k = self._stiffness(obs, a)
+        self._k = k
+        if self.simulated:
+            t0 = max(0.0, (self.run.tick - 1) * self.arm.info.tick_s)
+            cols = self.run.advance(k)
+            r, dev, force = step_reward(cols, t0, self.arm.info.tick_s, self.task_cfg.transport_s, self.weights)
+            terminated = self.run.done
+            info = {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy()}
+            if terminated:
+                m = self.run.finish()
+                info["metrics"] = m
+                r += self.weights.success_bonus * m["success"] - self.weights.wall_penalty * m["wall"]
+                self.run = None
+        else:
+            r, terminated, info = self._step_real(k)
+        self._return += r
+        return self._obs() if not terminated else obs, float(r), bool(terminated), False, info
+
+    def close(self) -> None:
+        self._end_run()
+        if self._lockstep is not None:
+            try:
+                self._lockstep.__exit__(None, None, None)
+            except Exception:  # the server may be gone already; closing must not raise
+                pass
+            self._lockstep = None
+        if self.sim is not None:
+            self.sim.close()
+        self.arm.close()
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+
+    # ------------------------------------------------------------------ helpers
+    def _stiffness(self, obs: np.ndarray, a: np.ndarray) -> np.ndarray:
+        k = models.imitation_stiffness(self.imitation, obs[:18].astype(float))
+        return k * np.exp(self.log_range * a)
+
+    def _phase(self) -> float:
+        if self.simulated and self.run is not None:
+            t = max(0.0, (self.run.tick - 1) * self.arm.info.tick_s)
+            return min(t / self.task_cfg.duration_s, 1.0)
+        if self._real is not None:
+            return min((time.monotonic() - self._t_real) / self._real_s, 1.0)
+        return 1.0
+
+    def _obs(self) -> np.ndarray:
+        s = self.arm.state
+        f = geometry.impedance_features(s.O_T_EE, s.O_dP_EE, s.O_F_ext_hat_K, R_REF)
+        return np.append(f, self._phase()).astype(np.float32)
+
+    def _end_run(self) -> None:
+        if self.run is not None:
+            self.run.finish()
+            self.run = None
+        if self._real is not None:
+            self._real.close()
+            self._real = None
+
+    # ------------------------------------------------------------------ a real arm (libfranka server)
+    def _reset_real(self) -> None:
+        """Back to where the first episode began under impedance, then a stream that holds that pose."""
+        from vilc.gym.task import ROTATIONAL, START_STIFFNESS
+
+        self.arm.goto_pose(self.home, 3.0, stiffness=START_STIFFNESS)
+        self._real_s = self.episode_seconds or self.task_cfg.duration_s
+        self._real = self.arm.start_impedance_stream(stiffness=[models.THESIS_K] * 3 + list(ROTATIONAL), timeout_s=0.5)
+        self._real.send(self.home, stiffness=[models.THESIS_K] * 3 + list(ROTATIONAL))
+        self._t_real = time.monotonic()
+        self._next = self._t_real
+        self._seq = self.arm.state.seq
+
+    def _step_real(self, k: np.ndarray):
+        from vilc.gym.task import ROTATIONAL
+
+        self._real.send(self.home, stiffness=[*k, *ROTATIONAL])
+        self._next += 1.0 / self.rate_hz
+        time.sleep(max(0.0, self._next - time.monotonic()))
+        seq = self.arm.state.seq
+        cols = self.arm.history(since_seq=self._seq + 1, until_seq=seq)
+        self._seq = seq
+        if cols["seq"].size:
+            dev = float(np.linalg.norm(cols["O_T_EE"][:, 12:15] - cols["O_T_EE_d"][:, 12:15], axis=1).max())
+            force = float(T.contact_force(cols).max())
+        else:
+            dev = force = 0.0
+        w = self.weights
+        r = -dev / w.deviation_m - w.force * max(0.0, force - w.force_free_n) / w.force_n
+        done = time.monotonic() - self._t_real >= self._real_s or self.arm.is_skill_done(self._real.skill_id)
+        if done:
+            self._real.close()
+            self._real = None
+        return r, done, {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy()}
+
+
+def make_vector(n: int, *, seeds_from: int = 0, **kw) -> gym.vector.AsyncVectorEnv:
+    """N environments, each with its own simulator server, in N processes."""
+    return gym.vector.AsyncVectorEnv([lambda: DuploInsertEnv(**kw) for _ in range(n)])

@@ -1,0 +1,264 @@
+"""The task where impedance matters: the Duplo insertion with uncertainty the planner does not know, a
+push during transport and a corridor of virtual walls — seeded, so one seed is one episode, bit for bit.
+
+* **Goal error.** The planner aims at the seat displaced by a random lateral offset and yaw (``TaskConfig
+  .goal_error_m``, ``yaw_error_rad``). It is the planner's goal that is wrong, not the base brick that is
+  moved: relative to the arm the two are the same uncertainty (the seat is not where the plan thinks),
+  and a wrong goal needs no change to the scene's fixed, contact-tuned base brick. A stiff lateral
+  impedance holds the brick on the wrong spot and presses it on the studs' chamfers; a compliant one
+  lets the chamfers guide it in.
+* **Push.** A lateral push of random size, sign and time during the transport (``push_n`` for
+  ``push_s``), across the corridor.
+* **Corridor.** The transport runs along y at the planned x, and the brick must stay within
+  ``corridor_m`` of it (judged from the telemetry: the measured against the desired position). A soft
+  arm is pushed out of it, a stiff one stays inside. Virtual walls (the server's termination) stand at
+  ``walls_m``, further out: a very soft arm that reaches them ends the skill (the arm holds) — a
+  failure whose deviation counts only up to the wall. The walls are not the corridor itself because a
+  run they end has no further deviation to measure.
+
+Every measure comes from the server's own telemetry (the tick's estimated wrench, the measured and the
+desired pose) and the simulator's body poses (the success: the held brick seated on its seat), never
+from what a controller reports.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pinocchio as pin
+from vilc.client import Arm, Sim
+from vilc.client.stream import ImpedanceStream
+from vilc.client.terminations import VirtualWalls
+from vilc.tools.duplo import online
+from vilc.tools.duplo import pipeline as P
+
+ROTATIONAL = (30.0, 30.0, 30.0)  # [Nm/rad] Table 5.1, for every controller
+START_STIFFNESS = [2500.0] * 3 + [200.0] * 3  # the move to the start pose
+CONTACT_N = 2.0  # a force above this counts as contact (the Duplo pipeline's threshold)
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    goal_error_m: float = 0.001  # [m] the planner's goal is off by up to this in x and in y
+    yaw_error_rad: float = float(np.deg2rad(1.5))  # ... and turned by up to this about z
+    push_n: tuple[float, float] = (10.0, 15.0)  # [N] the push's size, along ±x
+    push_s: float = 0.3  # [s]
+    push_window: tuple[float, float] = (0.35, 0.75)  # the push starts in this fraction of the transport
+    corridor_m: float = 0.012  # [m] the corridor's half-width about the planned x
+    walls_m: float = 0.036  # [m] the virtual walls' half-width about it
+    start_y: tuple[float, float] = (0.08, 0.14)  # [m] the start's distance from the seat along ±y
+    start_z: tuple[float, float] = (0.07, 0.11)  # [m] the start's height above the seat
+    path_s: float = 5.0  # [s] the planned path (online.planned_path: transport half of it, then down)
+    extend_s: float = 1.5  # [s] to the goal 3 cm below the seat, after the path
+    rate_hz: float = 100.0  # the path's sample rate
+
+    @property
+    def transport_s(self) -> float:
+        return 0.6 * self.path_s  # planned_path: to above the seat in 0.5, a pause to 0.6
+
+    @property
+    def duration_s(self) -> float:
+        """The playback skill's duration [s] (the path and the extension)."""
+        n = int(round(self.path_s * self.rate_hz))
+        return (n - 1) / self.rate_hz + self.extend_s
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One seeded episode: where it starts, where the planner thinks the seat is, when and how it is pushed."""
+
+    seed: int
+    start: np.ndarray  # TCP start pose, 4x4
+    plan_goal: np.ndarray  # the planner's (wrong) goal, 4x4
+    goal_error: np.ndarray  # (dx, dy, dyaw) [m, m, rad]
+    push_t: float  # [s] after the skill starts
+    push: np.ndarray  # (3,) [N], base frame
+    noise_seed: int  # the simulator's sensor-noise seed (Sim.reset)
+
+    def walls(self, cfg: TaskConfig) -> VirtualWalls:
+        x = self.plan_goal[0, 3]
+        return VirtualWalls(lower=[x - cfg.walls_m, -1.0, -0.05], upper=[x + cfg.walls_m, 1.0, 1.0])
+
+
+def sample_episode(seed: int, task: P.Task, cfg: TaskConfig) -> Episode:
+    """The episode of ``seed`` (a pure function of it and the scene)."""
+    rng = np.random.default_rng(np.random.SeedSequence([14, seed]))
+    err = np.array([rng.uniform(-1, 1) * cfg.goal_error_m, rng.uniform(-1, 1) * cfg.goal_error_m,
+                    rng.uniform(-1, 1) * cfg.yaw_error_rad])
+    goal = task.goal.copy()
+    goal[:2, 3] += err[:2]
+    goal[:3, :3] = pin.exp3(np.array([0.0, 0.0, err[2]])) @ goal[:3, :3]
+    start = goal.copy()
+    start[1, 3] += rng.choice([-1.0, 1.0]) * rng.uniform(*cfg.start_y)
+    start[2, 3] += rng.uniform(*cfg.start_z)
+    start[:3, :3] = pin.exp3(np.array([0.0, 0.0, rng.uniform(-0.2, 0.2)])) @ goal[:3, :3]
+    push_t = rng.uniform(*cfg.push_window) * 0.5 * cfg.path_s
+    push = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(*cfg.push_n), 0.0, 0.0])
+    noise = int(np.random.SeedSequence([14, seed, 1]).generate_state(1, np.uint64)[0]) | 1
+    return Episode(seed, start, goal, err, float(push_t), push, noise)
+
+
+class Scene:
+    """The Duplo cell under a held lockstep clock: the task read once, a nominal posture above the seat."""
+
+    def __init__(self, arm: Arm, sim: Sim, clock, cfg: TaskConfig = TaskConfig()) -> None:
+        self.arm, self.sim, self.clock, self.cfg = arm, sim, clock, cfg
+        sim.reset(P.HOME, seed=1)
+        self.task = P.Task.from_sim(arm, sim)
+        above = self.task.goal.copy()
+        above[2, 3] += np.mean(cfg.start_z)
+        arm.goto_pose(above, 2.5, stiffness=START_STIFFNESS)
+        self.q_nominal = arm.get_joints()
+
+    def episode(self, seed: int) -> Episode:
+        return sample_episode(seed, self.task, self.cfg)
+
+    def true_goal(self) -> np.ndarray:
+        return self.task.goal
+
+
+StiffnessFn = Callable[[float, object], np.ndarray]
+
+
+class Run:
+    """One episode being executed: start it, ``advance`` it one control period at a time, then ``finish``.
+
+    ``controller``: ``("constant", k)`` k in N/m; ``("model", ImpedanceModel)`` evaluated by the server
+    every tick; ``("stream", k0)`` stiffness sent by the caller each period (``advance(k)``)."""
+
+    def __init__(self, scene: Scene, ep: Episode, controller: tuple, rate_hz: float = 20.0, name: str = "duplo_rl") -> None:
+        self.scene, self.ep = scene, ep
+        arm, sim, cfg = scene.arm, scene.sim, scene.cfg
+        sim.reset(scene.q_nominal, seed=ep.noise_seed)
+        arm.goto_pose(ep.start, 1.0, stiffness=START_STIFFNESS)
+        self.clips0 = arm.state.safety["stiffness_rate"]
+        path = online.planned_path(arm.get_pose(), ep.plan_goal, cfg.path_s, cfg.rate_hz)
+        kind, value = controller
+        kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=cfg.extend_s, walls=ep.walls(cfg), block=False, name=name)
+        self.stream: ImpedanceStream | None = None
+        if kind == "constant":
+            k = np.broadcast_to(np.asarray(value, float), (3,))
+            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[*k, *ROTATIONAL], **kw)
+        elif kind == "model":
+            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[800.0] * 3 + list(ROTATIONAL),
+                                                     learned_model=value, **kw)
+        elif kind == "stream":
+            k = np.broadcast_to(np.asarray(value, float), (3,))
+            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[*k, *ROTATIONAL], variable=True, **kw)
+            self.stream = arm._followed(ImpedanceStream(arm, self.skill))
+        else:
+            raise ValueError(f"controller {kind!r}: use 'constant', 'model' or 'stream'")
+        self.ticks_per_step = max(1, int(round(1.0 / (rate_hz * arm.info.tick_s))))
+        self.tick = 0  # ticks since the skill was submitted
+        self.push_tick = int(round(ep.push_t / arm.info.tick_s))
+        self.last_seq = arm.state.seq
+        self.done = False
+
+    @property
+    def t(self) -> float:
+        """Time since the skill was submitted [s]."""
+        return self.tick * self.scene.arm.info.tick_s
+
+    def advance(self, stiffness: np.ndarray | None = None) -> dict:
+        """Send ``stiffness`` (3,) [N/m] (stream controllers), step one control period (applying the push
+        at its tick), and return the period's telemetry columns (server history, one row per tick)."""
+        arm, sim, clock = self.scene.arm, self.scene.sim, self.scene.clock
+        if self.stream is not None and stiffness is not None:
+            self.stream.send(stiffness=[*np.asarray(stiffness, float), *ROTATIONAL])
+        n = self.ticks_per_step
+        if self.tick <= self.push_tick < self.tick + n:
+            k1 = self.push_tick - self.tick
+            if k1:
+                clock.step(k1)
+            sim.apply_wrench([*self.ep.push, 0.0, 0.0, 0.0], "ee", duration=self.scene.cfg.push_s)
+            clock.step(n - k1)
+        else:
+            clock.step(n)
+        self.tick += n
+        seq = arm.state.seq
+        cols = arm.history(since_seq=self.last_seq + 1, until_seq=seq)
+        self.last_seq = seq
+        self.done = arm.is_skill_done(self.skill)
+        return cols
+
+    def finish(self) -> dict:
+        """Run to the skill's end (if it still runs) and measure the episode; see :func:`measure`."""
+        arm = self.scene.arm
+        while not self.done:
+            self.advance(None)
+        if self.stream is not None:
+            self.stream.close(stop=False)
+            if self.stream in getattr(self.scene.clock, "streams", []):
+                self.scene.clock.streams.remove(self.stream)
+        result = arm.wait_for_skill(10.0, self.skill)
+        arm.wait_for_state(result.end_seq + 5)
+        cols = arm.history(since_seq=result.start_seq, until_seq=result.end_seq - 1)
+        return measure(cols, self.scene, self.ep, self.clips0, result.reason)
+
+
+def seated_now(sim: Sim) -> tuple[bool, float, float]:
+    """(seated, missing depth [m], lateral error [m]) from the simulator's body poses."""
+    depth, lateral = P.insertion(sim)
+    return P.seated(depth, lateral), depth, lateral
+
+
+def contact_force(cols: dict) -> np.ndarray:
+    """|f| (N,) [N] of the tick's estimated external wrench."""
+    return np.linalg.norm(cols["O_F_ext_hat_K"][:, :3], axis=1)
+
+
+def deviation(cols: dict) -> np.ndarray:
+    """(N,) [m] the end effector's distance from its desired position across the corridor (x)."""
+    return np.abs(cols["O_T_EE"][:, 12] - cols["O_T_EE_d"][:, 12])
+
+
+def measure(cols: dict, scene: Scene, ep: Episode, clips0: int, ended: str) -> dict:
+    """An episode's figures from the server's telemetry and the simulator's body poses; ``ended``: the
+    skill's termination reason. Success: seated, inside the corridor, not stopped by the walls."""
+    cfg = scene.cfg
+    seated, depth, lateral = seated_now(scene.sim)
+    t = (cols["seq"] - cols["seq"][0]) * scene.arm.info.tick_s
+    force = contact_force(cols)
+    transport = t < cfg.transport_s
+    contact = (force > CONTACT_N) & ~transport
+    p = cols["O_T_EE"][:, 12:15]
+    seat = scene.true_goal()[:3, 3]
+    at = (np.abs(p[:, 2] - seat[2]) <= P.SEATED_DEPTH_M) & (np.linalg.norm(p[:, :2] - seat[:2], axis=1) < P.LATERAL_M)
+    first = int(np.argmax(at)) if at.any() else None
+    dev = float(deviation(cols)[transport].max()) if transport.any() else 0.0
+    wall = ended == "virtual_wall"
+    ok = seated and dev <= cfg.corridor_m and not wall
+    return {"seed": ep.seed, "success": bool(ok), "seated": bool(seated), "in_corridor": dev <= cfg.corridor_m,
+            "wall": wall, "ended": ended, "depth_mm": depth * 1e3, "lateral_mm": lateral * 1e3,
+            "peak_force_n": float(force[~transport].max()) if (~transport).any() else 0.0,
+            "mean_force_n": float(force[contact].mean()) if contact.any() else 0.0,
+            "deviation_m": dev,
+            "insertion_time_s": float(t[first]) if first is not None else float("nan"),
+            "guard_clips": int(cols["safety.stiffness_rate"][-1] - clips0),
+            "tick_p99_us": float(np.percentile(cols["compute_ns"], 99) / 1e3),
+            "model_p99_us": float(np.percentile(cols["model_ns"], 99) / 1e3),
+            "goal_error": ep.goal_error.tolist(), "push_n": float(ep.push[0])}
+
+
+def trace(cols: dict, scene: Scene, every: int = 10) -> dict:
+    """A 100 Hz excerpt for the stiffness-profile plot: time, force, stiffness (3), depth to the seat."""
+    t = (cols["seq"] - cols["seq"][0]) * scene.arm.info.tick_s
+    return {"t": t[::every], "force": contact_force(cols)[::every], "K": cols["K"][::every][:, [0, 7, 14]],
+            "depth": cols["O_T_EE"][::every, 14] - scene.true_goal()[2, 3], "deviation": deviation(cols)[::every]}
+
+
+def run_episode(scene: Scene, seed: int, controller: tuple, keep_trace: bool = False) -> dict:
+    """One whole episode of a server-side controller (constant or model); its figures."""
+    run = Run(scene, scene.episode(seed), controller)
+    m = run.finish()
+    if keep_trace:
+        arm = scene.arm
+        r = arm.skill_result(run.skill)
+        m["trace"] = trace(arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1), scene)
+    return m
+
+
+def config_dict(cfg: TaskConfig) -> dict:
+    return asdict(cfg)

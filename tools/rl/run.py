@@ -1,0 +1,253 @@
+"""``vilc rl``: the constant-stiffness sweep, RL on the impedance starting from imitation, the evaluation
+of six controllers on the same seeded episodes, and a report.
+
+    vilc rl [--seed 0] [--out vilc-rl] [--steps 30000] [--runs 50] [--envs 1] [--ray [--ray-address A]]
+
+Starts its own simulator servers (lockstep, Duplo scene): one for the sweep and the evaluation (or one
+per Ray worker with ``--ray``) and one per training environment. Writes DIR/results.json (``evaluation``,
+``training``, ``sweep``, ``targets``), DIR/report.md, DIR/plots/*.png, the exported policy
+(DIR/rl_model.pb, an ImpedanceModel with its ResidualPolicy) and the PPO checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from vilc.gym import models
+from vilc.gym import task as T
+from vilc.tools.duplo import pipeline as P
+from vilc.tools.rl import evaluate as E
+
+SWEEP = (100.0, 300.0, 500.0, 800.0, 1200.0, 1600.0, 2000.0)
+SOFT, STIFF = 300.0, 2000.0
+
+
+@dataclass
+class RLConfig:
+    seed: int = 0
+    out: Path = Path("vilc-rl")
+    steps: int = 30_000
+    runs: int = 50  # evaluation episodes (start poses, goal errors, pushes), the same for every controller
+    sweep: tuple[float, ...] = SWEEP
+    envs: int = 1  # training environments, each with its own server, in as many processes
+    ray: bool = False
+    ray_address: str | None = None
+    eval_workers: int = 2  # with --ray
+    imitation: str = "demos"  # "demos": taught and trained here (the Duplo pipeline); "constant": 800 N/m
+    demos: int = 3
+    rate_hz: float = 20.0
+    quiet: bool = False
+    task: T.TaskConfig = field(default_factory=T.TaskConfig)
+
+
+def _log(cfg: RLConfig, msg: str) -> None:
+    if not cfg.quiet:
+        print(f"[vilc rl {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def imitation_model(cfg: RLConfig, ev: E.Evaluator):
+    """The thesis's answer: demonstrations taught and executed at 800 N/m, the 32x16 network trained on them."""
+    if cfg.imitation == "constant":
+        return models.constant_model(name="constant 800 (imitation of the thesis's demonstrations)"), {}
+    from vilc.client.learning import dataset as D
+    from vilc.client.learning import export, train
+    from vilc.client.learning import models as M
+    from vilc.client.recording import load
+
+    rec = cfg.out / "recordings"
+    rec.mkdir(parents=True, exist_ok=True)
+    arm, sim, clock, task = ev.arm, ev.sim, ev.scene.clock, ev.scene.task
+    paths, ok = [], []
+    for i in range(cfg.demos):
+        d = P.teach(arm, sim, clock, task, i, seed=cfg.seed * 1000 + i)
+        e = P.execute(arm, sim, d, rec / f"execution_{i:02d}.mcap")
+        paths.append(e.recording)
+        ok.append(bool(e.success))
+    ds = D.from_recordings([load(p) for p in paths])
+    res = train.train(ds, None, "32x16", M.variant("improved"), epochs=100, seed=cfg.seed, threads=2)
+    proto = export.to_proto(res.net, name=f"32x16/improved/{cfg.demos}demos")
+    return proto, {"demos": cfg.demos, "executions_seated": ok, "samples": len(ds), "train_time_s": res.train_time_s}
+
+
+def run_jobs(cfg: RLConfig, ev: E.Evaluator | None, jobs, trace_seed=None) -> dict:
+    if cfg.ray:
+        from vilc.tools.rl.distributed import run_ray
+
+        return run_ray(jobs, cfg.eval_workers, cfg.task, trace_seed, cfg.ray_address)
+    return E.run_local(ev, jobs, trace_seed)
+
+
+def _sweep_row(k: float, runs: list[dict]) -> dict:
+    row = E.summarize(f"constant_{k:.0f}", runs)
+    row.update(k=k, seated_rate=float(np.mean([r["seated"] for r in runs])),
+               in_corridor_rate=float(np.mean([r["in_corridor"] for r in runs])))
+    return row
+
+
+def best_constant(sweep: list[dict]) -> dict:
+    """The highest success rate; among equals, the lowest peak force."""
+    return min(sweep, key=lambda r: (-r["success_rate"], r["peak_force_n"]))
+
+
+def train_policy(cfg: RLConfig, imitation) -> tuple:
+    """PPO for cfg.steps; returns (model, training dict, episode returns [(step, return)])."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from vilc.gym.env import DuploInsertEnv
+    from vilc.tools.rl.policy import make_ppo
+
+    curve: list[tuple[int, float]] = []
+
+    class Curve(BaseCallback):
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", []):
+                if "episode" in info:
+                    curve.append((self.num_timesteps, float(info["episode"]["r"])))
+            return True
+
+    kw = dict(imitation=imitation, task=cfg.task, rate_hz=cfg.rate_hz)
+    vec_cls = SubprocVecEnv if cfg.envs > 1 else DummyVecEnv
+    env = make_vec_env(DuploInsertEnv, n_envs=cfg.envs, seed=cfg.seed, env_kwargs=kw, vec_env_cls=vec_cls)
+    try:
+        model = make_ppo(env, seed=cfg.seed, n_steps=max(64, 512 // cfg.envs))
+        t0 = time.monotonic()
+        model.learn(cfg.steps, callback=Curve())
+        wall = time.monotonic() - t0
+    finally:
+        env.close()
+    return model, {"steps": int(model.num_timesteps), "wall_s": wall, "envs": cfg.envs, "rate_hz": cfg.rate_hz,
+                   "algorithm": "PPO (stable-baselines3)", "load": _load()}, curve
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def targets(rows: dict[str, dict], sweep: list[dict], cfg: RLConfig, training: dict) -> list[dict]:
+    rl, best, c800 = rows["rl"], rows["best_constant"], rows["constant_800"]
+    succeeding = [r for r in sweep if r["success_rate"] > 0]
+    stiffest = max(succeeding, key=lambda r: r["k"]) if succeeding else None
+    out = [{"target": "RL success rate ≥ the best constant's",
+            "measured": f"{rl['success_rate'] * 100:.0f} % vs {best['success_rate'] * 100:.0f} % ({best['controller']})",
+            "met": rl["success_rate"] >= best["success_rate"]},
+           {"target": "RL peak contact force ≤ 0.7 × constant 800's",
+            "measured": f"{rl['peak_force_n']:.1f} N vs 0.7 × {c800['peak_force_n']:.1f} = {0.7 * c800['peak_force_n']:.1f} N",
+            "met": rl["peak_force_n"] <= 0.7 * c800["peak_force_n"]}]
+    if stiffest is not None:
+        out.append({"target": "RL deviation under the push ≤ 1.2 × that of the stiffest constant that succeeds",
+                    "measured": f"{rl['deviation_m'] * 1e3:.1f} mm vs 1.2 × {stiffest['deviation_m'] * 1e3:.1f} mm "
+                                f"({stiffest['controller']})",
+                    "met": rl["deviation_m"] <= 1.2 * stiffest["deviation_m"]})
+    out.append({"target": "training ≤ 30 min wall on this machine",
+                "measured": f"{training['wall_s'] / 60:.1f} min, {training['steps']} steps (load {training['load']})",
+                "met": training["wall_s"] <= 1800})
+    out.append({"target": "the model in the loop keeps the tick's time (p99 of the in-loop model evaluation)",
+                "measured": f"model p99 {rl['model_p99_us']:.0f} µs, tick p99 {rl['tick_p99_us']:.0f} µs "
+                            f"(constant 800: {c800['tick_p99_us']:.0f} µs; lockstep on a loaded machine)",
+                "met": rl["tick_p99_us"] < 1000})
+    return out
+
+
+def run(cfg: RLConfig) -> dict:
+    from vilc.gym.env import LOG_RANGE
+    from vilc.tools.rl import policy as RLP
+    from vilc.tools.rl import report as R
+
+    cfg.out = Path(cfg.out)
+    (cfg.out / "plots").mkdir(parents=True, exist_ok=True)
+    t_start = time.monotonic()
+    seeds = [E.EVAL_SEED0 + i for i in range(cfg.runs)]
+    ev = E.Evaluator(cfg.task, log_path=cfg.out / "server.log")
+    try:
+        _log(cfg, f"imitation model ({cfg.imitation})")
+        imitation, imit_info = imitation_model(cfg, ev)
+        (cfg.out / "imitation_model.pb").write_bytes(imitation.SerializeToString())
+        _log(cfg, f"sweep of {len(cfg.sweep)} constant stiffnesses × {cfg.runs} episodes")
+        t0 = time.monotonic()
+        sweep_runs = run_jobs(cfg, ev, [(f"constant_{k:.0f}", ("constant", k), seeds) for k in cfg.sweep])
+        sweep = [_sweep_row(k, sweep_runs[f"constant_{k:.0f}"]) for k in cfg.sweep]
+        sweep_s = time.monotonic() - t0
+        _log(cfg, f"sweep done in {sweep_s:.0f} s; training PPO for {cfg.steps} steps on {cfg.envs} environment(s)")
+        model, training, curve = train_policy(cfg, imitation)
+        model.save(cfg.out / "ppo_policy.zip")
+        residual = RLP.to_residual(model, LOG_RANGE, cfg.task.duration_s)
+        rl_model = models.with_residual(imitation, residual)
+        (cfg.out / "rl_model.pb").write_bytes(rl_model.SerializeToString())
+        _log(cfg, f"trained: {training['steps']} steps in {training['wall_s']:.0f} s; evaluating")
+        t0 = time.monotonic()
+        learned = run_jobs(cfg, ev, [("imitation", ("model", imitation), seeds), ("rl", ("model", rl_model), seeds)],
+                           trace_seed=seeds[0])
+        eval_s = time.monotonic() - t0
+        trace_800 = ev.run(("constant", 800.0), [seeds[0]], trace_seed=seeds[0])[0]["trace"]
+    finally:
+        ev.close()
+    best = best_constant(sweep)
+    by_k = {r["k"]: r for r in sweep}
+    rows = {}
+    soft = SOFT if SOFT in by_k else min(by_k)
+    stiff = STIFF if STIFF in by_k else max(by_k)
+    for name, k in (("constant_800", 800.0), ("best_constant", best["k"]), ("soft_constant", soft),
+                    ("stiff_constant", stiff)):
+        row = dict(by_k[k])
+        row.update(controller=name, k_label=f"{k:.0f}")
+        rows[name] = row
+    for name in ("imitation", "rl"):
+        rows[name] = E.summarize(name, learned[name])
+        rows[name]["k_label"] = "model" if name == "imitation" else "model × exp(residual)"
+    evaluation = [rows[n] for n in ("constant_800", "best_constant", "soft_constant", "stiff_constant", "imitation", "rl")]
+    traces = {"rl": learned["rl"][0].pop("trace"), "constant_800": trace_800}
+    learned["imitation"][0].pop("trace", None)
+    R.plot_sweep(sweep, cfg.task.corridor_m, cfg.out / "plots" / "sweep.png")
+    R.plot_pareto(sweep, [rows["imitation"], rows["rl"]], cfg.out / "plots" / "pareto.png")
+    R.plot_profile(traces, cfg.task.transport_s, cfg.out / "plots" / "profile.png")
+    baseline = float(np.mean([r for _, r in curve[:5]])) if curve else 0.0
+    R.plot_training(curve, baseline, cfg.out / "plots" / "training.png")
+    results = {"config": {"seed": cfg.seed, "steps": cfg.steps, "runs": cfg.runs, "envs": cfg.envs, "ray": cfg.ray,
+                          "imitation": cfg.imitation, "rate_hz": cfg.rate_hz},
+               "task": asdict(cfg.task), "imitation": {"model": imitation.name, **imit_info},
+               "sweep": sweep, "best_constant_k": best["k"], "evaluation": evaluation,
+               "training": {**training, "curve": curve}, "timing": {"sweep_s": sweep_s, "eval_s": eval_s},
+               "runs_detail": {"imitation": learned["imitation"], "rl": learned["rl"]}, "traces": traces}
+    results["targets"] = targets(rows, sweep, cfg, training)
+    results["wall_time_s"] = time.monotonic() - t_start
+    P.write_json(cfg.out / "results.json", results)
+    (cfg.out / "report.md").write_text(R.markdown(results))
+    _log(cfg, f"done in {results['wall_time_s']:.0f} s: {cfg.out / 'report.md'}")
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="vilc rl", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("vilc-rl"))
+    ap.add_argument("--steps", type=int, default=RLConfig.steps, help="PPO environment steps")
+    ap.add_argument("--runs", type=int, default=RLConfig.runs, help="evaluation episodes per controller")
+    ap.add_argument("--sweep", default=",".join(f"{k:.0f}" for k in SWEEP), help="constant stiffnesses [N/m]")
+    ap.add_argument("--envs", type=int, default=1, help="training environments (one server and process each)")
+    ap.add_argument("--ray", action="store_true", help="evaluation episodes on Ray workers (the ray extra)")
+    ap.add_argument("--ray-address", default=None, help="a running Ray cluster (default: a local one)")
+    ap.add_argument("--eval-workers", type=int, default=2, help="Ray workers (with --ray)")
+    ap.add_argument("--imitation", choices=("demos", "constant"), default="demos")
+    ap.add_argument("--demos", type=int, default=3)
+    ap.add_argument("--rate-hz", type=float, default=20.0)
+    ap.add_argument("--quiet", action="store_true")
+    a = ap.parse_args(argv)
+    sweep = tuple(float(x) for x in a.sweep.split(","))
+    if 800.0 not in sweep:
+        ap.error("--sweep must include 800 (the thesis's constant, a row of the evaluation)")
+    cfg = RLConfig(seed=a.seed, out=a.out, steps=a.steps, runs=a.runs, sweep=sweep, envs=a.envs, ray=a.ray,
+                   ray_address=a.ray_address, eval_workers=a.eval_workers, imitation=a.imitation, demos=a.demos,
+                   rate_hz=a.rate_hz, quiet=a.quiet)
+    res = run(cfg)
+    for t in res["targets"]:
+        print(f"{'met   ' if t['met'] else 'MISSED'} {t['target']}: {t['measured']}")
+    return 0
