@@ -389,6 +389,39 @@ def test_sim_server_runs_skills_through_the_client(franky_sim, tmp_path):
     assert server.proc.returncode == 0, server.log()[-3000:]
 
 
+
+@sim_test
+@pytest.mark.timeout(240)
+def test_sim_gym_env_drives_the_libfranka_server_for_one_short_episode(franky_sim, tmp_path):
+    """vilc.gym's environment, unchanged, on a libfranka server: no reset, no lockstep — the episode starts
+    where the arm is and streams the policy's stiffness on the wall clock."""
+    from vilc.gym.env import DuploInsertEnv
+    from vilc.tools.embedded import EmbeddedServer
+
+    extra = ["--backend", "libfranka", "--robot-model", "fr3", "--robot-ip", franky_sim.host]
+    with EmbeddedServer(clock="realtime", robot="fr3", extra=extra, log_path=tmp_path / "server.log") as server:
+        env = DuploInsertEnv(server.endpoint, robot="fr3", episode_seconds=1.0)
+        try:
+            assert not env.simulated and env.sim is None
+            home = env.arm.get_pose()
+            obs, _ = env.reset(seed=1)
+            assert obs.shape == (19,) and env.observation_space.contains(obs)
+            np.testing.assert_allclose(obs[:3], home[:3, 3], atol=0.01)
+            steps, term, ks = 0, False, []
+            while not term:
+                obs, r, term, _, info = env.step(np.array([0.5, 0.5, -0.5], np.float32))
+                steps += 1
+                ks.append(np.diag(env.arm.state.K)[:3].copy())  # (6, 6)
+                assert np.isfinite(r) and r <= 0.0  # force and deviation terms only: no success on a real arm
+            assert 15 <= steps <= 25  # 1 s at 20 Hz
+            # the streamed stiffness reached the tick: 800 * exp(±0.5 ln 3)
+            np.testing.assert_allclose(ks[-1], [800 * 3 ** 0.5, 800 * 3 ** 0.5, 800 / 3 ** 0.5], rtol=0.02)
+            assert np.linalg.norm(env.arm.get_pose()[:3, 3] - home[:3, 3]) < 0.01  # it held where it began
+        finally:
+            env.close()
+    assert server.proc.returncode == 0, server.log()[-3000:]
+
+
 # =========================================================================== fakes
 class _Duration:
     def __init__(self, s: float) -> None:

@@ -144,7 +144,7 @@ def test_short_ppo_run_improves_on_imitation(env):
         return float(np.mean([_episode(env, s, policy)["r"].sum() for s in seeds]))
 
     base = ret(lambda o: np.zeros(3))
-    model = make_ppo(env, seed=0, n_steps=256, learning_rate=1e-3)
+    model = make_ppo(env, seed=0, n_steps=256)
     model.learn(1536)
     after = ret(lambda o: model.predict(o, deterministic=True)[0])
     assert after > base + 1.0, (base, after)

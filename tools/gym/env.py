@@ -67,7 +67,7 @@ class DuploInsertEnv(gym.Env):
     def __init__(self, connect: str | None = None, *, task: T.TaskConfig = T.TaskConfig(), rate_hz: float = 20.0,
                  imitation: model_pb2.ImpedanceModel | None = None, log_range: float = LOG_RANGE,
                  weights: RewardWeights = RewardWeights(), server_log: str | None = None,
-                 episode_seconds: float | None = None) -> None:
+                 episode_seconds: float | None = None, robot: str = "panda") -> None:
         if not 20.0 <= rate_hz <= 100.0:
             raise ValueError(f"rate_hz {rate_hz}: the policy runs at 20..100 Hz")
         self.task_cfg, self.rate_hz, self.log_range, self.weights = task, rate_hz, log_range, weights
@@ -81,9 +81,9 @@ class DuploInsertEnv(gym.Env):
 
             self._server = EmbeddedServer(scene="duplo", log_path=server_log, extra=["--set", "step_lease_s=3600"])
             connect = self._server.endpoint
-        self.arm = Arm("panda", connect)
+        self.arm = Arm(robot, connect)
         self.simulated = self.arm.info.backend == "mujoco"
-        self.sim = Sim("panda", connect) if self.simulated else None
+        self.sim = Sim(robot, connect) if self.simulated else None
         self._lockstep = None
         if self.simulated:
             self._lockstep = self.sim.lockstep(self.arm, chunk=25)
