@@ -67,7 +67,7 @@ class DuploInsertEnv(gym.Env):
     def __init__(self, connect: str | None = None, *, task: T.TaskConfig = T.TaskConfig(), rate_hz: float = 20.0,
                  imitation: model_pb2.ImpedanceModel | None = None, log_range: float = LOG_RANGE,
                  weights: RewardWeights = RewardWeights(), server_log: str | None = None,
-                 episode_seconds: float | None = None, robot: str = "panda") -> None:
+                 episode_seconds: float | None = None, robot: str = "panda", tls: str | None = None) -> None:
         if not 20.0 <= rate_hz <= 100.0:
             raise ValueError(f"rate_hz {rate_hz}: the policy runs at 20..100 Hz")
         self.task_cfg, self.rate_hz, self.log_range, self.weights = task, rate_hz, log_range, weights
@@ -81,9 +81,10 @@ class DuploInsertEnv(gym.Env):
 
             self._server = EmbeddedServer(scene="duplo", log_path=server_log, extra=["--set", "step_lease_s=3600"])
             connect = self._server.endpoint
-        self.arm = Arm(robot, connect)
+        # a server on another host is reached through its router with the lab's certificates (tls=)
+        self.arm = Arm(robot, connect, tls=tls)
         self.simulated = self.arm.info.backend == "mujoco"
-        self.sim = Sim(robot, connect) if self.simulated else None
+        self.sim = Sim(robot, connect, tls=tls) if self.simulated else None
         self._lockstep = None
         if self.simulated:
             self._lockstep = self.sim.lockstep(self.arm, chunk=25)
@@ -210,6 +211,7 @@ class DuploInsertEnv(gym.Env):
         return r, done, {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy()}
 
 
-def make_vector(n: int, *, seeds_from: int = 0, **kw) -> gym.vector.AsyncVectorEnv:
+def make_vector(n: int, **kw) -> gym.vector.AsyncVectorEnv:
     """N environments, each with its own simulator server, in N processes."""
-    return gym.vector.AsyncVectorEnv([lambda: DuploInsertEnv(**kw) for _ in range(n)])
+    # spawned, not forked: a fork would copy this process's Zenoh sessions and their threads
+    return gym.vector.AsyncVectorEnv([lambda: DuploInsertEnv(**kw) for _ in range(n)], context="spawn")
