@@ -86,12 +86,14 @@ class ArmLink:
                 self._raw, self._seq = payload, seq
             self._cond.notify_all()
 
-    def accept_state(self, msg: state_pb2.State) -> None:
-        """Take a state that arrived another way (a lockstep step's reply) if it is the newest."""
+    def accept_state(self, msg: state_pb2.State) -> bool:
+        """Take a state that arrived another way (a lockstep step's reply) if it is the newest; returns
+        whether :attr:`state` is now that state."""
         with self._cond:
             if self._newer(msg.seq):
                 self._latest, self._raw, self._seq = msg, None, msg.seq
             self._cond.notify_all()
+            return self._seq == msg.seq
 
     def _newer(self, seq: int) -> bool:
         """Under the lock: whether a state ``seq`` is the newest; if so the cached reading is dropped."""
@@ -259,11 +261,12 @@ class ArmLink:
         return result is not None and result.finished
 
     def wait_for_skill(self, timeout: float | None = None, skill_id: int | None = None) -> SkillResult:
-        """Block until the skill ended; returns its result (raises Timeout, ServerGone)."""
+        """Block until the skill ended; returns its result (raises Timeout, ServerGone). ``timeout`` [s]:
+        wall time, or robot time under a held lockstep clock."""
         skill_id = skill_id or self._last_skill
         if not skill_id:
             raise ValueError("no skill was submitted from this Arm")
-        deadline = None if timeout is None else time.monotonic() + timeout
+        since = self._since()
         ended_at = None  # lockstep: when a stepped state showed the skill no longer running
         with self._cond:
             while True:
@@ -271,7 +274,7 @@ class ArmLink:
                 if result is not None and result.finished:
                     return result
                 now = time.monotonic()
-                if deadline is not None and now > deadline:
+                if timeout is not None and self._elapsed(since) > timeout:
                     raise Timeout(f"skill {skill_id} still running after {timeout:g} s; "
                                   "call arm.stop_skill() to stop it or wait longer")
                 if not self._alive or (self.stepper is None and now - self._latest_wall > STATE_SILENCE_S):
@@ -293,6 +296,16 @@ class ArmLink:
                         self._cond.acquire()
                     if state is not None and state.skill_id != skill_id:
                         ended_at = time.monotonic()
+
+    def _since(self) -> tuple[float, int]:
+        return time.monotonic(), self.stepper.ticks if self.stepper is not None else 0
+
+    def _elapsed(self, since: tuple[float, int]) -> float:
+        """Seconds since ``since`` (from :meth:`_since`): robot time under a held lockstep clock (a loaded
+        machine may step slower than real time, and the skill's end comes with its ticks), else wall time."""
+        if self.stepper is not None:
+            return (self.stepper.ticks - since[1]) * self.info.tick_s
+        return time.monotonic() - since[0]
 
     def run_skill(self, request: skill_pb2.SkillRequest, *, block: bool = True,
                   timeout: float | None = None) -> SkillResult | int:

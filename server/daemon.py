@@ -25,6 +25,7 @@ import numpy as np
 from vilc.protocol import codec, common_pb2, lease_pb2, limits, skill_pb2, state_pb2, stream_pb2
 from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
+from vilc.server import kernels
 from vilc.server import description as description_mod
 from vilc.server.backends.base import SimulatorBackend
 from vilc.server.backends.registry import make_backend
@@ -77,6 +78,14 @@ class Server:
             # the hand holds the brick: model and simulator lock/drive the fingers at its width
             config.mujoco.gripper_width = min(config.mujoco.gripper_width, GEOMETRY.grip_width)
         self.config = config
+        # the tick's numeric path, chosen before anything of the tick is built; compiled kernels are loaded
+        # from numba's cache (or compiled, the first time) here, not in a tick
+        kernels.configure(config.kernels)
+        if kernels.compiled():
+            t0 = time.perf_counter()
+            kernels.warm_up(freeze=True)
+            log.info("compiled kernels ready in %.2f s (cache %s)", time.perf_counter() - t0,
+                     os.environ.get("NUMBA_CACHE_DIR"))
         self.keys = Keys(config.robot)
         self.desc = description_mod.load(config.robot_model)
         self.backend = make_backend(self.desc, config)
@@ -104,6 +113,7 @@ class Server:
             streams_on_loop=streams_on_loop)
         if streams_on_loop:
             self.loop.clock.idle = self.transport.poll_stream
+        self.transport.reply_here = config.clock == "lockstep"
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
@@ -111,7 +121,9 @@ class Server:
     def _notify(self) -> None:
         if self.transport is not None:
             t0 = time.perf_counter_ns()
-            self.transport.publish_states()
+            # inside a held lockstep step only its first and last states go out: a put and each
+            # subscriber's wake-up cost ~45 us of CPU per tick, more than the physics
+            self.transport.publish_states(skip=self.loop.gate.inside_step)
             self.engine.record.publish_ns = time.perf_counter_ns() - t0
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:
@@ -284,6 +296,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--link-lease-ms", type=int, help="router mode: Zenoh's link lease [ms] (default 1000)")
     p.add_argument("--robot-ip", help="the robot's address (libfranka backend)")
     p.add_argument("--scene", choices=config_mod.SCENES, help="simulated scene (default table)")
+    p.add_argument("--kernels", choices=config_mod.KERNELS,
+                   help="the tick's numbers: compiled (numba kernels, default) or reference (the numpy code)")
     p.add_argument("--seed", type=int, help="simulator seed (noise, mismatch)")
     p.add_argument("--config", help="a TOML or JSON file with any of the settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -299,7 +313,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def config_from_args(args: argparse.Namespace) -> ServerConfig:
     flags: dict = {}
-    for key in ("robot", "robot_model", "backend", "clock"):
+    for key in ("robot", "robot_model", "backend", "clock", "kernels"):
         if getattr(args, key) is not None:
             flags[key] = getattr(args, key)
     net = _network_flags(args)
