@@ -23,7 +23,7 @@ from vilc.server import config as config_mod
 from vilc.server import description, kernels
 from vilc.server.backends.mujoco import MujocoBackend
 from vilc.server.skills import build
-from vilc.server.skills.base import Command, Desired, Impedance, StreamSample, TickContext
+from vilc.server.skills.base import Command, Desired, Impedance, StreamSample
 from vilc.server.skills.engine import Engine
 from vilc.server.telemetry import Telemetry
 

@@ -264,7 +264,6 @@ def _impedance(rng, diagonal, nan=False):
 @given(seed=SEEDS, diagonal=st.booleans(), rise=st.booleans(), floor=st.booleans(), nan=st.booleans())
 @example(seed=0, diagonal=True, rise=True, floor=True, nan=False)
 def test_stiffness_and_damping_limits(seed, diagonal, rise, floor, nan):
-    rng = np.random.default_rng(seed)
     sc, sr = both(lambda: Safety(PANDA, CFG.safety, 0.001))
     for s in (sc, sr):
         s.new_skill(rise, floor)
