@@ -234,8 +234,12 @@ def test_sim_reflex_is_reported_once_and_recover_restarts_control(franky_sim):
     backend = _connect(franky_sim.host)
     try:
         model = backend.make_model()
+        from vilc.server.backends.libfranka import Control
+
         q0 = backend.start().q.copy()
+        assert backend.control_state is Control.STARTING  # torque control starts at the first read
         _hold(backend, model, q0, 200)
+        assert backend.control_state is Control.ACTIVE
         assert backend.recover() == ""  # nothing to recover
         franky_sim.reflex()
         errors = []
@@ -243,16 +247,16 @@ def test_sim_reflex_is_reported_once_and_recover_restarts_control(franky_sim):
         assert len(errors) == 1, errors  # the message comes on one tick only
         msg = errors[0][1]
         assert "reflex" in msg and "joint_reflex" in msg and "recover()" in msg, msg
-        assert backend.fault == msg
+        assert backend.fault == msg and backend.control_state is Control.FAULTED
         # no control until recovered: the state still comes (the robot paces the reads)
         ticks = _hold(backend, model, q0, 100, 500)
         assert backend._ctrl is None
         assert ticks[-1][0] - ticks[0][0] == pytest.approx(0.099, abs=0.02)
         assert backend.recover() == ""
-        assert backend.fault == ""
+        assert backend.fault == "" and backend.control_state is Control.STARTING
         ticks = _hold(backend, model, q0, 300, 600)
         assert all(not e for _, e, _ in ticks)
-        assert backend._ctrl is not None
+        assert backend._ctrl is not None and backend.control_state is Control.ACTIVE
         assert np.abs(ticks[-1][2] - q0).max() < 0.02
     finally:
         backend.stop()

@@ -35,6 +35,7 @@ both arms share), :mod:`.fr3`, :mod:`.panda`.
 from __future__ import annotations
 
 from vilc.server.backends.base import Backend
+from vilc.server.backends.libfranka.arm import Control
 from vilc.server.backends.libfranka.dynamics import EARTH_GRAVITY
 from vilc.server.backends.libfranka.fr3 import LibfrankaBackend
 from vilc.server.backends.libfranka.gripper import LibfrankaGripper, gripper_worker
@@ -44,7 +45,7 @@ from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.errors import ConfigError
 
-__all__ = ["EARTH_GRAVITY", "REALTIME", "LibfrankaBackend", "LibfrankaGripper", "PandaBackend", "gripper_worker",
+__all__ = ["EARTH_GRAVITY", "REALTIME", "Control", "LibfrankaBackend", "LibfrankaGripper", "PandaBackend", "gripper_worker",
            "import_panda_py", "import_pylibfranka", "make_libfranka_backend"]
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from abc import abstractmethod
+from enum import Enum
 from types import ModuleType
 from typing import Any
 
@@ -18,6 +19,18 @@ from vilc.server.description import RobotDescription
 from vilc.server.errors import ConfigError
 
 log = logging.getLogger("vilc.server.libfranka")
+
+
+class Control(Enum):
+    """Where torque control stands (:meth:`_FrankaArm._to` is its only transition)::
+
+        IDLE --start()--> STARTING --next read--> ACTIVE --libfranka raised--> FAULTED --recover()--> STARTING
+    """
+
+    IDLE = "idle"  # before start(): connected, not commanding
+    STARTING = "starting"  # torque control starts at the next read
+    ACTIVE = "active"  # under torque control
+    FAULTED = "faulted"  # an error ended it; fault says why, recover() starts it again
 
 
 class _FrankaArm(Backend):
@@ -46,10 +59,11 @@ class _FrankaArm(Backend):
         self.dynamics: Any = None  # FrankaDynamics of the connected robot
         self.raw_state: Any = None  # libfranka's RobotState of this tick
         self._gripper: LibfrankaGripper | None = None
-        #: why the robot is not under torque control ("" while it is)
+        #: where torque control stands; changed only by :meth:`_to`, which also keeps :attr:`fault`
+        self.control_state = Control.IDLE
+        #: why the robot is not under torque control ("" unless faulted)
         self.fault = ""
         self._report = ""  # goes into state.error on the next read (one tick)
-        self._want_control = False
         self._t16 = np.zeros(16)
         #: 1 ms cycles the robot went through without a command from us (readOnce's Duration), total
         self.missed_cycles = 0
@@ -172,17 +186,26 @@ class _FrankaArm(Backend):
         msg = _message(exc)
         kind = self._kind(exc)
         if kind == "robot":
-            self.fault = (f"{msg} — the robot stopped; clear the cause, then call recover() "
-                          "(libfranka's automatic error recovery)")
+            why = (f"{msg} — the robot stopped; clear the cause, then call recover() "
+                   "(libfranka's automatic error recovery)")
         elif kind == "realtime":
-            self.fault = (f"{msg} — libfranka.realtime = \"enforce\" needs a PREEMPT_RT kernel; set "
-                          "libfranka.realtime = \"ignore\" (--set libfranka.realtime=ignore) and restart")
+            why = (f"{msg} — libfranka.realtime = \"enforce\" needs a PREEMPT_RT kernel; set "
+                   "libfranka.realtime = \"ignore\" (--set libfranka.realtime=ignore) and restart")
         else:  # NetworkException, Poco's 'Net Exception', anything unknown: the connection cannot be trusted
             self._disconnect()
-            self.fault = (f"lost the connection to the robot at {self.ip} ({msg}); check the cable and that FCI "
-                          "is enabled in Desk, then call recover() to reconnect")
-        self._report = self.fault
+            why = (f"lost the connection to the robot at {self.ip} ({msg}); check the cable and that FCI "
+                   "is enabled in Desk, then call recover() to reconnect")
+        self._to(Control.FAULTED, why)
         log.error("libfranka %s: %s", where, self.fault)
+
+    def _to(self, control: Control, why: str = "") -> None:
+        """The one transition of the control state. FAULTED keeps ``why`` as :attr:`fault` and reports it
+        in the next read's ``state.error`` (once); STARTING (after start or a recovery) clears both."""
+        if control is Control.FAULTED:
+            self.fault = self._report = why
+        elif control is Control.STARTING:
+            self.fault = self._report = ""
+        self.control_state = control
 
     def _take_report(self, s: RobotState) -> None:
         if self._report:
@@ -194,7 +217,7 @@ class _FrankaArm(Backend):
         if self.robot is None:
             self.connect()
         self._fill(self.robot.read_once())
-        self._want_control = True
+        self._to(Control.STARTING)
         return self.state
 
     def recover(self) -> str:
@@ -202,7 +225,7 @@ class _FrankaArm(Backend):
 
         Returns "" on success (also when there was nothing to recover), else the reason. Loop thread only.
         """
-        if not self.fault and not self._report:
+        if self.control_state is not Control.FAULTED and not self._report:
             return ""
         try:
             if self.robot is None:
@@ -219,9 +242,7 @@ class _FrankaArm(Backend):
         if self._gripper is not None and not self._gripper.alive:
             self._connect_gripper()
         log.info("libfranka: recovered from: %s", self.fault)
-        self.fault = ""
-        self._report = ""
-        self._want_control = True
+        self._to(Control.STARTING)
         return ""
 
     def stop(self) -> None:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from vilc.server.backends.base import RobotState
-from vilc.server.backends.libfranka.arm import _FrankaArm
+from vilc.server.backends.libfranka.arm import Control, _FrankaArm
 from vilc.server.backends.libfranka.dynamics import _PylibfrankaDynamics
 from vilc.server.backends.libfranka.libs import _message, import_pylibfranka
 from vilc.server.config import ServerConfig
@@ -44,7 +44,7 @@ class LibfrankaBackend(_FrankaArm):
         s = self.state
         s.error = ""
         ctrl = self._ctrl
-        if ctrl is None and self._want_control and self.robot is not None:
+        if ctrl is None and self.control_state is Control.STARTING and self.robot is not None:
             ctrl = self._start_control()
         if ctrl is not None:
             try:
@@ -65,9 +65,9 @@ class LibfrankaBackend(_FrankaArm):
         return s
 
     def _start_control(self) -> Any:
-        self._want_control = False
         try:
             self._ctrl = self.robot.start_torque_control()
+            self._to(Control.ACTIVE)
         except Exception as exc:
             self._ctrl = None
             self._fail(exc, "start_torque_control")
@@ -88,7 +88,7 @@ class LibfrankaBackend(_FrankaArm):
             self._fail(exc, "writeOnce")
 
     def recover(self) -> str:
-        if self._ctrl is not None and not self.fault:
+        if self._ctrl is not None and self.control_state is not Control.FAULTED:
             return ""
         self._ctrl = None
         return super().recover()

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from vilc.server.backends.base import RobotState, TickFn
-from vilc.server.backends.libfranka.arm import _FrankaArm
+from vilc.server.backends.libfranka.arm import Control, _FrankaArm
 from vilc.server.backends.libfranka.dynamics import _PandaDynamics
 from vilc.server.backends.libfranka.libs import NO_LOWPASS_HZ, import_panda_py
 from vilc.server.config import ServerConfig
@@ -67,25 +67,25 @@ class PandaBackend(_FrankaArm):
                 cmd = lf.Torques(tick(state).tolist())
             except Exception as exc:  # never let an exception unwind through libfranka's loop
                 log.exception("the tick raised inside libfranka's callback")
-                self.fault = self._report = (f"the server's tick raised {type(exc).__name__}: {exc}; call recover() "
-                                             "to restart torque control")
+                self._to(Control.FAULTED, f"the server's tick raised {type(exc).__name__}: {exc}; call recover() "
+                                          "to restart torque control")
                 return lf.motion_finished(lf.Torques(zero))
             if not running():
                 return lf.motion_finished(cmd)
             return cmd
 
         while running():
-            if self._want_control and self.robot is not None:
-                self._want_control = False
+            if self.control_state is Control.STARTING and self.robot is not None:
+                self._to(Control.ACTIVE)
                 try:
                     self.robot.control(callback, False, NO_LOWPASS_HZ)  # no rate limit, no filter: the safety layer does it
                 except Exception as exc:
                     self._fail(exc, "control")
                 finally:
                     self.raw_state = None  # the callback's state belongs to libfranka
-                if running() and not self.fault and not self._report:
-                    self.fault = self._report = ("libfranka's control loop ended by itself; call recover() to "
-                                                 "restart torque control")
+                if running() and self.control_state is not Control.FAULTED and not self._report:
+                    self._to(Control.FAULTED, "libfranka's control loop ended by itself; call recover() to "
+                                              "restart torque control")
                 continue
             wait()
             s = self.read()
