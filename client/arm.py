@@ -14,7 +14,6 @@ server reports a failure. The same script drives the simulator and a real arm.
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -140,8 +139,7 @@ class Arm(ArmLink):
     def _followed(self, stream):
         """Under a held lockstep clock, every step waits for this stream's newest message (so what the
         ticks see does not depend on when a message happened to arrive)."""
-        if self.stepper is not None:
-            self.stepper.follow(stream)
+        self.clock.follow(stream)
         return stream
 
     def _execute_with_profile(self, request: skill_pb2.SkillRequest, profile: Callable, profile_rate_hz: float,
@@ -163,15 +161,11 @@ class Arm(ArmLink):
                     stream.send(stiffness=[*k, *rot])
                 elif t_start is not None:  # it ran and the newest state shows it over: its status is on its way
                     break
-                if self.stepper is not None:
-                    self.stepper.step(ticks)
-                else:
-                    time.sleep(period)
+                self.clock.advance(period, ticks)
                 if timeout is not None and self._elapsed(since) > timeout:
                     raise Timeout(f"playback with a stiffness profile still running after {timeout:g} s")
         finally:
-            if self.stepper is not None and stream in self.stepper.streams:
-                self.stepper.streams.remove(stream)
+            self.clock.unfollow(stream)
         result = self.wait_for_skill(10.0, skill_id)
         if result.state == "failed":
             raise SkillFailed(result)

@@ -13,6 +13,7 @@ import weakref
 
 import numpy as np
 
+from vilc.client.clock import WALL, Clock
 from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.transport import ClientTransport, decode_reply
@@ -57,7 +58,7 @@ class ArmLink:
         self.notices: list[skill_pb2.StreamNotice] = []
         self.server_errors: list[str] = []
         self.bad_messages = 0
-        self.stepper = None  # set by Sim.lockstep(): waits then advance the simulation instead of sleeping
+        self.clock: Clock = WALL  # Sim.lockstep(arm) gives it its held clock (use_clock): waits then step
         self.lease: lease_pb2.LeaseStatus | None = None  # the newest lease change the server reported
         self._alive = True
         self._was_alive = False
@@ -192,13 +193,22 @@ class ArmLink:
         the arm then holds where it is. Raises Refused with the robot's reason when it cannot."""
         self._robot_op(robot_pb2.RobotRequest(recover=robot_pb2.Recover()), timeout)
 
+    def use_clock(self, clock: Clock | None) -> None:
+        """Wait on ``clock`` from now on (None: the wall clock); see :mod:`vilc.client.clock`."""
+        self.clock = clock if clock is not None else WALL
+
+    @property
+    def stepper(self) -> Clock | None:
+        """The held lockstep clock this Arm steps while it waits, or None."""
+        return self.clock if self.clock.held else None
+
     def _robot_op(self, request: robot_pb2.RobotRequest, timeout: float) -> robot_pb2.RobotReply:
-        if self.stepper is None:
+        if not self.clock.held:
             data = self._t.query(self.keys.robot_ops, codec.encode(request), timeout)
         else:  # a held lockstep clock: keep stepping while the hand moves
             pending = self._t.query_start(self.keys.robot_ops, codec.encode(request), timeout)
             while (data := pending.poll()) is None:
-                self.stepper.step(10)
+                self.clock.advance(0.0, 10)
         return decode_reply(robot_pb2.RobotReply, data, "robot reply")
 
     # ------------------------------------------------------------------ state
@@ -226,14 +236,7 @@ class ArmLink:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise Timeout(f"no state with seq >= {min_seq} within {timeout:g} s (newest {self._seq})")
-                if self.stepper is not None:
-                    self._cond.release()
-                    try:
-                        self.stepper.step(max(1, min(100, min_seq - self._seq)))
-                    finally:
-                        self._cond.acquire()
-                else:
-                    self._cond.wait(min(left, 0.05))
+                self.clock.wait(self._cond, min(left, 0.05), max(1, min(100, min_seq - self._seq)))
         return self.state
 
     # ------------------------------------------------------------------ skills
@@ -277,35 +280,30 @@ class ArmLink:
                 if timeout is not None and self._elapsed(since) > timeout:
                     raise Timeout(f"skill {skill_id} still running after {timeout:g} s; "
                                   "call arm.stop_skill() to stop it or wait longer")
-                if not self._alive or (self.stepper is None and now - self._latest_wall > STATE_SILENCE_S):
+                held = self.clock.held
+                if not self._alive or (not held and now - self._latest_wall > STATE_SILENCE_S):
                     raise ServerGone(f"the server of robot '{self.robot}' stopped answering while skill {skill_id} ran")
-                if self.stepper is None:
-                    self._cond.wait(0.05)
+                if not held:
+                    self.clock.wait(self._cond, 0.05, 0)
                 elif ended_at is not None:
                     # The clock stays held while the status is on its way: how many ticks a blocking call
                     # steps depends on the ticks alone, never on when a message arrived.
                     if now - ended_at > STATE_SILENCE_S:
-                        raise ProtocolError(f"skill {skill_id} ended (tick {self.stepper.state.seq}) but its "
+                        raise ProtocolError(f"skill {skill_id} ended (tick {self.state.seq}) but its "
                                             f"status did not arrive within {STATE_SILENCE_S:g} s")
                     self._cond.wait(0.01)
                 else:
-                    self._cond.release()
-                    try:
-                        state = self.stepper.step(self.stepper.chunk)
-                    finally:
-                        self._cond.acquire()
+                    state = self.clock.wait(self._cond, 0.0, self.clock.chunk)
                     if state is not None and state.skill_id != skill_id:
                         ended_at = time.monotonic()
 
-    def _since(self) -> tuple[float, int]:
-        return time.monotonic(), self.stepper.ticks if self.stepper is not None else 0
+    def _since(self) -> float:
+        return self.clock.now(self.info.tick_s)
 
-    def _elapsed(self, since: tuple[float, int]) -> float:
+    def _elapsed(self, since: float) -> float:
         """Seconds since ``since`` (from :meth:`_since`): robot time under a held lockstep clock (a loaded
         machine may step slower than real time, and the skill's end comes with its ticks), else wall time."""
-        if self.stepper is not None:
-            return (self.stepper.ticks - since[1]) * self.info.tick_s
-        return time.monotonic() - since[0]
+        return self.clock.now(self.info.tick_s) - since
 
     def run_skill(self, request: skill_pb2.SkillRequest, *, block: bool = True,
                   timeout: float | None = None) -> SkillResult | int:

@@ -100,13 +100,13 @@ class Sim:
         given arms' blocking calls (``wait_for_skill``, blocking moves) step it instead of sleeping."""
         stepper = Stepper(self, arms, chunk)
         for arm in arms:
-            arm.stepper = stepper
+            arm.use_clock(stepper)
         try:
             stepper.step(1)
             yield stepper
         finally:
             for arm in arms:
-                arm.stepper = None
+                arm.use_clock(None)
             self.release()
 
     def close(self) -> None:
@@ -120,7 +120,10 @@ class Sim:
 
 
 class Stepper:
-    """Advances a lockstep simulation, waiting each time for the streams it was told about."""
+    """Advances a lockstep simulation, waiting each time for the streams it was told about: the held
+    clock (:class:`vilc.client.clock.Clock`) of the arms it was made for."""
+
+    held = True
 
     def __init__(self, sim: Sim, arms=(), chunk: int = 10) -> None:
         self.sim = sim
@@ -134,6 +137,25 @@ class Stepper:
         """Make every step wait for ``stream``'s newest message (an Arm's streams are followed already)."""
         if stream not in self.streams:
             self.streams.append(stream)
+
+    def unfollow(self, stream) -> None:
+        if stream in self.streams:
+            self.streams.remove(stream)
+
+    def now(self, tick_s: float) -> float:
+        """The robot time stepped so far [s]."""
+        return self.ticks * tick_s
+
+    def wait(self, cond, seconds: float, ticks: int) -> ArmState | None:
+        """Step ``ticks`` with ``cond`` released (the states it brings need it)."""
+        cond.release()
+        try:
+            return self.step(ticks)
+        finally:
+            cond.acquire()
+
+    def advance(self, seconds: float, ticks: int) -> ArmState | None:
+        return self.step(ticks)
 
     def step(self, ticks: int = 1, *, wrench: npt.ArrayLike | None = None, frame: str = "ee") -> ArmState | None:
         self.streams = [s for s in self.streams if not s.closed]
