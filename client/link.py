@@ -221,11 +221,11 @@ class ArmLink:
             return self._cache
 
     def get_joints(self) -> np.ndarray:
-        """Joint positions [rad], shape (7,)."""
+        """Joint positions [rad], shape (7,): a copy (``arm.state.q`` is the shared, read-only one)."""
         return self.state.q.copy()
 
     def get_pose(self) -> np.ndarray:
-        """End-effector pose in the base frame, 4x4."""
+        """End-effector pose in the base frame, shape (4, 4): a copy (``arm.state.O_T_EE`` is read-only)."""
         return self.state.O_T_EE.copy()
 
     def wait_for_state(self, min_seq: int, timeout: float = 5.0) -> ArmState:

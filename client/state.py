@@ -11,7 +11,10 @@ from vilc.protocol import common_pb2, geometry, state_pb2
 
 @dataclass(frozen=True)
 class ArmState:
-    """One tick of the server, as numpy. Frames: base frame O; units SI; shapes in brackets."""
+    """One tick of the server, as numpy. Frames: base frame O; units SI; shapes in brackets.
+
+    Its arrays are read-only: one ArmState is shared by every reader of ``arm.state`` (copy to change
+    one; ``arm.get_joints()`` and ``arm.get_pose()`` return copies)."""
 
     seq: int  # tick sequence number
     time: float  # robot time [s]
@@ -40,6 +43,11 @@ class ArmState:
     gripper_width: float  # [m]
     safety: dict[str, int]
     Lambda_diag: np.ndarray  # apparent mass per axis [kg, kg m²] (6,), 0 unless a Cartesian controller ran
+
+    def __post_init__(self) -> None:
+        for value in self.__dict__.values():
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
 
     @property
     def position(self) -> np.ndarray:

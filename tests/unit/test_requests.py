@@ -74,3 +74,15 @@ def test_the_server_builds_what_the_builders_make():
     assert [s.name for s in specs] == ["goto_joints", "goto_pose", "goto_pose_delta", "guide_mode", "hold",
                                        "impedance_stream", "joint_stream", "torque_stream"]
     assert specs[5].rise_limited and specs[5].controller.caps.cartesian
+
+
+def test_a_state_handed_to_readers_is_read_only():
+    from vilc.client.state import ArmState
+
+    msg = golden.samples()["state"]
+    s = ArmState.from_message(msg)
+    for name in ("q", "dq", "O_T_EE", "K", "tau_c", "Lambda_diag"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(s, name)[0] = 1.0
+    assert s.q.tolist() == list(msg.q)  # the values themselves are untouched
+    assert not s.position.flags.writeable  # a view of a read-only array stays read-only
