@@ -18,10 +18,11 @@ from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, 
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, common_pb2, lease_pb2, robot_pb2, skill_pb2, state_pb2
+from vilc.protocol import keys as keys_mod
 
 log = logging.getLogger("vilc.client")
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_ENDPOINT = keys_mod.DEFAULT_ENDPOINT
 QUERY_TIMEOUT_S = 10.0
 STATE_SILENCE_S = 3.0  # no state for this long while waiting → the server is gone
 CONNECT_TIMEOUT_S = 2.0  # nothing to talk to at the endpoint after this long → fail (unless asked to wait longer)

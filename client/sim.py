@@ -15,8 +15,9 @@ from vilc.client.arm import open_arms
 from vilc.client.state import ArmState
 from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, geometry, sim_pb2
+from vilc.protocol import keys as keys_mod
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_ENDPOINT = keys_mod.DEFAULT_ENDPOINT
 SIM_TIMEOUT_S = 30.0
 
 

@@ -24,6 +24,8 @@ import re
 from dataclasses import dataclass
 
 PREFIX = "vilc"
+#: where a server listens and a client connects unless told otherwise (loopback only)
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 SIM_OPS = ("reset", "apply_wrench", "clear_wrench", "body_pose", "set_body_pose", "step", "release", "render")
 
 _ROBOT_NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from vilc.protocol import keys as keys_mod
 from vilc.protocol import session as session_mod
 from vilc.server.errors import ConfigError
 
@@ -120,7 +121,7 @@ class ServerConfig:
     robot_model: str = "panda"
     backend: str = "mujoco"
     clock: str = "realtime"
-    listen: str = "tcp/127.0.0.1:7447"
+    listen: str = keys_mod.DEFAULT_ENDPOINT
     tick_s: float = 0.001
     history_s: float = 30.0  # telemetry kept for history queries [s]
     spin_us: float = 900.0  # realtime clock: spin (yielding) this long before each slot instead of sleeping [us]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from vilc.protocol.keys import DEFAULT_ENDPOINT
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="vilc", description="vilc tools: first move, Duplo pipeline, benchmarks.")
@@ -17,7 +19,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", required=True, help="the .mcap file to write")
     r.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
     r.add_argument("--robot", default="panda")
-    r.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the server's endpoint")
+    r.add_argument("--connect", default=DEFAULT_ENDPOINT, help="the server's endpoint")
     r.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run "
                        "(libfranka: the FR3 backend against franky-sim, in a private network namespace; inertia: when "
@@ -86,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "router":
         from vilc.tools import router
 
-        return router.run(args.tls_dir, args.listen, args.connect or ["tcp/127.0.0.1:7447"], args.robot, args.insecure,
+        return router.run(args.tls_dir, args.listen, args.connect or [DEFAULT_ENDPOINT], args.robot, args.insecure,
                           args.link_lease_ms)
     if args.command == "bench":
         from vilc.tools import bench

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vilc.protocol import common_pb2, geometry, limits, skill_pb2
+from vilc.protocol import geometry, limits, skill_pb2
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
 from vilc.server.skills.base import FeedbackController, Space, TerminationHandler, TrajectoryGenerator
@@ -40,7 +40,7 @@ MAX_DURATION_S = limits.MAX_DURATION_S
 MAX_PLAYBACK_SAMPLES = limits.MAX_PLAYBACK_SAMPLES
 
 
-__all__ = ["REGISTRY", "BuildContext", "SkillSpec", "build", "reason_name"]
+__all__ = ["REGISTRY", "BuildContext", "SkillSpec", "build"]
 JOINT, CARTESIAN = frozenset({Space.JOINT}), frozenset({Space.CARTESIAN})
 
 
@@ -349,7 +349,3 @@ def build(request: skill_pb2.SkillRequest, ctx: BuildContext) -> SkillSpec:
     stream_fields = gen.stream_fields | ctrl.stream_fields | term.stream_fields
     varying = gen.caps.varying or ctrl.caps.varying
     return SkillSpec(request.name or f"{gen_kind}+{ctrl_kind}", gen, ctrl, term, walls, stream_fields, varying)
-
-
-def reason_name(reason: int) -> str:
-    return common_pb2.TerminationReason.Name(reason).removeprefix("TERMINATION_").lower()
