@@ -23,7 +23,7 @@ from vilc.server import config as config_mod
 from vilc.server import description, kernels
 from vilc.server.backends.mujoco import MujocoBackend
 from vilc.server.skills import build
-from vilc.server.skills.base import Command, Desired, Impedance, StreamSample, TickContext
+from vilc.server.skills.base import Command, Desired, Impedance, StreamSample
 from vilc.server.skills.engine import Engine
 from vilc.server.telemetry import Telemetry
 
@@ -173,11 +173,11 @@ def parts(mode: str, repeat: int) -> dict[str, float]:
     q, dq = s.state.q.copy(), s.state.dq.copy()
 
     def compute():
-        m._key = None  # noqa: SLF001 (force the evaluation the memo would skip)
+        m._key = None  # force the evaluation the memo would skip
         m.compute(q, dq)
 
     def dynamics():
-        m._dyn_seq = -1  # noqa: SLF001
+        m._dyn_seq = -1
         m.dynamics()
 
     def impedance():
@@ -193,7 +193,7 @@ def parts(mode: str, repeat: int) -> dict[str, float]:
         "model: pinocchio + outputs": cpu_us(compute, repeat=repeat),
         "model: Lambda, M^-1 J^T, J̇q̇": cpu_us(dynamics, repeat=repeat),
         "momentum observer (model cached)": cpu_us(lambda: b.observer.update(q, dq, s.state.tau_J), repeat=repeat),
-        "measurement (observer, model cached)": cpu_us(b._measure, repeat=repeat),  # noqa: SLF001
+        "measurement (observer, model cached)": cpu_us(b._measure, repeat=repeat),
         "generator: min-jerk pose": cpu_us(lambda: gen.step(ctx, des), repeat=repeat),
         "impedance, bounds, damping (diagonal K)": cpu_us(impedance, repeat=repeat),
         "Cartesian law": cpu_us(lambda: ctrl.torque(ctx, des, imp, cmd), repeat=repeat),
@@ -203,9 +203,8 @@ def parts(mode: str, repeat: int) -> dict[str, float]:
         from vilc.server.skills.control.learned import MLP
 
         mlp = MLP(model_request(widths).learned_impedance.model)
-        T, tw, w = m.O_T_EE, m.twist, s.state.O_F_ext_hat_K
         out[f"learned model {'x'.join(map(str, widths))}: features + forward"] = cpu_us(
-            lambda: mlp(mlp.features_of(T, tw, w)), repeat=repeat)
+            lambda mlp=mlp: mlp(mlp.features_of(m.O_T_EE, m.twist, s.state.O_F_ext_hat_K)), repeat=repeat)
     return out
 
 

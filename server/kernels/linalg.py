@@ -12,9 +12,9 @@ from vilc.server.kernels.registry import inline
 @inline
 def nmax(x, y):
     """np.maximum for scalars: NaN if either is NaN."""
-    if x != x:
+    if math.isnan(x):
         return x
-    if y != y:
+    if math.isnan(y):
         return y
     return x if x >= y else y
 
@@ -22,9 +22,9 @@ def nmax(x, y):
 @inline
 def nmin(x, y):
     """np.minimum for scalars: NaN if either is NaN."""
-    if x != x:
+    if math.isnan(x):
         return x
-    if y != y:
+    if math.isnan(y):
         return y
     return x if x <= y else y
 

@@ -63,7 +63,7 @@ def both(build):
         c = build()
     with path("reference"):
         r = build()
-    assert c._fast and not r._fast  # noqa: SLF001 (the paths really differ)
+    assert c._fast and not r._fast  # the paths really differ
     return c, r
 
 
@@ -264,14 +264,11 @@ def _impedance(rng, diagonal, nan=False):
 @given(seed=SEEDS, diagonal=st.booleans(), rise=st.booleans(), floor=st.booleans(), nan=st.booleans())
 @example(seed=0, diagonal=True, rise=True, floor=True, nan=False)
 def test_stiffness_and_damping_limits(seed, diagonal, rise, floor, nan):
-    rng = np.random.default_rng(seed)
     sc, sr = both(lambda: Safety(PANDA, CFG.safety, 0.001))
     for s in (sc, sr):
         s.new_skill(rise, floor)
     for step in range(4):  # the rise limit acts from the second tick of a skill
-        r = np.random.default_rng([seed, step])
-        ic, ir = _impedance(r, diagonal, nan and step == 3), _impedance(np.random.default_rng([seed, step]),
-                                                                          diagonal, nan and step == 3)
+        ic, ir = (_impedance(np.random.default_rng([seed, step]), diagonal, nan and step == 3) for _ in range(2))
         in_block = not (np.isfinite(ic.K[:3, :3]).all() and np.isfinite(ic.K[3:, 3:]).all())
         if in_block and not diagonal:
             # a full K with a NaN in a block (no stream message can carry one: they are validated): the
