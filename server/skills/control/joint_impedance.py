@@ -32,6 +32,10 @@ class JointImpedance(FeedbackController):
             self._D = self.K if self.D is None else self.D  # a placeholder the kernel does not read
             self._flags = (1 if coriolis else 0) | (2 if acceleration_feedforward else 0)
 
+    def hold(self, imp: Impedance) -> FeedbackController:
+        """Hold with the same gains, without acceleration feed-forward."""
+        return JointImpedance(self.K, self.D, coriolis=self.coriolis)
+
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         if self._fast:
             self._k.impedance(self.K, self._D, self.D is None, ctx.model.M, out.K_q, out.D_q, out.K, out.D)

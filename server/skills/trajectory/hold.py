@@ -23,6 +23,10 @@ class Hold(TrajectoryGenerator):
 
             self._hold = ktraj.hold
 
+    def follow(self, spaces: frozenset[Space]) -> bool:
+        self.space = Space.JOINT if Space.CARTESIAN not in spaces else Space.CARTESIAN
+        return True
+
     def start(self, ctx: TickContext) -> None:
         if self.q is None:
             self.q = ctx.state.q.copy()
