@@ -528,8 +528,8 @@ def test_measurement_is_the_reference_bit_for_bit(noise):
 @pytest.mark.parametrize("cartesian", [True, False])
 def test_state_record_is_the_reference_bit_for_bit(models, cartesian):
     """The same bytes on both paths (the wall time aside), counters past 2^32 wrapping as numpy's do."""
-    from vilc.server.telemetry import Telemetry
     from vilc.server.skills.base import Space
+    from vilc.server.telemetry import Telemetry, TickRecord
 
     rng = np.random.default_rng(4)
     q, dq = _posture(3)
@@ -549,8 +549,10 @@ def test_state_record_is_the_reference_bit_for_bit(models, cartesian):
     for mode in ("compiled", "reference"):
         with path(mode):
             t = Telemetry(1.0, 0.001)
-        t.record(5, state, model, des, imp, cmd, rng.standard_normal(7) * 0 + 1.5, 3, 2, 100, 1000, 50, 1, 2**64 - 1,
-                 0.5, counts, 4, 6, (1, 2, 3))
+        tick = TickRecord(seq=5, skill_id=3, skill_state=2, compute_ns=100, period_ns=2**33, backend_ns=50,
+                          deadline_misses=1, publish_ns=7, model_ns=8, stream_seq=2**64 - 1, stream_sent_time=0.5,
+                          stream_refused=4, stream_superseded=2**32 + 6, stream_stale=1, stream_jump=2, stream_lead=3)
+        t.record(tick, state, model, des, imp, cmd, np.full(7, 1.5), counts)
         rec = t.ring[5].copy()
         wall = LAYOUT_SLOTS["wall_time"].offset
         rec[wall:wall + 8] = 0
