@@ -137,6 +137,11 @@ class LibfrankaModel(RobotModel):
             return
         if self._dyn_seq == self.seq:
             return
+        if self._fast:  # J̇ q̇ is the finite difference's, from update()
+            self._k.operational_inertia(self.M, self.J, LAMBDA_EPS, self._L_M, self.Minv_Jt, self.Lambda_inv, self._L_6,
+                                        self.Lambda, self._col)
+            self._dyn_seq = self.seq
+            return
         self.M_llt = eigenpy.LLT(self.M)
         self.Minv_Jt[:] = self.M_llt.solve(self.J.T)
         np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)

@@ -31,9 +31,9 @@ def outputs(data_M, data_C, data_g, J_src, R_src, p_src, dq, M, C, g, coriolis, 
 
 
 @kernel
-def operational(M, J, dJ, dq, eps, L_M, Minv_Jt, Lambda_inv, L_6, Lambda, col, dJ_dq):
+def operational_inertia(M, J, eps, L_M, Minv_Jt, Lambda_inv, L_6, Lambda, col):
     """Minv_Jt = M^-1 J^T (n, 6); Lambda_inv = J M^-1 J^T + eps I; Lambda = Lambda_inv^-1 (6, 6), both
-    through Cholesky factors (L_M (n, n), L_6 (6, 6) scratch); dJ_dq = J̇ q̇. ``col``: (n,) scratch."""
+    through Cholesky factors (L_M (n, n), L_6 (6, 6) scratch). ``col``: (n,) scratch."""
     n = M.shape[0]
     cholesky(M, L_M)
     for c in range(6):
@@ -52,6 +52,12 @@ def operational(M, J, dJ, dq, eps, L_M, Minv_Jt, Lambda_inv, L_6, Lambda, col, d
         cho_solve_vec(L_6, col[:6], col[:6])
         for i in range(6):
             Lambda[i, c] = col[i]
+
+
+@kernel
+def operational(M, J, dJ, dq, eps, L_M, Minv_Jt, Lambda_inv, L_6, Lambda, col, dJ_dq):
+    """:func:`operational_inertia`, and dJ_dq = J̇ q̇ (6,) from J̇ (6, n)."""
+    operational_inertia(M, J, eps, L_M, Minv_Jt, Lambda_inv, L_6, Lambda, col)
     matvec(dJ, dq, dJ_dq)
 
 
@@ -65,5 +71,7 @@ def _warm() -> None:
     args_out = (np.zeros(n), M.copy(), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros((6, n)), O_T_EE,
                 np.zeros(6))
     outputs(F, F, np.zeros(n), J, np.asfortranarray(np.eye(3)), np.zeros(3), *args_out)
+    operational_inertia(M, J, 1e-9, np.zeros((n, n)), np.zeros((n, 6)), np.zeros((6, 6)), np.zeros((6, 6)),
+                        np.zeros((6, 6)), np.zeros(n))
     operational(M, J, J, np.zeros(n), 1e-9, np.zeros((n, n)), np.zeros((n, 6)), np.zeros((6, 6)), np.zeros((6, 6)),
                 np.zeros((6, 6)), np.zeros(n), np.zeros(6))

@@ -138,6 +138,52 @@ def test_model_outputs_and_dynamics(models, seed):
     assert_close(mc.Lambda, mr.Lambda, TOL * cond, what=f"Lambda (cond {cond:.3g})")
 
 
+def test_libfranka_models_operational_inertia(models):
+    """The real arm's model (M and J from libfranka's Model, here a stand-in that reports the URDF's): Lambda
+    and M^-1 J^T on both paths, J̇ q̇ (its own finite difference) untouched by the kernel."""
+    from types import SimpleNamespace
+
+    from vilc.server.backends.base import RobotState
+    from vilc.server.backends.libfranka_model import LibfrankaModel
+
+    urdf = models[1]
+    state = RobotState()
+
+    class Dynamics:  # libfranka's flat column-major lists
+        def mass(self, raw):
+            return urdf.M.T.ravel().tolist()
+
+        def zero_jacobian(self, raw):
+            return urdf.J.T.ravel().tolist()
+
+        def coriolis(self, raw):
+            return urdf.coriolis.tolist()
+
+        def gravity(self, raw):
+            return urdf.gravity.tolist()
+
+    out = []
+    for mode in ("compiled", "reference"):
+        with path(mode):
+            src = SimpleNamespace(state=state, raw_state=None, dynamics=Dynamics())
+            m = LibfrankaModel(PANDA, src)
+        for k in range(3):
+            q, dq = _posture(k)
+            urdf.update(q, dq, k)
+            state.q[:], state.dq[:] = q, dq
+            src.raw_state = SimpleNamespace(O_T_EE=np.eye(4).ravel().tolist(), F_T_EE=np.eye(4).ravel().tolist(),
+                                            time=SimpleNamespace(to_sec=lambda k=k: 0.001 * k))
+            m.update(state.q, state.dq, k)
+            m.dynamics()
+            assert m.from_robot
+            out.append((m.Lambda.copy(), m.Minv_Jt.copy(), m.dJ_dq.copy(), np.linalg.cond(m.Lambda_inv)))
+    for (Lc, Mc, dc, _), (Lr, Mr, dr, cond) in zip(out[:3], out[3:]):
+        assert_close(Mc, Mr, what="Minv_Jt")
+        assert_close(Lc, Lr, TOL * cond, what="Lambda")
+        assert np.array_equal(dc, dr)  # the finite difference's, the same arithmetic on both paths
+    assert np.abs(out[2][2]).max() > 0  # the difference was taken
+
+
 def test_model_with_nan_joints_gives_nan_as_the_reference(models):
     q = PANDA.home.copy()
     q[2] = np.nan
