@@ -198,6 +198,8 @@ def parts(mode: str, repeat: int) -> dict[str, float]:
         "impedance, bounds, damping (diagonal K)": cpu_us(impedance, repeat=repeat),
         "Cartesian law": cpu_us(lambda: ctrl.torque(ctx, des, imp, cmd), repeat=repeat),
         "torque filter": cpu_us(lambda: e.safety.filter_torque(tau, q, dq), repeat=repeat),
+        "State record (telemetry)": cpu_us(lambda: e.telemetry.record(e.record, s.state, m, des, imp, cmd, e.tau,
+                                                                      e.safety.counts), repeat=repeat),
     }
     for widths in ([32, 16], [256, 128, 64]):
         from vilc.server.skills.control.learned import MLP

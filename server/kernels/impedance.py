@@ -131,6 +131,49 @@ def sqrt_damping(K, D, w, V, B):
     reconstruct(V, w, D)
 
 
+#: the damping rules (DampingRule.kind)
+SQRT, RATIO, EXPLICIT = 0, 1, 2
+
+
+@kernel
+def prepare(Lambda, kind, zeta, K, D_explicit, lam, D, mass, zeta_out):
+    """DampingRule.prepare: lam = diag(Lambda); per axis the (mass, zeta) of Theorem 1's bound: (1, 1) for
+    the sqrt rule, (lambda, zeta) for the ratio rule; for the explicit rule D = D_explicit and zeta =
+    d / (2 sqrt(max(k, 1e-9) lambda))."""
+    for i in range(6):
+        lam[i] = Lambda[i, i]
+    if kind == EXPLICIT:
+        for i in range(6):
+            for j in range(6):
+                D[i, j] = D_explicit[i, j]
+        for i in range(6):
+            mass[i] = lam[i]
+            zeta_out[i] = D_explicit[i, i] / (2.0 * math.sqrt(nmax(K[i, i], 1e-9) * lam[i]))
+    elif kind == RATIO:
+        for i in range(6):
+            mass[i] = lam[i]
+            zeta_out[i] = zeta
+    else:
+        for i in range(6):
+            mass[i] = 1.0
+            zeta_out[i] = 1.0
+
+
+@kernel
+def target_stiffness(K_src, stiffness_d, K, K_q, D_q):
+    """CartesianImpedance's K = K_src with the trajectory's own translational stiffness on the diagonal
+    (unless it is NaN: none); no joint impedance."""
+    for i in range(6):
+        for j in range(6):
+            K[i, j] = K_src[i, j]
+    if not math.isnan(stiffness_d[0]):
+        for i in range(3):
+            K[i, i] = stiffness_d[i]
+    for i in range(K_q.shape[0]):
+        K_q[i] = 0.0
+        D_q[i] = 0.0
+
+
 @warmer
 def _warm() -> None:
     K = np.eye(6)
@@ -141,3 +184,5 @@ def _warm() -> None:
     # a 3x3 block of the impedance's K or D (a strided view); the square root of the whole K
     clip_eigenvalues(K[:3, :3], 0.0, 1.0, np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)))
     sqrt_damping(K, np.zeros((6, 6)), np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)))
+    prepare(K, EXPLICIT, 1.0, K, np.eye(6), np.zeros(6), np.zeros((6, 6)), np.zeros(6), np.zeros(6))
+    target_stiffness(K, np.zeros(3), np.zeros((6, 6)), np.zeros(7), np.zeros(7))

@@ -383,11 +383,11 @@ def test_torque_filter(seed, nan):
 
 
 @PROPS
-@given(seed=SEEDS, kind=st.sampled_from(["sqrt", "ratio"]), diagonal=st.booleans())
+@given(seed=SEEDS, kind=st.sampled_from(["sqrt", "ratio", "explicit"]), diagonal=st.booleans())
 def test_damping_rules(models, seed, kind, diagonal):
     rng = np.random.default_rng(seed)
-    rc, rr = both(lambda: DampingRule(kind, zeta=rng.uniform(0.5, 1.5)))
-    rr.zeta = rc.zeta
+    zeta, D = rng.uniform(0.5, 1.5), spd(rng, 6, 0.0, 100.0, diagonal)
+    rc, rr = both(lambda: DampingRule(kind, zeta=zeta, D=D if kind == "explicit" else None))
     K = spd(rng, 6, 0.0, 3000.0, diagonal)
     if seed % 4 == 0:
         K[:] = 0.0
@@ -398,6 +398,7 @@ def test_damping_rules(models, seed, kind, diagonal):
         imp.K[:] = K
         imp.diagonal = diagonal
         rule.prepare(TickContext(state=_state(*_posture(seed), rng), model=model), imp)
+        assert imp.derive_damping == (kind != "explicit")
         rule.derive(imp)
         out.append(imp)
     cond = np.linalg.cond(models[1].Lambda_inv)  # the ratio rule's masses are Lambda's diagonal

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vilc.server import kernels
+
 from vilc.server.skills.base import Capabilities, Command, Desired, FeedbackController, Impedance, Space, TickContext
 from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
@@ -45,6 +47,11 @@ class CartesianImpedance(CartesianLawController):
         self.K = self.K0.copy()
         self.diagonal = diagonal
         self.D_stream: np.ndarray | None = None
+        self._fast = kernels.compiled()
+        if self._fast:
+            from vilc.server.kernels.impedance import target_stiffness
+
+            self._target = target_stiffness
 
     def hold(self, imp: Impedance) -> FeedbackController:
         """Hold with the last tick's bounded stiffness and damping, without inertia shaping."""
@@ -59,14 +66,18 @@ class CartesianImpedance(CartesianLawController):
             self.K = sample.stiffness
             self.diagonal = sample.stiffness_diagonal
             self.D_stream = sample.damping
-        out.K[:] = self.K
         out.diagonal = self.diagonal
-        if not np.isnan(desired.stiffness[0]):  # the trajectory's own translational profile
-            for i in range(3):
-                out.K[i, i] = desired.stiffness[i]
+        if self._fast:
+            self._target(self.K, desired.stiffness, out.K, out.K_q, out.D_q)
+        else:
+            out.K[:] = self.K
+            if not np.isnan(desired.stiffness[0]):  # the trajectory's own translational profile
+                for i in range(3):
+                    out.K[i, i] = desired.stiffness[i]
         self.rule.prepare(ctx, out)
         if self.D_stream is not None:
             out.derive_damping = False
             out.D[:] = self.D_stream
-        out.K_q[:] = 0.0
-        out.D_q[:] = 0.0
+        if not self._fast:
+            out.K_q[:] = 0.0
+            out.D_q[:] = 0.0

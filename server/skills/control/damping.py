@@ -30,14 +30,22 @@ class DampingRule:
         self._sqrt_D = np.zeros((6, 6))
         self._fast = kernels.compiled()
         if self._fast:
-            from vilc.server.kernels.impedance import diagonal_damping, sqrt_damping
+            from vilc.server.kernels import impedance as kimp
 
-            self._diagonal_damping, self._sqrt_damping = diagonal_damping, sqrt_damping
+            self._diagonal_damping, self._sqrt_damping, self._prepare = (kimp.diagonal_damping, kimp.sqrt_damping,
+                                                                         kimp.prepare)
+            self._kind = {"sqrt": kimp.SQRT, "ratio": kimp.RATIO, "explicit": kimp.EXPLICIT}[kind]
+            self._D_explicit = np.eye(6) if self.D is None else np.ascontiguousarray(self.D)
             self._w, self._V, self._B = np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6))
 
     def prepare(self, ctx: TickContext, imp: Impedance) -> None:
         """Phase 1: explicit damping, and the (zeta, mass) per axis for the rise-rate bound."""
         ctx.model.dynamics()
+        if self._fast:
+            self._prepare(ctx.model.Lambda, self._kind, self.zeta, imp.K, self._D_explicit, self._lam, imp.D,
+                          imp.mass, imp.zeta)
+            imp.derive_damping = self.kind != "explicit"
+            return
         np.copyto(self._lam, ctx.model.Lambda.diagonal())
         if self.kind == "explicit":
             imp.derive_damping = False
