@@ -108,6 +108,40 @@ def rotation(rng, angle=None) -> np.ndarray:
     return pin.exp3(axis * (rng.uniform(0, math.pi) if angle is None else angle))
 
 
+# ---------------------------------------------------------------------------------------------------- cache
+_CACHE_PROBE = """
+import json, os
+from vilc.server.kernels import torque
+torque._warm()
+d = torque.filter_torque
+print(json.dumps({"dir": os.environ["NUMBA_CACHE_DIR"], "hits": sum(d.stats.cache_hits.values()),
+                  "misses": sum(d.stats.cache_misses.values())}))
+"""
+
+
+def test_the_kernel_cache_is_the_users_and_survives_between_runs(tmp_path):
+    """Without NUMBA_CACHE_DIR the cache is $XDG_CACHE_HOME/vilc/numba (not the package's folder, which may
+    not be writable); the first run compiles into it, the next one loads from it."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    root = Path(__file__).resolve().parents[2]
+    runs = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", _CACHE_PROBE], cwd=root, env=env, capture_output=True, text=True,
+                             timeout=300)
+        assert out.returncode == 0, out.stderr[-3000:]
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    assert runs[0]["dir"] == str(tmp_path / "vilc" / "numba")
+    assert runs[0]["misses"] >= 1 and runs[0]["hits"] == 0  # compiled, into the user's cache
+    assert any((tmp_path / "vilc" / "numba").rglob("*.nbi"))
+    assert runs[1]["misses"] == 0 and runs[1]["hits"] >= 1  # loaded from it
+
+
 # ---------------------------------------------------------------------------------------------------- model
 @pytest.fixture(scope="module")
 def models():
