@@ -144,7 +144,11 @@ class Pool:
         self.workers = n
         self._ex = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
                                        initargs=(seed, str(log_dir)))
-        self.task, self.server = self._ex.submit(_task).result()
+        # as many tasks as workers at once: every worker starts (and its simulator) now, not on demand
+        first = [self._ex.submit(_task) for _ in range(n)]
+        self.task, self.server = first[0].result()
+        for f in first[1:]:
+            f.result()
 
     def _map(self, fn, args: list[tuple], done: Callable[[], None]) -> list:
         futures = [self._ex.submit(fn, *a) for a in args]
