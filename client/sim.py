@@ -70,9 +70,9 @@ class Sim:
     def clear_wrench(self) -> None:
         self._call("clear_wrench", sim_pb2.SimRequest(clear_wrench=sim_pb2.ClearWrench()))
 
-    def body_pose(self, name: str) -> np.ndarray:
-        """A body's pose in the base frame, 4x4."""
-        r = self._call("body_pose", sim_pb2.SimRequest(body_pose=sim_pb2.BodyPose(body=name)))
+    def body_pose(self, name: str, timeout: float = SIM_TIMEOUT_S) -> np.ndarray:
+        """A body's pose in the base frame, 4x4. A read: it needs no lease (a viewer may ask)."""
+        r = self._call("body_pose", sim_pb2.SimRequest(body_pose=sim_pb2.BodyPose(body=name)), timeout)
         return geometry.pose_matrix(r.pose.position, r.pose.quaternion)
 
     def set_body_pose(self, name: str, pose: poses.PoseLike) -> None:

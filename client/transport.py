@@ -97,6 +97,7 @@ class ClientTransport:
         self._attachment = entry.attachment
         root = self.keys.root
         self._commands = (self.keys.skill, self.keys.stream, self.keys.robot_ops, self.keys.lease, f"{root}/sim/")
+        self._reads = (self.keys.sim("body_pose"),)  # under sim/ but a read: no lease (a viewer asks for it)
         self._declared: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
@@ -161,7 +162,7 @@ class ClientTransport:
     def _commanding(self, key: str) -> None:
         """Before a command: hold this robot's lease token (the server grants the lease on the first command
         of a client whose token it sees, and frees it when the token goes)."""
-        if key.startswith(self._commands) and self.keys.robot not in self._shared.tokens:
+        if key.startswith(self._commands) and key not in self._reads and self.keys.robot not in self._shared.tokens:
             with _lock:
                 if self.keys.robot not in self._shared.tokens:
                     self._shared.tokens[self.keys.robot] = self.session.liveliness().declare_token(

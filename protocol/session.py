@@ -211,7 +211,7 @@ def tls_config(tls: TlsFiles, listen: bool, connect: bool) -> dict:
 def access_control(robot: str) -> dict:
     """The router's ``access_control``: default deny; local loopback TCP clients may do anything; a
     certificate whose CN is ``vilc-viewer`` may read (subscribe to state, status and stream — a recorder
-    keeps what was streamed —, query history and info, watch the alive and lease tokens);
+    keeps what was streamed —, query history, info and sim/body_pose, watch the alive and lease tokens);
     ``vilc-commander`` may also command (query skill, sim/**, robot and lease; put on stream; hold a lease
     token under ``lease/**``). A command a viewer sends is dropped by the router: the query gets no reply, the
     put reaches no one.
@@ -234,8 +234,8 @@ def access_control(robot: str) -> dict:
         # history and info queries in, replies out; tokens watched
         rule("read-sub", "ingress", ["declare_subscriber"], [k.state, k.status, k.stream]),
         rule("read-samples", "egress", ["put"], [k.state, k.status, k.stream]),
-        rule("read-query", "ingress", ["query"], [k.history, k.info]),
-        rule("read-reply", "egress", ["reply", "declare_queryable"], [k.history, k.info]),
+        rule("read-query", "ingress", ["query"], [k.history, k.info, k.sim("body_pose")]),
+        rule("read-reply", "egress", ["reply", "declare_queryable"], [k.history, k.info, k.sim("body_pose")]),
         rule("read-tokens", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], tokens),
         rule("read-tokens-out", "egress", ["liveliness_token", "reply"], tokens),
         # command: skill, sim, robot and lease queries, stream puts, a lease token

@@ -390,7 +390,8 @@ class Server:
             reply(codec.encode(sim_pb2.SimReply(ok=False, field=field, reason=reason)))
 
         try:
-            self.lease.check(client, f"sim/{op} request")
+            if op != "body_pose":  # a read (where the objects are): open to viewers, as state is
+                self.lease.check(client, f"sim/{op} request")
         except Refusal as r:
             return refuse(r.field, r.reason)
 

@@ -7,6 +7,7 @@ MuJoCo scene), with the limits of the Franka datasheet (SPEC.md §5) where the U
 from __future__ import annotations
 
 import importlib.metadata
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +58,14 @@ class RobotDescription:
     @property
     def mesh_dir(self) -> Path:
         return self.urdf.parent.parent / "meshes"
+
+    def urdf_text_with_stl_meshes(self) -> str:
+        """The URDF with its mesh URIs made absolute and each visual .dae replaced by the link's collision
+        .stl: what MuJoCo reads (server/backends/scene.py) and what ``vilc view`` draws."""
+        text = self.urdf.read_text()
+        meshes = str(self.mesh_dir)
+        text = re.sub(r"package://[^\"']*?/meshes/visual/([A-Za-z0-9_]+)\.dae", meshes + r"/collision/\1.stl", text)
+        return re.sub(r"package://[^\"']*?/meshes/collision/", meshes + "/collision/", text)
 
 
 def _urdf_limits(urdf: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -54,6 +54,11 @@ def main(argv: list[str] | None = None) -> int:
     rt.add_argument("--robot", default="panda", help="the robot whose keys the access control names")
     rt.add_argument("--insecure", action="store_true", help="allow a network endpoint without TLS (warned)")
     rt.add_argument("--link-lease-ms", type=int, help="Zenoh's link lease [ms] (default 1000)")
+    vw = sub.add_parser("view", help="the arm live in a web page (or a recording played back); --control: an "
+                        "operator's controls")
+    from vilc.tools.view import add_arguments as view_arguments  # argparse only: viser loads when it runs
+
+    view_arguments(vw)
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
                    add_help=False)
     if argv is None:
@@ -80,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
 
         return router.run(args.tls_dir, args.listen, args.connect or ["tcp/127.0.0.1:7447"], args.robot, args.insecure,
                           args.link_lease_ms)
+    if args.command == "view":
+        from vilc.tools import view
+
+        return view.run(args)
     if args.command == "bench":
         from vilc.tools import bench
 

@@ -38,11 +38,7 @@ class SceneNames:
 
 def robot_spec(desc: RobotDescription) -> mujoco.MjSpec:
     """The arm alone: URDF → MjSpec with absolute STL mesh paths."""
-    text = desc.urdf.read_text()
-    meshes = str(desc.mesh_dir)
-    # package:// URIs → absolute paths; visual .dae → the collision .stl of the same link.
-    text = re.sub(r"package://[^\"']*?/meshes/visual/([A-Za-z0-9_]+)\.dae", meshes + r"/collision/\1.stl", text)
-    text = re.sub(r"package://[^\"']*?/meshes/collision/", meshes + "/collision/", text)
+    text = desc.urdf_text_with_stl_meshes()  # package:// URIs → absolute paths; visual .dae → collision .stl
     text = re.sub(
         r"<robot([^>]*)>",
         r'<robot\1><mujoco><compiler discardvisual="false" fusestatic="false" strippath="false"/></mujoco>',
