@@ -559,6 +559,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set mujoco.noise.tau_J_std=0.1 (repeatable)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--viewer", action="store_true", help="open MuJoCo's own window on the simulation where a display "
+                   "exists (synced between ticks at <= 60 Hz); without one, say so and run without it")
     p.add_argument("--print-config", action="store_true", help="print the resulting configuration and exit")
     p.add_argument("--benchmark-empty-loop", type=float, metavar="SECONDS",
                    help="run the realtime clock with no work for SECONDS, print its statistics as JSON, exit")
@@ -633,6 +635,12 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"vilc-server: {exc}", file=sys.stderr)
         return 2
+    if args.viewer:  # MuJoCo's window, where a display exists; synced by the loop thread between ticks
+        from vilc.server.passive_viewer import PassiveViewer
+
+        viewer = PassiveViewer.open(server.backend)
+        if viewer is not None:
+            server.loop.between_ticks = viewer.maybe_sync
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     where = ", ".join([config.listen, *config.network.listen]) + (" (router)" if config.network.router else "")

@@ -199,6 +199,7 @@ class Loop:
         self.busy = busy
         self._commands: deque[Callable[[], None]] = deque()
         self._after_tick: deque[Callable[[], None]] = deque()
+        self.between_ticks: Callable[[], None] | None = None  # e.g. MuJoCo's window's sync (--viewer)
         self._running = True
         self._wait_end = 0
         self.state: RobotState | None = None
@@ -265,6 +266,8 @@ class Loop:
         self.notify()  # publishes the last tick's state: its command is already written
         self._run_after_tick()
         self._run_commands()
+        if self.between_ticks is not None:
+            self.between_ticks()
         if self.backend.paces_itself:
             pass  # the robot's own cycle paces the loop: the backend's read blocks until it
         elif self.clock_mode == "lockstep":
