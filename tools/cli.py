@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
                        "fast a dead client or server is noticed; fuzz: hostile messages on every key while a client "
                        "holds the arm)")
     b.add_argument("what", choices=["loop", "skills", "record", "model", "router", "libfranka", "inertia", "faults",
-                                    "fuzz", "all"], nargs="?", default="loop")
+                                    "fuzz", "view", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     b.add_argument("--messages", type=int, default=100_000, help="fuzz: hostile messages to send (default 100000)")
@@ -89,6 +89,10 @@ def main(argv: list[str] | None = None) -> int:
         from vilc.tools import view
 
         return view.run(args)
+    if args.command == "bench" and args.what == "view":  # what a vilc view page costs the tick (not in "all")
+        from vilc.tools.view import bench as view_bench
+
+        return view_bench.run(args.seconds, args.json_path)
     if args.command == "bench":
         from vilc.tools import bench
 

@@ -42,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control", action="store_true", help="operator controls: take the commander lease while a page "
                    "is open (gizmo, stiffness sliders, guide / hold / stop / home)")
     p.add_argument("--rate", type=float, default=30.0, help="frames a second (default 30)")
+    p.add_argument("--camera", default="cell", choices=["cell", "closeup"], help="the page's first view: the whole "
+                   "cell, or close to the Duplo bricks")
     p.add_argument("--tls", help="this workstation's certificate folder (vilc certs), for a server on another machine")
     p.add_argument("--insecure", action="store_true", help="reach a server on another machine without TLS (warned)")
 
@@ -56,12 +58,12 @@ def run(args: argparse.Namespace) -> int:
     if args.recording:
         from vilc.tools.view.replay import Replay
 
-        view = Replay(args.recording, args.host, args.port, args.rate)
+        view = Replay(args.recording, args.host, args.port, args.rate, camera=args.camera)
     else:
         from vilc.tools.view.live import LiveView
 
         view = LiveView(args.connect, args.robot, args.host, args.port, control=args.control, tls=args.tls,
-                        insecure=args.insecure, rate_hz=args.rate)
+                        insecure=args.insecure, rate_hz=args.rate, camera=args.camera)
     print(view.url, flush=True)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: view.stop())

@@ -76,14 +76,15 @@ class LiveView:
     """The page of one live robot. ``run()`` draws until ``stop()``; ``url`` is where it is served."""
 
     def __init__(self, connect: str, robot: str = "panda", host: str = "127.0.0.1", port: int = 8080, *,
-                 control: bool = False, tls=None, insecure: bool = False, rate_hz: float = 30.0) -> None:
+                 control: bool = False, tls=None, insecure: bool = False, rate_hz: float = 30.0,
+                 camera: str = "cell") -> None:
         self.arm = Arm(robot, connect, tls=tls, insecure=insecure, timeout=10.0)
         self.rate_hz = rate_hz
         config = json.loads(self.arm.info.config_json or "{}")
         self.duplo = self.arm.info.backend == "mujoco" and config.get("mujoco", {}).get("scene") == "duplo"
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.url = f"http://{host}:{self.server.get_port()}"
-        self.scene = ArmScene(self.server, robot, self.duplo)
+        self.scene = ArmScene(self.server, robot, self.duplo, camera)
         self.tap = StateTap()
         self.arm.transport.subscribe(self.arm.keys.state, self.tap)
         self._sim = Sim(robot, connect, tls=tls, insecure=insecure) if self.duplo else None

@@ -23,7 +23,8 @@ class Replay:
     """A recording on a page. ``t`` [s] is the time from the recording's first state; :meth:`seek` shows
     the state recorded at (or just before) a time; :meth:`run` plays it at the chosen speed."""
 
-    def __init__(self, path: str | Path, host: str = "127.0.0.1", port: int = 8080, rate_hz: float = 30.0) -> None:
+    def __init__(self, path: str | Path, host: str = "127.0.0.1", port: int = 8080, rate_hz: float = 30.0,
+                 camera: str = "cell") -> None:
         self.rec = load(path)
         cols = self.rec.state
         if cols["seq"].size == 0:
@@ -38,7 +39,7 @@ class Replay:
         self.rate_hz = rate_hz
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.url = f"http://{host}:{self.server.get_port()}"
-        self.scene = ArmScene(self.server, robot, duplo)
+        self.scene = ArmScene(self.server, robot, duplo, camera)
         self._names = {s.skill_id: s.name for s in self.rec.statuses}
         running = (common_pb2.SKILL_RUNNING, common_pb2.SKILL_STATE_UNSPECIFIED)
         self._ends = [(s.end_seq, s) for s in self.rec.statuses if s.state not in running]
