@@ -83,6 +83,26 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = ""
     return msg
 
 
+#: each reply type's flag: false means refused, with ``field`` and ``reason`` saying what and why
+REPLY_FLAG: dict[type[Message], str] = {skill_pb2.SkillReply: "accepted", sim_pb2.SimReply: "ok",
+                                        robot_pb2.RobotReply: "ok", lease_pb2.LeaseReply: "granted"}
+
+
+def refusal_of(reply: Message) -> tuple[str, str] | None:
+    """(field, reason) of a refused reply — a SkillReply, SimReply, RobotReply, LeaseReply, or the
+    ``Refusal`` of an error reply — or None when ``reply`` grants what was asked."""
+    if isinstance(reply, common_pb2.Refusal):
+        return reply.field, reply.reason
+    if getattr(reply, REPLY_FLAG[type(reply)]):
+        return None
+    return reply.field, reply.reason  # type: ignore[attr-defined]
+
+
+def refusal_bytes(field: str, reason: str) -> bytes:
+    """An encoded ``Refusal`` (the payload of an error reply): field first, then reason."""
+    return encode(common_pb2.Refusal(field=field, reason=reason))
+
+
 def model_hash(model: model_pb2.ImpedanceModel) -> str:
     """sha256 of an ImpedanceModel's content (every field but ``content_hash`` and the version),
     serialized deterministically: the exporter writes it, the server checks it."""
@@ -314,6 +334,35 @@ def state_seq(data: bytes) -> int | None:
     if len(data) != LAYOUT.size or data[:_SEQ_OFFSET] != _SEQ_PREFIX:
         return None
     return int.from_bytes(data[_SEQ_OFFSET:_SEQ_OFFSET + 8], "little")
+
+
+_WALL_OFFSET = LAYOUT.slots["wall_time"].offset
+
+
+def state_seq_and_wall_time(data: bytes) -> tuple[int, float]:
+    """The ``seq`` and ``wall_time`` [s] of an encoded State: read in place from this side's fixed
+    layout (its tags checked), decoded from any other encoding; raises CodecError for bytes that
+    are no State."""
+    seq = state_seq(data)
+    if seq is not None:
+        return seq, float(np.frombuffer(data, "<f8", 1, _WALL_OFFSET)[0])
+    msg = decode(state_pb2.State, data, what="state")
+    return msg.seq, msg.wall_time
+
+
+def copy(msg: M) -> M:
+    """A deep copy of ``msg`` (so that a network thread encodes its own, never a shared one)."""
+    out = type(msg)()
+    out.CopyFrom(msg)
+    return out
+
+
+def sim_state_reply(record: bytes | None) -> bytes:
+    """An encoded ``SimReply(ok=True)`` carrying the fixed-layout State ``record`` (None: no state yet)."""
+    msg = sim_pb2.SimReply(ok=True)
+    if record is not None:
+        msg.state.CopyFrom(decode(state_pb2.State, record, what="state record"))
+    return encode(msg)
 
 
 def record_seqs(records: np.ndarray) -> np.ndarray:

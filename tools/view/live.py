@@ -91,22 +91,26 @@ class LiveView:
         self._stop = threading.Event()
         self._compute = deque(maxlen=5000)  # the last 5 s of tick compute [µs], for the panel's p99
         self.fps = 0.0
+        self._skill_shown = 0  # the skill the page shows running, and the last one that ended
+        self._ended = 0
         self.operator = Operator(self) if control else None
 
     # ------------------------------------------------------------------ the panel's skill line
     def skill_info(self, row: dict) -> dict:
+        """The panel's skill line: the running skill's name and state, and how the last one ended."""
         sid = int(row["skill_id"])
+        if sid != self._skill_shown:  # the previous skill ended: its status tells how
+            if self._skill_shown:
+                self._ended = self._skill_shown
+            self._skill_shown = sid
         result = self.arm.skill_result(sid) if sid else None
         info = {"name": result.name if result else ("idle (holding)" if sid == 0 else f"skill {sid}"),
                 "state": drawing_state(row)}
-        ended = [r for r in self.arm._results.values() if r.finished]  # the newest ended skill's reason
-        if ended:
-            newest = max(ended, key=lambda r: r.skill_id)
-            info["reason"] = f"{newest.name} {newest.state}: {newest.reason}" + (
-                f" ({newest.detail})" if newest.detail else "")
+        ended = self.arm.skill_result(self._ended) if self._ended else None
+        if ended is not None and ended.finished:
+            info["reason"] = f"{ended.name} {ended.state}: {ended.reason}" + (f" ({ended.detail})" if ended.detail else "")
         if self._compute:
             info["tick_p99"] = f"{np.percentile(np.fromiter(self._compute, float), 99):.0f}"
-        info["fps"] = self.fps
         return info
 
     # ------------------------------------------------------------------ loops
