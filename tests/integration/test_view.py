@@ -115,7 +115,8 @@ def test_page_shows_the_arm_moving_without_commanding(server, chrome, artifacts)
         browser.stop_view(proc)
 
 
-def test_control_takes_the_lease_and_the_slider_sets_the_stiffness(server, chrome, artifacts):
+def test_control_takes_the_lease_and_the_slider_sets_the_stiffness(server, artifacts):
+    chrome = browser.driver(1400, 900)  # a browser of its own: quitting it closes the page for sure
     proc, url = browser.start_view(["--connect", server.endpoint, "--port", "0", "--control"],
                                     artifacts / "view_control.log")
     with Arm(connect=server.endpoint) as reader:  # reads only: never takes the lease
@@ -142,7 +143,7 @@ def test_control_takes_the_lease_and_the_slider_sets_the_stiffness(server, chrom
             assert np.allclose(K[:3], 3000.0), f"the server's stiffness is {K[:3]} after the slider went to 3000"
             assert reader.skill_result(reader.state.skill_id).name == "operator"
             # closing the page gives the lease back, and the arm holds
-            chrome.get("about:blank")
+            chrome.quit()
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline and (reader.lease.event != lease_pb2.LEASE_RELEASED
                                                    or reader.state.skill_id != 0):
@@ -151,6 +152,7 @@ def test_control_takes_the_lease_and_the_slider_sets_the_stiffness(server, chrom
             assert reader.state.skill_id == 0  # the idle skill holds the arm
             assert proc.poll() is None  # the viewer runs on, without the lease
         finally:
+            chrome.quit()
             browser.stop_view(proc)
 
 

@@ -3,6 +3,7 @@ server without a display says so and runs."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import pytest
@@ -58,3 +59,33 @@ def test_without_a_display_the_server_says_so_and_runs(lockstep_server, monkeypa
         assert arm.get_joints()[0] == pytest.approx(0.2, abs=1e-3)
     assert "--viewer: no display here" in server.log()
     assert server.alive()
+
+
+def test_with_a_display_the_window_opens_and_the_server_runs(lockstep_server, monkeypatch):
+    """On a virtual display (Xvfb, started and stopped here by its PID): MuJoCo's window opens and the
+    loop runs on with it, syncing it between ticks."""
+    import shutil
+    import subprocess
+
+    from vilc.client import Arm
+
+    xvfb = shutil.which("Xvfb")
+    assert xvfb, "this test needs Xvfb (Debian's xvfb package; .ci/run installs it)"
+    display = f":{100 + os.getpid() % 800}"
+    proc = subprocess.Popen([xvfb, display, "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        assert proc.poll() is None, "Xvfb did not start"
+        monkeypatch.setenv("DISPLAY", display)
+        server = lockstep_server(extra=["--viewer", "--log-level", "info"])
+        with Arm(connect=server.endpoint) as arm:
+            arm.goto_joints([0.2, -0.6, 0.0, -2.2, 0.0, 1.6, 0.8], duration=0.5)
+            assert arm.get_joints()[0] == pytest.approx(0.2, abs=1e-3)
+            seq = arm.state.seq
+            arm.wait_for_state(seq + 500, timeout=30.0)  # the loop keeps ticking with the window open
+        assert f"MuJoCo's window is open on display {display}" in server.log(), server.log()[-2000:]
+        assert server.alive()
+    finally:
+        proc.terminate()
+        proc.wait(10)

@@ -190,6 +190,7 @@ class Operator:
         self.target: np.ndarray | None = None  # the last target sent (4x4)
         self._want = False  # the operator touched the gizmo or a slider: stream
         self.holding = False  # a page is open and the lease was granted: the page may command
+        self._granted = False  # the lease was granted and not given back yet
         self._last_send = 0.0
         lockstep = self.arm.info.clock == "lockstep"
         # lockstep runs faster than the wall clock: a stream timeout counts simulated time
@@ -247,7 +248,7 @@ class Operator:
             self._banner(False, str(exc))
             return False
         with self._lock:
-            self.holding = True
+            self.holding = self._granted = True
         self._banner(True)
         return True
 
@@ -255,10 +256,13 @@ class Operator:
         with self._lock:
             self.holding = self._want = False  # no command after this (the first one would take the lease again)
             self._end_stream()
+        if not self._granted:
+            return
+        self._granted = False
         try:
             self.arm.release_control()
             log.info("released the lease: %s", why)
-        except VilcError as exc:  # not held (never granted, or taken over): nothing to give back
+        except Exception as exc:  # not held (taken over), or the connection is gone: nothing to give back
             log.info("releasing the lease (%s): %s", why, exc)
         self._banner(False, why)
 
