@@ -18,7 +18,7 @@ def _spd(rng, eig) -> np.ndarray:
 
 def test_ellipsoid_axes_are_K_eigenvectors_with_lengths_from_the_eigenvalues(rng):
     for _ in range(50):
-        eig = rng.uniform(100.0, 3000.0, 3)  # all above the drawn minimum (3 mm: 60 N/m)
+        eig = rng.uniform(100.0, 3000.0, 3)  # all above the drawn minimum (3 mm: 38 N/m)
         Kt = _spd(rng, eig)
         K = np.zeros((6, 6))
         K[:3, :3], K[3:, 3:] = Kt, np.diag([30.0, 40.0, 50.0])
@@ -37,7 +37,7 @@ def test_ellipsoid_axes_are_K_eigenvectors_with_lengths_from_the_eigenvalues(rng
 
 def test_ellipsoid_of_a_diagonal_stiffness_and_of_none():
     e = drawing.stiffness_ellipsoid(np.diag([200.0, 800.0, 2000.0, 30, 30, 30]))
-    np.testing.assert_allclose(e.lengths, [0.01, 0.04, 0.1])
+    np.testing.assert_allclose(e.lengths, np.array([200.0, 800.0, 2000.0]) * drawing.ELLIPSOID_M_PER_N_PER_M)
     np.testing.assert_allclose(np.abs(e.axes), np.eye(3), atol=1e-12)
     zero = drawing.stiffness_ellipsoid(np.zeros(36))  # a joint-space skill: no Cartesian stiffness
     np.testing.assert_allclose(zero.lengths, drawing.ELLIPSOID_MIN_AXIS_M)

@@ -11,12 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 from vilc.protocol import geometry
 
-#: ellipsoid semi-axis per unit of translational stiffness [m per N/m]: 1000 N/m draws a 5 cm semi-axis
-ELLIPSOID_M_PER_N_PER_M = 5e-5
+#: ellipsoid semi-axis per unit of translational stiffness [m per N/m]: 1000 N/m draws an 8 cm semi-axis
+ELLIPSOID_M_PER_N_PER_M = 8e-5
 #: the shortest semi-axis drawn [m], so that a zero stiffness (guide mode) stays visible as a disc
 ELLIPSOID_MIN_AXIS_M = 0.003
-#: arrow length per newton of the estimated external force [m/N]: 10 N draws 5 cm
-ARROW_M_PER_N = 0.005
+#: arrow length per newton of the estimated external force [m/N]: 10 N draws 10 cm
+ARROW_M_PER_N = 0.01
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,8 @@ def _wait_drawn(d, seq: int, timeout: float = 60.0) -> None:
 def make(out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     shots = []
-    with EmbeddedServer(clock="lockstep", scene="duplo") as server, Arm(connect=server.endpoint) as arm, \
+    # the clock stays held while the page catches up (a software-rendered page takes seconds a frame here)
+    with EmbeddedServer(clock="lockstep", scene="duplo", extra=["--set", "step_lease_s=300"]) as server, Arm(connect=server.endpoint) as arm, \
             Sim(connect=server.endpoint) as sim:
         task = Task.from_sim(arm, sim)
         above = task.goal.copy()

@@ -37,7 +37,7 @@ class ArmScene:
     of state columns); the caller decides how often (≥ 30 Hz live)."""
 
     #: camera views (position, look-at) [m]: the whole cell, or close to the Duplo bricks
-    CAMERAS = {"cell": ((1.25, -0.95, 0.75), (0.35, 0.0, 0.3)), "closeup": ((0.78, -0.32, 0.22), (0.5, 0.0, 0.07))}
+    CAMERAS = {"cell": ((1.25, -0.95, 0.75), (0.35, 0.0, 0.3)), "closeup": ((0.92, -0.48, 0.22), (0.48, 0.0, 0.09))}
 
     def __init__(self, server: viser.ViserServer, robot: str = "panda", duplo: bool = False,
                  camera: str = "cell") -> None:
@@ -63,7 +63,7 @@ class ArmScene:
         self.ellipsoid = scene.add_icosphere("/stiffness", radius=1.0, subdivisions=3, color=(60, 170, 90),
                                              opacity=0.35, scale=(0.01, 0.01, 0.01))
         self.arrow = scene.add_arrows("/wrench", points=np.zeros((1, 2, 3), np.float32), colors=(230, 40, 30),
-                                      shaft_radius=0.004, head_radius=0.010, head_length=0.02)
+                                      shaft_radius=0.005, head_radius=0.012, head_length=0.025)
         self.bricks: dict[str, viser.FrameHandle] = {}
         if duplo:
             self._add_bricks()
