@@ -79,7 +79,11 @@ def wait_for(d, script: str, timeout: float = 60.0, what: str = "the page"):
 
 
 def open_page(d, url: str, timeout: float = 90.0) -> None:
-    """Load the page and wait until it draws states (the stamp carries a seq) and its 3D canvas exists."""
+    """Load the page and wait until it draws states (the stamp carries a seq) and its 3D canvas exists.
+    The console's earlier messages (a previous page's, such as its websocket retrying a stopped viewer) are
+    dropped first, so :func:`console_errors` reports this page's own."""
+    d.get("about:blank")
+    d.get_log("browser")
     d.get(url)
     wait_for(d, "document.getElementById('vilc-stamp') && parseInt(document.getElementById('vilc-stamp').dataset.seq) > 0",
              timeout, "the state stamp")

@@ -111,6 +111,7 @@ class LiveView:
             info["reason"] = f"{ended.name} {ended.state}: {ended.reason}" + (f" ({ended.detail})" if ended.detail else "")
         if self._compute:
             info["tick_p99"] = f"{np.percentile(np.fromiter(self._compute, float), 99):.0f}"
+        info["fps"] = self.fps
         return info
 
     # ------------------------------------------------------------------ loops

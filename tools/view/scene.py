@@ -175,7 +175,8 @@ def status_markdown(row: dict, info: dict) -> str:
              + (f" · ended: {esc(info['reason'])}" if info.get("reason") else ""),
              f"**tick** {float(row['compute_ns']) / 1e3:.0f} µs · p99 {esc(info.get('tick_p99', '–'))} µs · "
              f"deadline misses {int(row['deadline_misses'])}",
-             f"**time** {float(row['time']):.3f} s · seq {int(row['seq'])}"]
+             f"**time** {float(row['time']):.3f} s · seq {int(row['seq'])}"
+             + (f" · page {info['fps']:.0f} frames/s" if info.get("fps") else "")]
     clips = [f"{k.replace('_', ' ')} {int(row['safety.' + k])}" for k in _SAFETY_SHOWN if int(row["safety." + k])]
     lines.append("**safety clips** " + (", ".join(clips) if clips else "none"))
     return "  \n".join(lines)
