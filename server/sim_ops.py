@@ -76,7 +76,8 @@ class SimOps:
     def handle(self, op: str, payload: bytes, reply: Reply, client: str | None = None) -> None:
         """Answer one ``sim/<op>`` query (a network thread)."""
         try:
-            self.lease.check(client, f"sim/{op} request")
+            if op != "body_pose":  # a read (where the objects are): open to viewers, as state is
+                self.lease.check(client, f"sim/{op} request")
         except Refusal as r:
             return reply(refusing(r.field, r.reason))
         if not self.backend.simulated:

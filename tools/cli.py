@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
                        "fast a dead client or server is noticed; fuzz: hostile messages on every key while a client "
                        "holds the arm; sim: the lockstep clock's simulated seconds per wall second, and vilc duplo's phases)")
     b.add_argument("what", choices=["loop", "skills", "record", "model", "router", "libfranka", "inertia", "faults",
-                                    "fuzz", "sim", "all"], nargs="?", default="loop")
+                                    "fuzz", "sim", "view", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     b.add_argument("--messages", type=int, default=100_000, help="fuzz: hostile messages to send (default 100000)")
@@ -58,6 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     rt.add_argument("--robot", default="panda", help="the robot whose keys the access control names")
     rt.add_argument("--insecure", action="store_true", help="allow a network endpoint without TLS (warned)")
     rt.add_argument("--link-lease-ms", type=int, help="Zenoh's link lease [ms] (default 1000)")
+    vw = sub.add_parser("view", help="the arm live in a web page (or a recording played back); --control: an "
+                        "operator's controls")
+    from vilc.tools.view import add_arguments as view_arguments  # argparse only: viser loads when it runs
+
+    view_arguments(vw)
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
                    add_help=False)
     sub.add_parser("rl", help="RL on the impedance from imitation: sweep, train, evaluate, report (vilc rl --help; "
@@ -90,6 +95,14 @@ def main(argv: list[str] | None = None) -> int:
 
         return router.run(args.tls_dir, args.listen, args.connect or [DEFAULT_ENDPOINT], args.robot, args.insecure,
                           args.link_lease_ms)
+    if args.command == "view":
+        from vilc.tools import view
+
+        return view.run(args)
+    if args.command == "bench" and args.what == "view":  # what a vilc view page costs the tick (not in "all")
+        from vilc.tools.view import bench as view_bench
+
+        return view_bench.run(args.seconds, args.json_path)
     if args.command == "bench":
         from vilc.tools import bench
 
