@@ -12,9 +12,8 @@ import numpy.typing as npt
 
 from vilc.client import poses
 from vilc.client.arm import open_arms
-from vilc.client.errors import ProtocolError, refusal
 from vilc.client.state import ArmState
-from vilc.client.transport import ClientTransport
+from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, geometry, sim_pb2
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -30,22 +29,20 @@ class Sim:
         self.keys = self._t.keys
 
     def _call(self, op: str, req: sim_pb2.SimRequest, timeout: float = SIM_TIMEOUT_S) -> sim_pb2.SimReply:
-        data = self._t.query(self.keys.sim(op), codec.encode(req), timeout)
-        try:
-            reply = codec.decode(sim_pb2.SimReply, data, what=f"sim/{op} reply")
-        except codec.CodecError as exc:
-            raise ProtocolError(str(exc)) from None
-        if not reply.ok:
-            raise refusal(reply.reason, reply.field)
-        return reply
+        return decode_reply(sim_pb2.SimReply, self._t.query(self.keys.sim(op), codec.encode(req), timeout),
+                            f"sim/{op} reply")
 
     def _state(self, reply: sim_pb2.SimReply, arms=()) -> ArmState | None:
         """The state a reply carries, handed first to this process's open arms on the same server."""
         if not reply.HasField("state"):
             return None
+        taker = None
         for arm in {*arms, *open_arms(self.connect, self.robot)}:
-            arm.accept_state(reply.state)
-        return ArmState.from_message(reply.state)
+            if arm.accept_state(reply.state) and taker is None:
+                taker = arm
+        # an arm's own reading of it (decoded once per state, however often it is read: a stepped
+        # client reads every step's state twice, and a decode costs about 0.3 ms)
+        return taker.state if taker is not None else ArmState.from_message(reply.state)
 
     def reset(self, joints: npt.ArrayLike | None = None, *, keep_objects: bool = False,
               seed: int | None = None) -> ArmState | None:
