@@ -38,9 +38,10 @@ def run_ray(jobs: list[tuple[str, tuple, list[int]]], workers: int, cfg: T.TaskC
                 for s, m in zip(part, ray.get(ref)):
                     by_seed[name][s] = m
         finally:
+            # each actor stops its own server (by its PID) before it is killed; generous on a loaded machine
             for actor in actors:
                 try:
-                    ray.get(actor.close.remote(), timeout=60)
+                    ray.get(actor.close.remote(), timeout=300)
                 finally:
                     ray.kill(actor)
         return {name: [by_seed[name][s] for s in seeds] for name, _, seeds in jobs}
