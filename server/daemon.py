@@ -14,11 +14,8 @@ import json
 import logging
 import os
 import signal
-import subprocess
 import sys
 import time
-from importlib import metadata
-from pathlib import Path
 
 import numpy as np
 
@@ -33,6 +30,7 @@ from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
 from vilc.server.lease import Holder, Lease
 from vilc.server.loop import Loop
+from vilc.server.provenance import git_revision, package_version
 from vilc.server.robot_ops import RobotOps
 from vilc.server.sim_ops import SimOps
 from vilc.server.skills import build as build_mod
@@ -46,26 +44,6 @@ from vilc.server.transport import Handlers, ServerTransport
 log = logging.getLogger("vilc.server")
 
 HISTORY_CHUNK = 256  # states per history reply
-
-
-def package_version() -> str:
-    try:
-        return metadata.version("vilc")
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
-
-
-def git_revision() -> str:
-    here = Path(__file__).resolve().parent
-    try:
-        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=2)
-        if out.returncode == 0:
-            dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain"], capture_output=True, text=True,
-                                   timeout=2).stdout.strip()
-            return out.stdout.strip() + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return ""
 
 
 class Server:
