@@ -4,11 +4,22 @@ them by their own PIDs (tools.embedded.EmbeddedServer)."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """Fill numba's cache once, before any test starts a server: a cold compile of every kernel takes
+    10-60 s of a fresh clone's first server start (the CPU of a whole machine on a slow one), which
+    would otherwise land in whichever test came first, inside its start-up timeout."""
+    subprocess.run([sys.executable, "-c", "from vilc.server import kernels; kernels.warm_up()"], check=True,
+                   timeout=1200)
 
 JOINT_ATOL = 1e-3  # rad: goto_joints final error (issue acceptance)
 
