@@ -11,6 +11,7 @@ import pytest
 
 from vilc.protocol import common_pb2, geometry, skill_pb2
 from vilc.server import config as config_mod
+from vilc.server import kernels
 from vilc.server import description
 from vilc.server.backends.duplo import GEOMETRY as G
 from vilc.server.backends.duplo import add_duplo
@@ -40,6 +41,7 @@ class PressRig:
         cfg = config_mod.load(overrides=[{"mujoco": {"scene": "duplo", "noise": {"tau_J_std": 0.0, "q_std": 0.0,
                                                                                "dq_std": 0.0}}}])
         cfg.mujoco.gripper_width = min(cfg.mujoco.gripper_width, G.grip_width)  # as the server does
+        kernels.configure(cfg.kernels)  # as the server does, before anything of the tick is built
         desc = description.panda()
         self.backend = MujocoBackend(desc, cfg, add_duplo)
         model = self.backend.make_model(cfg.mujoco.gripper_width)
@@ -85,7 +87,7 @@ def _above_the_seat() -> PressRig:
     return rig
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(600)  # a sanity bound: ~10 s of CPU, but the shared machine may be 20x oversubscribed
 def test_a_slow_push_meets_the_press_fits_forces():
     r = _above_the_seat().push(G.seated_tcp - [0.0, 0.0, 0.030], 10.0, 800.0, 10000)
     depth, force, _ = r.T
@@ -95,7 +97,7 @@ def test_a_slow_push_meets_the_press_fits_forces():
         assert force[i] == pytest.approx(expected, rel=RTOL), f"{mm} mm before seated"
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(600)  # a sanity bound: ~10 s of CPU, but the shared machine may be 20x oversubscribed
 def test_a_push_at_the_experiments_pace_peaks_and_seats_as_before():
     r = _above_the_seat().push(G.seated_tcp - [0.0, 0.0, 0.030], 1.0, 800.0, 2000)
     depth, force, estimate = r.T
