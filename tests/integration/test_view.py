@@ -141,7 +141,10 @@ def test_control_takes_the_lease_and_the_slider_sets_the_stiffness(server, artif
             K = reader.state.K.diagonal()
             browser.screenshot(chrome, artifacts / "control.png")
             assert np.allclose(K[:3], 3000.0), f"the server's stiffness is {K[:3]} after the slider went to 3000"
-            assert reader.skill_result(reader.state.skill_id).name == "operator"
+            sid, deadline = reader.state.skill_id, time.monotonic() + 10
+            while reader.skill_result(sid) is None and time.monotonic() < deadline:  # its status may trail the state
+                time.sleep(0.05)
+            assert reader.skill_result(sid).name == "operator"
             # closing the page gives the lease back, and the arm holds
             chrome.quit()
             deadline = time.monotonic() + 30
