@@ -49,7 +49,7 @@ def summarize(name: str, runs: list[dict]) -> dict:
             "mean_force_n": float(np.mean([r["mean_force_n"] for r in runs])),
             "deviation_m": float(np.mean([r["deviation_m"] for r in runs])),
             "deviation_max_m": float(np.max([r["deviation_m"] for r in runs])),
-            "insertion_time_s": float(np.mean([r["insertion_time_s"] for r in ok])) if ok else float("nan"),
+            "insertion_time_s": float(np.nanmean([r["insertion_time_s"] for r in ok])) if ok else float("nan"),
             "wall_rate": float(np.mean([r["wall"] for r in runs])),
             "guard_clips": int(np.sum([r["guard_clips"] for r in runs])),
             "tick_p99_us": float(np.median([r["tick_p99_us"] for r in runs])),
