@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from vilc.protocol.keys import DEFAULT_ENDPOINT
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="vilc", description="vilc tools: first move, Duplo pipeline, benchmarks.")
@@ -17,7 +19,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", required=True, help="the .mcap file to write")
     r.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
     r.add_argument("--robot", default="panda")
-    r.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the server's endpoint")
+    r.add_argument("--connect", default=DEFAULT_ENDPOINT, help="the server's endpoint")
     r.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
     b = sub.add_parser("bench", help="timings of the running system beside a baseline of the same run "
                        "(libfranka: the FR3 backend against franky-sim, in a private network namespace; inertia: when "
@@ -25,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
                        "fast a dead client or server is noticed; fuzz: hostile messages on every key while a client "
                        "holds the arm; sim: the lockstep clock's simulated seconds per wall second, and vilc duplo's phases)")
     b.add_argument("what", choices=["loop", "skills", "record", "model", "router", "libfranka", "inertia", "faults",
-                                    "fuzz", "sim", "all"], nargs="?", default="loop")
+                                    "fuzz", "sim", "view", "all"], nargs="?", default="loop")
     b.add_argument("--seconds", type=float, default=20.0)
     b.add_argument("--json", dest="json_path", help="also write the results to this file")
     b.add_argument("--messages", type=int, default=100_000, help="fuzz: hostile messages to send (default 100000)")
@@ -56,6 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     rt.add_argument("--robot", default="panda", help="the robot whose keys the access control names")
     rt.add_argument("--insecure", action="store_true", help="allow a network endpoint without TLS (warned)")
     rt.add_argument("--link-lease-ms", type=int, help="Zenoh's link lease [ms] (default 1000)")
+    vw = sub.add_parser("view", help="the arm live in a web page (or a recording played back); --control: an "
+                        "operator's controls")
+    from vilc.tools.view import add_arguments as view_arguments  # argparse only: viser loads when it runs
+
+    view_arguments(vw)
     sub.add_parser("duplo", help="the thesis's experiment: teach, execute, train, evaluate (vilc duplo --help)",
                    add_help=False)
     sub.add_parser("rl", help="RL on the impedance from imitation: sweep, train, evaluate, report (vilc rl --help; "
@@ -86,8 +93,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "router":
         from vilc.tools import router
 
-        return router.run(args.tls_dir, args.listen, args.connect or ["tcp/127.0.0.1:7447"], args.robot, args.insecure,
+        return router.run(args.tls_dir, args.listen, args.connect or [DEFAULT_ENDPOINT], args.robot, args.insecure,
                           args.link_lease_ms)
+    if args.command == "view":
+        from vilc.tools import view
+
+        return view.run(args)
+    if args.command == "bench" and args.what == "view":  # what a vilc view page costs the tick (not in "all")
+        from vilc.tools.view import bench as view_bench
+
+        return view_bench.run(args.seconds, args.json_path)
     if args.command == "bench":
         from vilc.tools import bench
 

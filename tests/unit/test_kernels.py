@@ -63,7 +63,7 @@ def both(build):
         c = build()
     with path("reference"):
         r = build()
-    assert c._fast and not r._fast  # noqa: SLF001 (the paths really differ)
+    assert c._fast and not r._fast  # the paths really differ
     return c, r
 
 
@@ -108,6 +108,40 @@ def rotation(rng, angle=None) -> np.ndarray:
     return pin.exp3(axis * (rng.uniform(0, math.pi) if angle is None else angle))
 
 
+# ---------------------------------------------------------------------------------------------------- cache
+_CACHE_PROBE = """
+import json, os
+from vilc.server.kernels import torque
+torque._warm()
+d = torque.filter_torque
+print(json.dumps({"dir": os.environ["NUMBA_CACHE_DIR"], "hits": sum(d.stats.cache_hits.values()),
+                  "misses": sum(d.stats.cache_misses.values())}))
+"""
+
+
+def test_the_kernel_cache_is_the_users_and_survives_between_runs(tmp_path):
+    """Without NUMBA_CACHE_DIR the cache is $XDG_CACHE_HOME/vilc/numba (not the package's folder, which may
+    not be writable); the first run compiles into it, the next one loads from it."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    root = Path(__file__).resolve().parents[2]
+    runs = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", _CACHE_PROBE], cwd=root, env=env, capture_output=True, text=True,
+                             timeout=300)
+        assert out.returncode == 0, out.stderr[-3000:]
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    assert runs[0]["dir"] == str(tmp_path / "vilc" / "numba")
+    assert runs[0]["misses"] >= 1 and runs[0]["hits"] == 0  # compiled, into the user's cache
+    assert any((tmp_path / "vilc" / "numba").rglob("*.nbi"))
+    assert runs[1]["misses"] == 0 and runs[1]["hits"] >= 1  # loaded from it
+
+
 # ---------------------------------------------------------------------------------------------------- model
 @pytest.fixture(scope="module")
 def models():
@@ -136,6 +170,52 @@ def test_model_outputs_and_dynamics(models, seed):
     cond = np.linalg.cond(mr.Lambda_inv)
     assert_close(mc.Lambda_inv, mr.Lambda_inv, what="Lambda_inv")
     assert_close(mc.Lambda, mr.Lambda, TOL * cond, what=f"Lambda (cond {cond:.3g})")
+
+
+def test_libfranka_models_operational_inertia(models):
+    """The real arm's model (M and J from libfranka's Model, here a stand-in that reports the URDF's): Lambda
+    and M^-1 J^T on both paths, J̇ q̇ (its own finite difference) untouched by the kernel."""
+    from types import SimpleNamespace
+
+    from vilc.server.backends.base import RobotState
+    from vilc.server.backends.libfranka_model import LibfrankaModel
+
+    urdf = models[1]
+    state = RobotState()
+
+    class Dynamics:  # libfranka's flat column-major lists
+        def mass(self, raw):
+            return urdf.M.T.ravel().tolist()
+
+        def zero_jacobian(self, raw):
+            return urdf.J.T.ravel().tolist()
+
+        def coriolis(self, raw):
+            return urdf.coriolis.tolist()
+
+        def gravity(self, raw):
+            return urdf.gravity.tolist()
+
+    out = []
+    for mode in ("compiled", "reference"):
+        with path(mode):
+            src = SimpleNamespace(state=state, raw_state=None, dynamics=Dynamics())
+            m = LibfrankaModel(PANDA, src)
+        for k in range(3):
+            q, dq = _posture(k)
+            urdf.update(q, dq, k)
+            state.q[:], state.dq[:] = q, dq
+            src.raw_state = SimpleNamespace(O_T_EE=np.eye(4).ravel().tolist(), F_T_EE=np.eye(4).ravel().tolist(),
+                                            time=SimpleNamespace(to_sec=lambda k=k: 0.001 * k))
+            m.update(state.q, state.dq, k)
+            m.dynamics()
+            assert m.from_robot
+            out.append((m.Lambda.copy(), m.Minv_Jt.copy(), m.dJ_dq.copy(), np.linalg.cond(m.Lambda_inv)))
+    for (Lc, Mc, dc, _), (Lr, Mr, dr, cond) in zip(out[:3], out[3:]):
+        assert_close(Mc, Mr, what="Minv_Jt")
+        assert_close(Lc, Lr, TOL * cond, what="Lambda")
+        assert np.array_equal(dc, dr)  # the finite difference's, the same arithmetic on both paths
+    assert np.abs(out[2][2]).max() > 0  # the difference was taken
 
 
 def test_model_with_nan_joints_gives_nan_as_the_reference(models):
@@ -264,14 +344,11 @@ def _impedance(rng, diagonal, nan=False):
 @given(seed=SEEDS, diagonal=st.booleans(), rise=st.booleans(), floor=st.booleans(), nan=st.booleans())
 @example(seed=0, diagonal=True, rise=True, floor=True, nan=False)
 def test_stiffness_and_damping_limits(seed, diagonal, rise, floor, nan):
-    rng = np.random.default_rng(seed)
     sc, sr = both(lambda: Safety(PANDA, CFG.safety, 0.001))
     for s in (sc, sr):
         s.new_skill(rise, floor)
     for step in range(4):  # the rise limit acts from the second tick of a skill
-        r = np.random.default_rng([seed, step])
-        ic, ir = _impedance(r, diagonal, nan and step == 3), _impedance(np.random.default_rng([seed, step]),
-                                                                          diagonal, nan and step == 3)
+        ic, ir = (_impedance(np.random.default_rng([seed, step]), diagonal, nan and step == 3) for _ in range(2))
         in_block = not (np.isfinite(ic.K[:3, :3]).all() and np.isfinite(ic.K[3:, 3:]).all())
         if in_block and not diagonal:
             # a full K with a NaN in a block (no stream message can carry one: they are validated): the
@@ -340,11 +417,11 @@ def test_torque_filter(seed, nan):
 
 
 @PROPS
-@given(seed=SEEDS, kind=st.sampled_from(["sqrt", "ratio"]), diagonal=st.booleans())
+@given(seed=SEEDS, kind=st.sampled_from(["sqrt", "ratio", "explicit"]), diagonal=st.booleans())
 def test_damping_rules(models, seed, kind, diagonal):
     rng = np.random.default_rng(seed)
-    rc, rr = both(lambda: DampingRule(kind, zeta=rng.uniform(0.5, 1.5)))
-    rr.zeta = rc.zeta
+    zeta, D = rng.uniform(0.5, 1.5), spd(rng, 6, 0.0, 100.0, diagonal)
+    rc, rr = both(lambda: DampingRule(kind, zeta=zeta, D=D if kind == "explicit" else None))
     K = spd(rng, 6, 0.0, 3000.0, diagonal)
     if seed % 4 == 0:
         K[:] = 0.0
@@ -355,6 +432,7 @@ def test_damping_rules(models, seed, kind, diagonal):
         imp.K[:] = K
         imp.diagonal = diagonal
         rule.prepare(TickContext(state=_state(*_posture(seed), rng), model=model), imp)
+        assert imp.derive_damping == (kind != "explicit")
         rule.derive(imp)
         out.append(imp)
     cond = np.linalg.cond(models[1].Lambda_inv)  # the ratio rule's masses are Lambda's diagonal
@@ -552,10 +630,10 @@ def test_state_record_is_the_reference_bit_for_bit(models, cartesian):
     for mode in ("compiled", "reference"):
         with path(mode):
             t = Telemetry(1.0, 0.001)
-        tick = TickRecord(seq=5, skill_id=3, skill_state=2, compute_ns=100, period_ns=1000, backend_ns=50,
-                          deadline_misses=1, stream_seq=2**64 - 1, stream_sent_time=0.5, stream_refused=4,
-                          stream_superseded=6, stream_stale=1, stream_jump=2, stream_lead=3, publish_ns=7, model_ns=8)
-        t.record(tick, state, model, des, imp, cmd, rng.standard_normal(7) * 0 + 1.5, counts)
+        tick = TickRecord(seq=5, skill_id=3, skill_state=2, compute_ns=100, period_ns=2**33, backend_ns=50,
+                          deadline_misses=1, publish_ns=7, model_ns=8, stream_seq=2**64 - 1, stream_sent_time=0.5,
+                          stream_refused=4, stream_superseded=2**32 + 6, stream_stale=1, stream_jump=2, stream_lead=3)
+        t.record(tick, state, model, des, imp, cmd, np.full(7, 1.5), counts)
         rec = t.ring[5].copy()
         wall = LAYOUT_SLOTS["wall_time"].offset
         rec[wall:wall + 8] = 0
