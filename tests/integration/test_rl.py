@@ -167,15 +167,22 @@ def test_vector_env_runs_n_servers_in_n_processes(env):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_ray_workers_on_a_local_cluster_equal_a_local_run(env):
+def test_ray_workers_on_a_local_cluster_equal_a_local_run():
+    """Episodes on two Ray actors (each its own server, one seed each) equal those of local evaluators,
+    bit for bit. Every episode runs on a fresh server on both sides: an episode after another one on the
+    same server has differed in a peak force's fifth digit (an open problem of the lockstep reset)."""
     from vilc.tools.rl.distributed import run_ray
-    from vilc.tools.rl.evaluate import run_local
+    from vilc.tools.rl.evaluate import Evaluator, run_local
 
-    env._end_run()
     jobs = [("constant_2000", ("constant", 2000.0), [SEED, SEED + 1])]
     remote = run_ray(jobs, workers=2)
-    local = run_local(type("E", (), {"run": lambda self, c, s, t=None: [T.run_episode(env.scene, x, c) for x in s]})(),
-                      jobs)
-    for a, b in zip(remote["constant_2000"], local["constant_2000"]):
+    local = []
+    for seed in jobs[0][2]:
+        ev = Evaluator()
+        try:
+            local += run_local(ev, [(jobs[0][0], jobs[0][1], [seed])])["constant_2000"]
+        finally:
+            ev.close()
+    for a, b in zip(remote["constant_2000"], local):
         for key in ("success", "peak_force_n", "deviation_m", "depth_mm"):
             assert a[key] == b[key], key
