@@ -168,21 +168,19 @@ def test_vector_env_runs_n_servers_in_n_processes(env):
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_ray_workers_on_a_local_cluster_equal_a_local_run():
-    """Episodes on two Ray actors (each its own server, one seed each) equal those of local evaluators,
-    bit for bit. Every episode runs on a fresh server on both sides: an episode after another one on the
-    same server has differed in a peak force's fifth digit (an open problem of the lockstep reset)."""
+    """Episodes on two Ray actors (each its own server, one seed each) equal those of one local evaluator
+    that runs them one after the other, bit for bit (the episode does not depend on what ran before)."""
     from vilc.tools.rl.distributed import run_ray
     from vilc.tools.rl.evaluate import Evaluator, run_local
 
     jobs = [("constant_2000", ("constant", 2000.0), [SEED, SEED + 1])]
     remote = run_ray(jobs, workers=2)
-    local = []
-    for seed in jobs[0][2]:
-        ev = Evaluator()
-        try:
-            local += run_local(ev, [(jobs[0][0], jobs[0][1], [seed])])["constant_2000"]
-        finally:
-            ev.close()
+    ev = Evaluator()
+    try:
+        ev.run(("constant", 300.0), [SEED + 7])  # something else first
+        local = run_local(ev, jobs)["constant_2000"]
+    finally:
+        ev.close()
     for a, b in zip(remote["constant_2000"], local):
         for key in ("success", "peak_force_n", "deviation_m", "depth_mm"):
             assert a[key] == b[key], key

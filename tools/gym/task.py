@@ -109,7 +109,7 @@ class Scene:
         self.task = P.Task.from_sim(arm, sim)
         above = self.task.goal.copy()
         above[2, 3] += np.mean(cfg.start_z)
-        arm.goto_pose(above, 2.5, stiffness=START_STIFFNESS)
+        move(arm, clock, above, 2.5)
         self.q_nominal = arm.get_joints()
 
     def episode(self, seed: int) -> Episode:
@@ -120,6 +120,21 @@ class Scene:
 
 
 StiffnessFn = Callable[[float, object], np.ndarray]
+SETTLE_S = 0.2  # [s] after a move, before the next skill
+
+
+def move(arm: Arm, clock, pose: np.ndarray, seconds: float) -> None:
+    """A stiff Cartesian move stepped for exactly ``seconds + SETTLE_S`` of robot time: a blocking move
+    would step until its end's status arrived, a number of ticks that depends on message timing."""
+    skill = arm.goto_pose(pose, seconds, stiffness=START_STIFFNESS, block=False)
+    n = int(round((seconds + SETTLE_S) / arm.info.tick_s))
+    for _ in range(n // 100):
+        clock.step(100)
+    if n % 100:
+        clock.step(n % 100)
+    result = arm.wait_for_skill(10.0, skill)
+    if result.state not in ("done",):
+        raise RuntimeError(f"the move to the episode's start ended {result.state}: {result.reason} {result.detail}")
 
 
 class Run:
@@ -132,7 +147,7 @@ class Run:
         self.scene, self.ep = scene, ep
         arm, sim, cfg = scene.arm, scene.sim, scene.cfg
         sim.reset(scene.q_nominal, seed=ep.noise_seed)
-        arm.goto_pose(ep.start, 1.0, stiffness=START_STIFFNESS)
+        move(arm, scene.clock, ep.start, 1.0)
         self.clips0 = arm.state.safety["stiffness_rate"]
         path = online.planned_path(arm.get_pose(), ep.plan_goal, cfg.path_s, cfg.rate_hz)
         kind, value = controller
