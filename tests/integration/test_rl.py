@@ -167,15 +167,20 @@ def test_vector_env_runs_n_servers_in_n_processes(env):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_ray_workers_on_a_local_cluster_equal_a_local_run(env):
+def test_ray_workers_on_a_local_cluster_equal_a_local_run():
+    """Episodes on two Ray actors (each its own server, one seed each) equal those of one local evaluator
+    that runs them one after the other, bit for bit (the episode does not depend on what ran before)."""
     from vilc.tools.rl.distributed import run_ray
-    from vilc.tools.rl.evaluate import run_local
+    from vilc.tools.rl.evaluate import Evaluator, run_local
 
-    env._end_run()
     jobs = [("constant_2000", ("constant", 2000.0), [SEED, SEED + 1])]
     remote = run_ray(jobs, workers=2)
-    local = run_local(type("E", (), {"run": lambda self, c, s, t=None: [T.run_episode(env.scene, x, c) for x in s]})(),
-                      jobs)
-    for a, b in zip(remote["constant_2000"], local["constant_2000"]):
+    ev = Evaluator()
+    try:
+        ev.run(("constant", 300.0), [SEED + 7])  # something else first
+        local = run_local(ev, jobs)["constant_2000"]
+    finally:
+        ev.close()
+    for a, b in zip(remote["constant_2000"], local):
         for key in ("success", "peak_force_n", "deviation_m", "depth_mm"):
             assert a[key] == b[key], key
