@@ -58,7 +58,8 @@ def test_the_pipeline_at_a_small_size(tmp_path):
     assert np.abs(ref - got).max() <= 1e-9
 
 
-TIMINGS = {"wall_time_s", "timings", "train_time_s", "tick_p99_us", "model_p99_us", "model_p99_max_us"}
+# timings, and the pictures (a renderer slow to start on a loaded machine gives none): not seeded results
+TIMINGS = {"wall_time_s", "timings", "train_time_s", "tick_p99_us", "model_p99_us", "model_p99_max_us", "pictures"}
 
 
 def _without_timings(node, out: str):

@@ -16,6 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from vilc.client import Arm, Refused, Sim
+from vilc.client.errors import VilcError
 from vilc.tools.duplo import online
 from vilc.tools.duplo import pipeline as P
 
@@ -34,11 +35,14 @@ def default_workers() -> int:
 
 
 def picture(sim: Sim, path: Path, camera: str) -> str:
+    """The picture's file name, or why there is none (a refusal, or a renderer too slow to start)."""
     try:
         path.write_bytes(sim.render(1024, 768, camera))
         return path.name
     except Refused as exc:
         return f"(no picture: {exc.reason})"
+    except VilcError as exc:  # the renderer's start on a loaded machine can outlast the query's timeout
+        return f"(no picture: {exc})"
 
 
 def read_task(arm: Arm, sim: Sim, seed: int) -> P.Task:
@@ -95,8 +99,9 @@ def _init(seed: int, log_dir: str) -> None:
     torch.set_num_threads(1)  # one core per worker; and the client mode's predictions alike in every worker
     log = Path(log_dir) / f"server-{os.getpid()}.log"
     # a long step lease: the simulator stays held (and idle, at no CPU) while the main process trains
+    # (a first start compiles the tick's kernels into their cache: minutes on a loaded machine)
     server = EmbeddedServer(clock="lockstep", scene="duplo", seed=seed, log_path=log,
-                            extra=["--set", "step_lease_s=3600"])
+                            extra=["--set", "step_lease_s=3600"], startup_timeout=300.0)
     arm, sim = Arm("panda", connect=server.endpoint), Sim("panda", connect=server.endpoint)
     ctx = sim.lockstep(arm, chunk=CHUNK)
     clock = ctx.__enter__()
