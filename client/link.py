@@ -13,14 +13,16 @@ import weakref
 
 import numpy as np
 
+from vilc.client.clock import WALL, Clock
 from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, common_pb2, lease_pb2, robot_pb2, skill_pb2, state_pb2
+from vilc.protocol import keys as keys_mod
 
 log = logging.getLogger("vilc.client")
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_ENDPOINT = keys_mod.DEFAULT_ENDPOINT
 QUERY_TIMEOUT_S = 10.0
 STATE_SILENCE_S = 3.0  # no state for this long while waiting → the server is gone
 CONNECT_TIMEOUT_S = 2.0  # nothing to talk to at the endpoint after this long → fail (unless asked to wait longer)
@@ -57,7 +59,7 @@ class ArmLink:
         self.notices: list[skill_pb2.StreamNotice] = []
         self.server_errors: list[str] = []
         self.bad_messages = 0
-        self.stepper = None  # set by Sim.lockstep(): waits then advance the simulation instead of sleeping
+        self.clock: Clock = WALL  # Sim.lockstep(arm) gives it its held clock (use_clock): waits then step
         self.lease: lease_pb2.LeaseStatus | None = None  # the newest lease change the server reported
         self._alive = True
         self._was_alive = False
@@ -192,13 +194,22 @@ class ArmLink:
         the arm then holds where it is. Raises Refused with the robot's reason when it cannot."""
         self._robot_op(robot_pb2.RobotRequest(recover=robot_pb2.Recover()), timeout)
 
+    def use_clock(self, clock: Clock | None) -> None:
+        """Wait on ``clock`` from now on (None: the wall clock); see :mod:`vilc.client.clock`."""
+        self.clock = clock if clock is not None else WALL
+
+    @property
+    def stepper(self) -> Clock | None:
+        """The held lockstep clock this Arm steps while it waits, or None."""
+        return self.clock if self.clock.held else None
+
     def _robot_op(self, request: robot_pb2.RobotRequest, timeout: float) -> robot_pb2.RobotReply:
-        if self.stepper is None:
+        if not self.clock.held:
             data = self._t.query(self.keys.robot_ops, codec.encode(request), timeout)
         else:  # a held lockstep clock: keep stepping while the hand moves
             pending = self._t.query_start(self.keys.robot_ops, codec.encode(request), timeout)
             while (data := pending.poll()) is None:
-                self.stepper.step(10)
+                self.clock.advance(0.0, 10)
         return decode_reply(robot_pb2.RobotReply, data, "robot reply")
 
     # ------------------------------------------------------------------ state
@@ -211,11 +222,11 @@ class ArmLink:
             return self._cache
 
     def get_joints(self) -> np.ndarray:
-        """Joint positions [rad], shape (7,)."""
+        """Joint positions [rad], shape (7,): a copy (``arm.state.q`` is the shared, read-only one)."""
         return self.state.q.copy()
 
     def get_pose(self) -> np.ndarray:
-        """End-effector pose in the base frame, 4x4."""
+        """End-effector pose in the base frame, shape (4, 4): a copy (``arm.state.O_T_EE`` is read-only)."""
         return self.state.O_T_EE.copy()
 
     def wait_for_state(self, min_seq: int, timeout: float = 5.0) -> ArmState:
@@ -226,14 +237,7 @@ class ArmLink:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise Timeout(f"no state with seq >= {min_seq} within {timeout:g} s (newest {self._seq})")
-                if self.stepper is not None:
-                    self._cond.release()
-                    try:
-                        self.stepper.step(max(1, min(100, min_seq - self._seq)))
-                    finally:
-                        self._cond.acquire()
-                else:
-                    self._cond.wait(min(left, 0.05))
+                self.clock.wait(self._cond, min(left, 0.05), max(1, min(100, min_seq - self._seq)))
         return self.state
 
     # ------------------------------------------------------------------ skills
@@ -287,25 +291,30 @@ class ArmLink:
                 if timeout is not None and self._elapsed(since) > timeout:
                     raise Timeout(f"skill {skill_id} still running after {timeout:g} s; "
                                   "call arm.stop_skill() to stop it or wait longer")
-                if not self._alive or (self.stepper is None and now - self._latest_wall > STATE_SILENCE_S):
+                held = self.clock.held
+                if not self._alive or (not held and now - self._latest_wall > STATE_SILENCE_S):
                     raise ServerGone(f"the server of robot '{self.robot}' stopped answering while skill {skill_id} ran")
-                if self.stepper is None:
-                    self._cond.wait(0.05)
+                if not held:
+                    self.clock.wait(self._cond, 0.05, 0)
                 elif ended_at is not None:
                     # The clock stays held while the status is on its way: how many ticks a blocking call
                     # steps depends on the ticks alone, never on when a message arrived.
                     if now - ended_at > STATE_SILENCE_S:
-                        raise ProtocolError(f"skill {skill_id} ended (tick {self.stepper.state.seq}) but its "
+                        raise ProtocolError(f"skill {skill_id} ended (tick {self.state.seq}) but its "
                                             f"status did not arrive within {STATE_SILENCE_S:g} s")
                     self._cond.wait(0.01)
                 else:
-                    self._cond.release()
-                    try:
-                        state = self.stepper.step(self.stepper.chunk)
-                    finally:
-                        self._cond.acquire()
+                    state = self.clock.wait(self._cond, 0.0, self.clock.chunk)
                     if state is not None and state.skill_id != skill_id:
                         ended_at = time.monotonic()
+
+    def _since(self) -> float:
+        return self.clock.now(self.info.tick_s)
+
+    def _elapsed(self, since: float) -> float:
+        """Seconds since ``since`` (from :meth:`_since`): robot time under a held lockstep clock (a loaded
+        machine may step slower than real time, and the skill's end comes with its ticks), else wall time."""
+        return self.clock.now(self.info.tick_s) - since
 
     def run_skill(self, request: skill_pb2.SkillRequest, *, block: bool = True,
                   timeout: float | None = None) -> SkillResult | int:

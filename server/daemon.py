@@ -27,6 +27,7 @@ from vilc.protocol.keys import Keys
 from vilc.server import config as config_mod
 from vilc.server import kernels
 from vilc.server import description as description_mod
+from vilc.server.backends.base import SimulatorBackend
 from vilc.server.backends.registry import make_backend
 from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
@@ -95,7 +96,8 @@ class Server:
         self.stream_gate = StreamGate(config.stream_gate, lambda: (self.model.position.copy(), self.model.rotation.copy()))
         self.transport: ServerTransport | None = None
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
-        busy = (lambda: self.backend.wrench_active) if self.backend.simulated else (lambda: False)
+        backend = self.backend
+        busy = (lambda: backend.wrench_active) if isinstance(backend, SimulatorBackend) else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
@@ -303,6 +305,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import MODULE first: the skill parts it registers become available (docs/adding_a_controller.md)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--viewer", action="store_true", help="open MuJoCo's own window on the simulation where a display "
+                   "exists (synced between ticks at <= 60 Hz); without one, say so and run without it")
     p.add_argument("--print-config", action="store_true", help="print the resulting configuration and exit")
     p.add_argument("--benchmark-empty-loop", type=float, metavar="SECONDS",
                    help="run the realtime clock with no work for SECONDS, print its statistics as JSON, exit")
@@ -378,6 +382,12 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"vilc-server: {exc}", file=sys.stderr)
         return 2
+    if args.viewer:  # MuJoCo's window, where a display exists; synced by the loop thread between ticks
+        from vilc.server.passive_viewer import PassiveViewer
+
+        viewer = PassiveViewer.open(server.backend)
+        if viewer is not None:
+            server.loop.between_ticks = viewer.maybe_sync
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     where = ", ".join([config.listen, *config.network.listen]) + (" (router)" if config.network.router else "")

@@ -76,7 +76,8 @@ class SimOps:
     def handle(self, op: str, payload: bytes, reply: Reply, client: str | None = None) -> None:
         """Answer one ``sim/<op>`` query (a network thread)."""
         try:
-            self.lease.check(client, f"sim/{op} request")
+            if op != "body_pose":  # a read (where the objects are): open to viewers, as state is
+                self.lease.check(client, f"sim/{op} request")
         except Refusal as r:
             return reply(refusing(r.field, r.reason))
         if not self.backend.simulated:
@@ -164,10 +165,18 @@ class SimOps:
         duration = v.duration("duration", m.duration)
         frame = v.name("frame", m.frame) or "ee"
         self.sim.body_id(frame, "frame")  # refuse an unknown body now
-        self._on_loop(lambda: (self.sim.apply_wrench(w, frame, duration), self._ok(reply)), "apply_wrench", reply)
+        def push() -> None:
+            self.sim.apply_wrench(w, frame, duration)
+            self._ok(reply)
+
+        self._on_loop(push, "apply_wrench", reply)
 
     def clear_wrench(self, m: sim_pb2.ClearWrench, reply: Reply) -> None:
-        self._on_loop(lambda: (self.sim.clear_wrench(), self._ok(reply)), "clear_wrench", reply)
+        def clear() -> None:
+            self.sim.clear_wrench()
+            self._ok(reply)
+
+        self._on_loop(clear, "clear_wrench", reply)
 
     def body_pose(self, m: sim_pb2.BodyPose, reply: Reply) -> None:
         self.sim.body_id(v.name("body", m.body), "body")
@@ -182,7 +191,11 @@ class SimOps:
         v.name("body", m.body)
         p, R = v.pose("pose", m.pose)
         quat = geometry.matrix_to_quat(R)
-        self._on_loop(lambda: (self.sim.set_body_pose(m.body, p, quat), self._ok(reply)), "set_body_pose", reply)
+        def place() -> None:
+            self.sim.set_body_pose(m.body, p, quat)
+            self._ok(reply)
+
+        self._on_loop(place, "set_body_pose", reply)
 
     def render(self, m: sim_pb2.Render, reply: Reply) -> None:
         width = int(m.width or 960)
@@ -194,7 +207,7 @@ class SimOps:
         if not self._render_slots.acquire(blocking=False):
             raise Refusal("render", f"{limits.MAX_PENDING_RENDERS} pictures are being drawn (the limit); "
                                     "ask again when one has come back")
-        taken: list = []
+        taken: list[tuple[Any, ...]] = []
         ready = threading.Event()
 
         def snapshot() -> None:  # on the loop thread, between ticks: a copy of three small arrays

@@ -234,8 +234,12 @@ def test_sim_reflex_is_reported_once_and_recover_restarts_control(franky_sim):
     backend = _connect(franky_sim.host)
     try:
         model = backend.make_model()
+        from vilc.server.backends.libfranka import Control
+
         q0 = backend.start().q.copy()
+        assert backend.control_state is Control.STARTING  # torque control starts at the first read
         _hold(backend, model, q0, 200)
+        assert backend.control_state is Control.ACTIVE
         assert backend.recover() == ""  # nothing to recover
         franky_sim.reflex()
         errors = []
@@ -243,16 +247,16 @@ def test_sim_reflex_is_reported_once_and_recover_restarts_control(franky_sim):
         assert len(errors) == 1, errors  # the message comes on one tick only
         msg = errors[0][1]
         assert "reflex" in msg and "joint_reflex" in msg and "recover()" in msg, msg
-        assert backend.fault == msg
+        assert backend.fault == msg and backend.control_state is Control.FAULTED
         # no control until recovered: the state still comes (the robot paces the reads)
         ticks = _hold(backend, model, q0, 100, 500)
         assert backend._ctrl is None
         assert ticks[-1][0] - ticks[0][0] == pytest.approx(0.099, abs=0.02)
         assert backend.recover() == ""
-        assert backend.fault == ""
+        assert backend.fault == "" and backend.control_state is Control.STARTING
         ticks = _hold(backend, model, q0, 300, 600)
         assert all(not e for _, e, _ in ticks)
-        assert backend._ctrl is not None
+        assert backend._ctrl is not None and backend.control_state is Control.ACTIVE
         assert np.abs(ticks[-1][2] - q0).max() < 0.02
     finally:
         backend.stop()
@@ -386,6 +390,39 @@ def test_sim_server_runs_skills_through_the_client(franky_sim, tmp_path):
                 arm.gripper.move(0.5)
             time.sleep(0.2)
             assert arm.gripper.width == pytest.approx(0.03, abs=0.003)
+    assert server.proc.returncode == 0, server.log()[-3000:]
+
+
+
+@sim_test
+@pytest.mark.timeout(240)
+def test_sim_gym_env_drives_the_libfranka_server_for_one_short_episode(franky_sim, tmp_path):
+    """vilc.gym's environment, unchanged, on a libfranka server: no reset, no lockstep — the episode starts
+    where the arm is and streams the policy's stiffness on the wall clock."""
+    from vilc.gym.env import DuploInsertEnv
+    from vilc.tools.embedded import EmbeddedServer
+
+    extra = ["--backend", "libfranka", "--robot-model", "fr3", "--robot-ip", franky_sim.host]
+    with EmbeddedServer(clock="realtime", robot="fr3", extra=extra, log_path=tmp_path / "server.log") as server:
+        env = DuploInsertEnv(server.endpoint, robot="fr3", episode_seconds=1.0)
+        try:
+            assert not env.simulated and env.sim is None
+            home = env.arm.get_pose()
+            obs, _ = env.reset(seed=1)
+            assert obs.shape == (19,) and env.observation_space.contains(obs)
+            np.testing.assert_allclose(obs[:3], home[:3, 3], atol=0.01)
+            steps, term, ks = 0, False, []
+            while not term:
+                obs, r, term, _, info = env.step(np.array([0.5, 0.5, -0.5], np.float32))
+                steps += 1
+                ks.append(np.diag(env.arm.state.K)[:3].copy())  # (6, 6)
+                assert np.isfinite(r) and r <= 0.0  # force and deviation terms only: no success on a real arm
+            assert 15 <= steps <= 25  # 1 s at 20 Hz
+            # the streamed stiffness reached the tick: 800 * exp(±0.5 ln 3)
+            np.testing.assert_allclose(ks[-1], [800 * 3 ** 0.5, 800 * 3 ** 0.5, 800 / 3 ** 0.5], rtol=0.02)
+            assert np.linalg.norm(env.arm.get_pose()[:3, 3] - home[:3, 3]) < 0.01  # it held where it began
+        finally:
+            env.close()
     assert server.proc.returncode == 0, server.log()[-3000:]
 
 
