@@ -65,7 +65,8 @@ WORK = {("table", "joint"): _joint_moves, ("table", "cartesian"): _cartesian_mov
 
 def lockstep_rate(scene: str, controller: str, seconds: float = 10.0) -> dict:
     """At least ``seconds`` of simulated time of the case's work, stepped through the client."""
-    with EmbeddedServer(clock="lockstep", scene=scene) as server, \
+    # (a first start after a change compiles the tick's kernels into their cache: minutes when loaded)
+    with EmbeddedServer(clock="lockstep", scene=scene, startup_timeout=300.0) as server, \
             Arm("panda", connect=server.endpoint) as arm, Sim("panda", connect=server.endpoint) as sim:
         with sim.lockstep(arm, chunk=CHUNK) as clock:
             sim.reset(seed=1)
