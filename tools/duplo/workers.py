@@ -11,6 +11,8 @@ from __future__ import annotations
 import atexit
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -107,6 +109,15 @@ def _init(seed: int, log_dir: str) -> None:
     clock = ctx.__enter__()
     _worker.update(server=server, arm=arm, sim=sim, ctx=ctx, here=Here(arm, sim, clock, seed))
     atexit.register(_close)
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), name="vilc-duplo-parent", daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    """A worker whose main process is gone (killed: no pool shutdown, no atexit there) stops its server."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    _close()
+    os._exit(1)
 
 
 def _close() -> None:
