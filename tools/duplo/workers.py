@@ -11,11 +11,14 @@ from __future__ import annotations
 import atexit
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from vilc.client import Arm, Refused, Sim
+from vilc.client.errors import VilcError
 from vilc.tools.duplo import online
 from vilc.tools.duplo import pipeline as P
 
@@ -34,11 +37,14 @@ def default_workers() -> int:
 
 
 def picture(sim: Sim, path: Path, camera: str) -> str:
+    """The picture's file name, or why there is none (a refusal, or a renderer too slow to start)."""
     try:
         path.write_bytes(sim.render(1024, 768, camera))
         return path.name
     except Refused as exc:
         return f"(no picture: {exc.reason})"
+    except VilcError as exc:  # the renderer's start on a loaded machine can outlast the query's timeout
+        return f"(no picture: {exc})"
 
 
 def read_task(arm: Arm, sim: Sim, seed: int) -> P.Task:
@@ -95,13 +101,23 @@ def _init(seed: int, log_dir: str) -> None:
     torch.set_num_threads(1)  # one core per worker; and the client mode's predictions alike in every worker
     log = Path(log_dir) / f"server-{os.getpid()}.log"
     # a long step lease: the simulator stays held (and idle, at no CPU) while the main process trains
+    # (a first start compiles the tick's kernels into their cache: minutes on a loaded machine)
     server = EmbeddedServer(clock="lockstep", scene="duplo", seed=seed, log_path=log,
-                            extra=["--set", "step_lease_s=3600"])
+                            extra=["--set", "step_lease_s=3600"], startup_timeout=300.0)
     arm, sim = Arm("panda", connect=server.endpoint), Sim("panda", connect=server.endpoint)
     ctx = sim.lockstep(arm, chunk=CHUNK)
     clock = ctx.__enter__()
     _worker.update(server=server, arm=arm, sim=sim, ctx=ctx, here=Here(arm, sim, clock, seed))
     atexit.register(_close)
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), name="vilc-duplo-parent", daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    """A worker whose main process is gone (killed: no pool shutdown, no atexit there) stops its server."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    _close()
+    os._exit(1)
 
 
 def _close() -> None:
