@@ -60,6 +60,7 @@ class ArmLink:
         self.server_errors: list[str] = []
         self.bad_messages = 0
         self.clock: Clock = WALL  # Sim.lockstep(arm) gives it its held clock (use_clock): waits then step
+        self._ran: set[int] = set()  # skills a stepped state showed running (lockstep)
         self.lease: lease_pb2.LeaseStatus | None = None  # the newest lease change the server reported
         self._alive = True
         self._was_alive = False
@@ -92,6 +93,10 @@ class ArmLink:
         """Take a state that arrived another way (a lockstep step's reply) if it is the newest; returns
         whether :attr:`state` is now that state."""
         with self._cond:
+            if msg.skill_id:  # a stepped state shows this skill running: see wait_for_skill
+                if len(self._ran) > 1000:
+                    self._ran.clear()
+                self._ran.add(msg.skill_id)
             if self._newer(msg.seq):
                 self._latest, self._raw, self._seq = msg, None, msg.seq
             self._cond.notify_all()
@@ -283,9 +288,14 @@ class ArmLink:
         since = self._since()
         ended_at = None  # lockstep: when a stepped state showed the skill no longer running
         with self._cond:
+            if self.stepper is not None and skill_id in self._ran and self._message().skill_id != skill_id:
+                ended_at = time.monotonic()  # it ran, and the newest stepped state is past it
             while True:
                 result = self._results.get(skill_id)
-                if result is not None and result.finished:
+                # Under a held clock the ticks stepped must not depend on when the status arrives: it is
+                # taken only once a stepped state shows the skill over (a status that overtook the state
+                # of the skill's last tick would otherwise save a chunk on one run and not on the next).
+                if result is not None and result.finished and (self.stepper is None or ended_at is not None):
                     return result
                 now = time.monotonic()
                 if timeout is not None and self._elapsed(since) > timeout:

@@ -97,9 +97,15 @@ def test_a_seeded_reset_repeats_an_episode_exactly(lockstep):
 
     with Sim(connect=server.endpoint) as sim:
         tau_a, q_a = episode(7, ticks_before=3)
-        # a step longer than the clock's lease (2 s of wall time): the hold must outlast it
+        # a step longer than the clock's lease (2 s of wall time): the hold must outlast it. How many
+        # ticks that is depends on the machine, so it is measured (the ticks before an episode do not
+        # matter to it: that is what this test shows)
+        with sim.lockstep(arm) as clock:
+            t0 = time.monotonic()
+            clock.step(5000)
+            rate = 5000 / (time.monotonic() - t0)
         t0 = time.monotonic()
-        tau_b, q_b = episode(7, ticks_before=30011)
+        tau_b, q_b = episode(7, ticks_before=int(rate * 3.0) | 1)
         assert time.monotonic() - t0 > 2.0, "make the long step longer than the lease"
         tau_c, _ = episode(8, ticks_before=3)
     assert np.array_equal(tau_a, tau_b) and np.array_equal(q_a, q_b)
