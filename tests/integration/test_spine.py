@@ -101,11 +101,12 @@ def test_a_seeded_reset_repeats_an_episode_exactly(lockstep):
         # ticks that is depends on the machine, so it is measured (the ticks before an episode do not
         # matter to it: that is what this test shows)
         with sim.lockstep(arm) as clock:
+            clock.step(2000)  # (the first steps run slower: caches, the first states' subscribers)
             t0 = time.monotonic()
             clock.step(5000)
             rate = 5000 / (time.monotonic() - t0)
         t0 = time.monotonic()
-        tau_b, q_b = episode(7, ticks_before=int(rate * 3.0) | 1)
+        tau_b, q_b = episode(7, ticks_before=int(rate * 6.0) | 1)  # 6 s at that rate: three times the lease
         assert time.monotonic() - t0 > 2.0, "make the long step longer than the lease"
         tau_c, _ = episode(8, ticks_before=3)
     assert np.array_equal(tau_a, tau_b) and np.array_equal(q_a, q_b)
