@@ -124,8 +124,13 @@ class ServerConfig:
     listen: str = keys_mod.DEFAULT_ENDPOINT
     tick_s: float = 0.001
     history_s: float = 30.0  # telemetry kept for history queries [s]
-    spin_us: float = 900.0  # realtime clock: spin (yielding) this long before each slot instead of sleeping [us]
-    loop_nice: int = -10  # scheduling priority of the loop thread (negative needs CAP_SYS_NICE; skipped if denied)
+    # The realtime clock sleeps until shortly before each slot, then spins (yielding) to it. Under
+    # SCHED_FIFO the thread wakes within ~120 us (p99, on a 2-core VM at load 8) and a short spin does;
+    # without it a wake-up may wait a CFS slice (p99 3 ms there), so the spin covers most of the period.
+    spin_us: float = 250.0  # spin before each slot with the loop thread under SCHED_FIFO [us]
+    spin_us_shared: float = 900.0  # spin before each slot without SCHED_FIFO [us]
+    loop_rt_priority: int = 80  # realtime clock: the loop thread's SCHED_FIFO priority, 0 = none (needs CAP_SYS_NICE; else loop_nice)
+    loop_nice: int = -10  # scheduling priority of the loop thread without SCHED_FIFO (negative needs CAP_SYS_NICE; skipped if denied)
     gil_switch_us: float = 200.0  # Python's GIL switch interval: how long another thread may hold up the tick [us]
     step_lease_s: float = 2.0  # lockstep: a stepping client that is silent this long is let go [s]
     joint_stiffness: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)  # idle hold [Nm/rad]
@@ -150,6 +155,11 @@ class ServerConfig:
         if not (0.05 <= self.lease.token_grace_s <= 30.0):
             raise ConfigError(f"lease.token_grace_s: {self.lease.token_grace_s} is outside [0.05, 30] s")
         self._validate_network()
+        if not (0 <= self.loop_rt_priority <= 99):
+            raise ConfigError(f"loop_rt_priority: {self.loop_rt_priority} is outside [0, 99] (SCHED_FIFO's range; 0 = none)")
+        for key in ("spin_us", "spin_us_shared"):
+            if not (0.0 <= getattr(self, key) <= self.tick_s * 1e6):
+                raise ConfigError(f"{key}: {getattr(self, key)} us is outside [0, tick_s] = [0, {self.tick_s * 1e6:g}] us")
         if not (1e-4 <= self.tick_s <= 0.01):
             raise ConfigError(f"tick_s: {self.tick_s} is outside [0.0001, 0.01] s")
         steps = self.tick_s / self.mujoco.timestep

@@ -29,7 +29,7 @@ from vilc.server.backends.registry import make_backend
 from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
 from vilc.server.lease import Holder, Lease
-from vilc.server.loop import Loop
+from vilc.server.loop import Loop, raise_priority
 from vilc.server.provenance import git_revision, package_version
 from vilc.server.robot_ops import RobotOps
 from vilc.server.sim_ops import SimOps
@@ -77,7 +77,8 @@ class Server:
         backend = self.backend
         busy = (lambda: backend.wrench_active) if isinstance(backend, SimulatorBackend) else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
-                         notify=self._notify, busy=busy, nice=config.loop_nice)
+                         notify=self._notify, busy=busy, nice=config.loop_nice,
+                         rt_priority=config.loop_rt_priority, spin_us_shared=config.spin_us_shared)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
         self.robot_ops = RobotOps(self.backend, self.engine, self.loop, self.lease, config, self.desc)
         self.sim_ops = SimOps(self.backend, self.engine, self.loop, self.telemetry, self.lease, config, self.desc)
@@ -88,13 +89,21 @@ class Server:
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.sim_ops.handle,
             lease=self.on_lease, token=self.lease.token, link_gone=self.lease.link_gone, robot=self.robot_ops.handle),
             network=config.network, slack=self.loop.slack if config.clock == "realtime" else None,
-            streams_on_loop=streams_on_loop)
+            streams_on_loop=streams_on_loop, prioritise=self._prioritise_helper)
         if streams_on_loop:
             self.loop.clock.idle = self.transport.poll_stream
         self.transport.reply_here = config.clock == "lockstep"
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
+
+    def _prioritise_helper(self) -> None:
+        """On a network thread that takes the GIL between ticks (queries, outbox, streams), realtime clock:
+        SCHED_FIFO just below the loop's. Preempted by another process while holding the GIL, such a
+        thread would hold up the loop thread for a scheduler slice, whatever the loop's own priority."""
+        c = self.config
+        if c.clock == "realtime":
+            raise_priority(c.loop_nice, max(0, c.loop_rt_priority - 10))
 
     def _notify(self) -> None:
         if self.transport is not None:
@@ -346,7 +355,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.benchmark_empty_loop:
         from vilc.server.loop import empty_loop_benchmark
 
-        print(json.dumps(empty_loop_benchmark(args.benchmark_empty_loop)))
+        c = config_from_args(args)
+        print(json.dumps(empty_loop_benchmark(args.benchmark_empty_loop, c.tick_s, nice=c.loop_nice,
+                                              rt_priority=c.loop_rt_priority, spin_us=c.spin_us,
+                                              spin_us_shared=c.spin_us_shared)))
         return 0
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     logging.getLogger("OpenGL").setLevel(logging.WARNING)

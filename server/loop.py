@@ -36,19 +36,35 @@ log = logging.getLogger("vilc.server.loop")
 STEP_SYNC_TIMEOUT_S = 1.0
 
 
-def raise_priority(nice: int) -> str:
-    """Give the loop thread a larger CPU share (nice < 0 needs CAP_SYS_NICE or root); returns what happened.
+def raise_priority(nice: int, rt_priority: int = 0) -> tuple[str, str]:
+    """Give the calling (loop) thread precedence over the other threads; returns what was granted
+    (``"fifo"``, ``"nice"`` or ``""``) and a line for the log.
 
-    Without it a thread that wakes on the loop's core may keep it for a whole scheduler slice
-    (several ms on a 2-core machine), which is a deadline miss.
+    ``rt_priority`` > 0: ``SCHED_FIFO`` at that priority (1–99; needs CAP_SYS_NICE or root and an RT
+    budget in the process's cgroup), as libfranka's own control threads run. A FIFO thread that wakes
+    takes its core at once from any ordinary thread, so the clock can sleep close to its slot instead
+    of spinning for most of the period; the kernel's RT throttling (``sched_rt_runtime_us``) still
+    leaves the core to others for part of every second. Refused, it falls back to ``nice`` < 0 (a
+    larger CFS share); refused again, the thread stays as it is. Without either, a thread that wakes
+    on the loop's core may keep it for a whole scheduler slice (several ms on a 2-core machine).
     """
-    if nice >= 0:
-        return "priority left as is"
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-        return f"loop thread at nice {nice}"
-    except (PermissionError, OSError, AttributeError) as exc:
-        return f"could not raise the loop's priority ({exc}); deadline misses may rise under load"
+    denied = []
+    if rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))  # 0: the calling thread
+            return "fifo", f"loop thread at SCHED_FIFO priority {rt_priority}"
+        except (PermissionError, OSError, AttributeError) as exc:
+            denied.append(f"SCHED_FIFO {rt_priority} ({exc})")
+    if nice < 0:
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+            return "nice", f"loop thread at nice {nice}" + (f" (denied {denied[0]})" if denied else "")
+        except (PermissionError, OSError, AttributeError) as exc:
+            denied.append(f"nice {nice} ({exc})")
+    if not denied:
+        return "", "priority left as is"
+    return "", (f"could not raise the loop's priority: denied {', '.join(denied)}; deadline misses may rise under "
+                "load (run as root or grant CAP_SYS_NICE, e.g. setcap cap_sys_nice+ep on the Python binary)")
 
 
 def reduce_timer_slack() -> None:
@@ -194,10 +210,17 @@ class Loop:
 
     def __init__(self, backend: Backend, engine: Engine, clock: str, period_s: float, spin_us: float,
                  step_lease_s: float, notify: Callable[[], None], busy: Callable[[], bool] = lambda: False,
-                 nice: int = 0) -> None:
+                 nice: int = 0, rt_priority: int = 0, spin_us_shared: float | None = None) -> None:
+        """``spin_us`` [us]: the realtime clock's spin before each slot when the loop thread runs under
+        ``SCHED_FIFO`` (``rt_priority``); ``spin_us_shared`` [us] when it does not (it may then wait a
+        CFS slice to wake). The lockstep clock has no deadline: its thread keeps the ordinary priority."""
         self.backend = backend
         self.engine = engine
-        self.nice = nice
+        realtime = clock == "realtime"
+        self.nice = nice if realtime else 0
+        self.rt_priority = rt_priority if realtime else 0
+        self.spin_us = (spin_us, spin_us if spin_us_shared is None else spin_us_shared)
+        self.priority = ""  # what raise_priority granted: "fifo", "nice" or ""
         self.clock_mode = clock
         self.clock = RealtimeClock(period_s, spin_us)
         # lockstep while idle: paced for the state stream, by sleeping (no spin: nothing is waiting on it)
@@ -257,7 +280,10 @@ class Loop:
     # ------------------------------------------------------------------ run
     def run(self) -> None:
         reduce_timer_slack()
-        log.info(raise_priority(self.nice))
+        self.priority, line = raise_priority(self.nice, self.rt_priority)
+        log.info(line)
+        spin_us = self.spin_us[0] if self.priority == "fifo" else self.spin_us[1]
+        self.clock.spin_ns = int(spin_us * 1e3)
         self.state = self.backend.start()
         self.engine.start(self.state)
         # Everything built so far lives as long as the server: keep the collector from walking it.
@@ -309,16 +335,19 @@ class Loop:
         return tau
 
 
-def empty_loop_benchmark(seconds: float, period_s: float = 0.001, spin_us: float = 250.0) -> dict:
-    """The same realtime clock with no work: this machine's own pacing limit, for ``vilc bench``.
+def empty_loop_benchmark(seconds: float, period_s: float = 0.001, *, nice: int = -10, rt_priority: int = 80,
+                         spin_us: float = 250.0, spin_us_shared: float = 900.0) -> dict:
+    """The same realtime clock with no work, at the loop thread's priority and spin: this machine's
+    own pacing limit, for ``vilc bench``.
 
-    Returns period statistics [us] and deadline misses (a tick whose slot started late by more than
-    a period, or that ended after its slot) over ``seconds``.
+    Returns period statistics [us], deadline misses (a tick whose slot started late by more than a
+    period, or that ended after its slot) over ``seconds``, and the priority granted.
     """
     import numpy as np
 
     reduce_timer_slack()
-    clock = RealtimeClock(period_s, spin_us)
+    priority, _ = raise_priority(nice, rt_priority)
+    clock = RealtimeClock(period_s, spin_us if priority == "fifo" else spin_us_shared)
     n = int(seconds / period_s)
     starts = np.zeros(n, dtype=np.int64)
     misses = 0
@@ -336,4 +365,5 @@ def empty_loop_benchmark(seconds: float, period_s: float = 0.001, spin_us: float
         "period_jitter_p99_us": float(np.percentile(np.abs(periods - period_s * 1e6), 99)),
         "deadline_misses": misses + clock.skipped,
         "skipped_slots": clock.skipped,
+        "priority": priority or "ordinary",
     }

@@ -190,7 +190,8 @@ class QueryPump:
     a Rust-side ring), and the one thread that answers wakes when a tick has ended
     (:attr:`tick_done`, set by the loop thread), so its GIL time falls in the loop's slack."""
 
-    def __init__(self) -> None:
+    def __init__(self, prioritise: Callable[[], object] = lambda: None) -> None:
+        self.prioritise = prioritise  # called first on the pump's thread
         self.rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
         self.jobs: list[Iterator[None]] = []  # replies in progress (history), one part per round
         self.tick_done = threading.Event()
@@ -213,6 +214,7 @@ class QueryPump:
             self._thread.join(timeout=2.0)
 
     def _run(self) -> None:
+        self.prioritise()
         while not self._stop.is_set():
             self.tick_done.wait(QUERY_IDLE_S)
             self.tick_done.clear()

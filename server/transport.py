@@ -51,8 +51,11 @@ SLACK_WAIT_S = 0.005
 class ServerTransport:
     def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers,
                  network: NetworkConfig | None = None, slack: threading.Event | None = None,
-                 streams_on_loop: bool = False) -> None:
+                 streams_on_loop: bool = False, prioritise: Callable[[], object] = lambda: None) -> None:
+        """``prioritise``: called first on each thread this starts (the daemon raises them under the
+        realtime clock: a thread that takes the GIL between ticks must not be preempted while it holds it)."""
         self.keys = keys
+        self._prioritise = prioritise
         self._slack = slack  # set between the loop's ticks: handlers run Python only then
         self.telemetry = telemetry
         self.handlers = handlers
@@ -83,7 +86,7 @@ class ServerTransport:
         # messages, and no extra Python threads (they only decode and hand over, never block)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         # realtime: queries wait in Zenoh-side rings, answered after each tick (lockstep: at once)
-        self._pump = QueryPump() if slack is not None else None
+        self._pump = QueryPump(prioritise) if slack is not None else None
 
         def queryable(key: str, fn: Callable[[zenoh.Query], None]):
             if self._pump is None:
@@ -146,6 +149,7 @@ class ServerTransport:
 
     # ------------------------------------------------------------------ outbox thread
     def _run_outbox(self) -> None:
+        self._prioritise()
         while not self._stop.is_set():
             self._wake.wait(0.05)
             self._wake.clear()
@@ -272,6 +276,7 @@ class ServerTransport:
         self._guard("stream", lambda: self.handlers.stream(payload, client))
 
     def _run_streams(self) -> None:
+        self._prioritise()
         ring = self._stream_sub.handler
         last = 0.0
         while not self._stop.is_set():

@@ -9,6 +9,11 @@ its default 100 ms: a 1 kHz loop sees stalls of a tick or two, as on a virtual m
 busy (steal time), rather than 100 ms ones. It needs root and a cgroup ``cpu`` controller (v1 or v2);
 the cgroup is named after this process and removed when the command ends.
 
+SCHED_FIFO threads (the realtime loop's, where the server may raise it) are not held by the CFS quota:
+under cgroup v1 the cgroup gets an RT budget of the same share of each CPU (``cpus`` / cores) over the
+same period, on top of the quota, so a FIFO loop is granted in here as on the machine itself. Under
+cgroup v2 (no RT group budget) the loop falls back to ``nice`` and the long spin.
+
 The emulation is of throughput only: caches, memory bandwidth and Zenoh's own threads scale with the
 quota, not separately, so it is a sanity check of the suite's rate tests, not a prediction of a given
 machine's figures.
@@ -36,6 +41,7 @@ class CpuQuota:
         if not 0.01 <= cpus <= os.cpu_count():
             raise ThrottleError(f"cpus: {cpus} is outside [0.01, {os.cpu_count()}] (this machine's cores)")
         self.cpus = cpus
+        self.rt_share = 0.0  # of each CPU, for SCHED_FIFO threads (cgroup v1 with RT group scheduling)
         self.name = name or f"vilc-throttle-{os.getpid()}"
         period = max(MIN_US, round(MIN_US / cpus))
         quota = max(MIN_US, round(cpus * period))
@@ -43,6 +49,9 @@ class CpuQuota:
         if (v1 / "cpu.cfs_quota_us").exists():
             self.path = v1 / self.name
             self._files = {"cpu.cfs_period_us": str(period), "cpu.cfs_quota_us": str(quota)}
+            if (v1 / "cpu.rt_runtime_us").exists():  # an RT budget, so a SCHED_FIFO loop thread is granted in here too
+                self.rt_share = min(0.95, cpus / (os.cpu_count() or 1))
+                self._files |= {"cpu.rt_period_us": str(period), "cpu.rt_runtime_us": str(round(self.rt_share * period))}
             self._procs = "cgroup.procs"
         elif (root / "cgroup.controllers").exists() and "cpu" in (root / "cgroup.controllers").read_text().split():
             self.path = root / self.name

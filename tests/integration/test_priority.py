@@ -1,0 +1,74 @@
+"""The realtime loop thread, and the two threads that take the GIL between its ticks, run under
+SCHED_FIFO where the process may (root or CAP_SYS_NICE); the lockstep loop, which has no deadline,
+keeps the ordinary priority and leaves the CPU to the others."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import pytest
+
+from vilc.server import loop as loop_mod
+from vilc.tools.embedded import EmbeddedServer
+
+
+def _may_use_fifo() -> bool:
+    result: list[bool] = []
+
+    def probe() -> None:  # in a thread of its own, which ends with its priority
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            result.append(True)
+        except PermissionError:
+            result.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return result[0]
+
+
+def _threads(pid: int) -> list[tuple[str, int, int, int]]:
+    """(name, policy, rt priority, nice) of each thread of ``pid``."""
+    out = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            name = open(f"/proc/{pid}/task/{tid}/comm").read().strip()
+            out.append((name, os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority,
+                        os.getpriority(os.PRIO_PROCESS, int(tid))))
+        except (FileNotFoundError, ProcessLookupError):
+            pass  # a thread that ended meanwhile
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_the_realtime_loop_runs_under_sched_fifo_and_the_lockstep_loop_does_not():
+    fifo_ok = _may_use_fifo()
+    with EmbeddedServer(clock="realtime") as rt, EmbeddedServer(clock="lockstep") as ls:
+        rt_threads, ls_threads = _threads(rt.proc.pid), _threads(ls.proc.pid)
+    fifo = [t for t in rt_threads if t[1] == os.SCHED_FIFO]
+    if fifo_ok:
+        # the loop thread at 80; the query pump and the outbox, which take the GIL between ticks, just below
+        assert sorted(prio for _, _, prio, _ in fifo) == [70, 70, 80], rt_threads
+    else:
+        assert fifo == []
+    # everything else in both servers stays ordinary: no thread of the lockstep server is raised
+    assert all(p == os.SCHED_OTHER for _, p, _, _ in ls_threads), ls_threads
+    assert all(n >= 0 for _, _, _, n in ls_threads), ls_threads
+    assert all(p == os.SCHED_OTHER for t in rt_threads if t not in fifo for p in [t[1]]), rt_threads
+
+
+def test_a_refused_sched_fifo_falls_back_to_nice_then_to_nothing(monkeypatch):
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    calls: list[int] = []
+    monkeypatch.setattr(os, "setpriority", lambda which, who, nice: calls.append(nice))
+    granted, line = loop_mod.raise_priority(-10, 80)
+    assert granted == "nice" and calls == [-10] and "denied SCHED_FIFO 80" in line
+    monkeypatch.setattr(os, "setpriority", refuse)
+    granted, line = loop_mod.raise_priority(-10, 80)
+    assert granted == "" and "SCHED_FIFO 80" in line and "nice -10" in line and "CAP_SYS_NICE" in line
+    assert loop_mod.raise_priority(0, 0) == ("", "priority left as is")
