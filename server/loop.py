@@ -40,8 +40,8 @@ def raise_priority(nice: int, rt_priority: int = 0) -> tuple[str, str]:
     """Give the calling (loop) thread precedence over the other threads; returns what was granted
     (``"fifo"``, ``"nice"`` or ``""``) and a line for the log.
 
-    ``rt_priority`` > 0: ``SCHED_FIFO`` at that priority (1–99; needs CAP_SYS_NICE or root and an RT
-    budget in the process's cgroup), as libfranka's own control threads run. A FIFO thread that wakes
+    ``rt_priority`` > 0: ``SCHED_FIFO`` at that priority (1–99; needs root, CAP_SYS_NICE or an
+    ``rtprio`` limit at least that high, and an RT budget in the process's cgroup), as libfranka's own control threads run. A FIFO thread that wakes
     takes its core at once from any ordinary thread, so the clock can sleep close to its slot instead
     of spinning for most of the period; the kernel's RT throttling (``sched_rt_runtime_us``) still
     leaves the core to others for part of every second. Refused, it falls back to ``nice`` < 0 (a
@@ -64,7 +64,7 @@ def raise_priority(nice: int, rt_priority: int = 0) -> tuple[str, str]:
     if not denied:
         return "", "priority left as is"
     return "", (f"could not raise the loop's priority: denied {', '.join(denied)}; deadline misses may rise under "
-                "load (run as root or grant CAP_SYS_NICE, e.g. setcap cap_sys_nice+ep on the Python binary)")
+                "load (run as root, or give the user an rtprio limit of 80: '@realtime - rtprio 99' in /etc/security/limits.conf)")
 
 
 def reduce_timer_slack() -> None:

@@ -70,5 +70,5 @@ def test_a_refused_sched_fifo_falls_back_to_nice_then_to_nothing(monkeypatch):
     assert granted == "nice" and calls == [-10] and "denied SCHED_FIFO 80" in line
     monkeypatch.setattr(os, "setpriority", refuse)
     granted, line = loop_mod.raise_priority(-10, 80)
-    assert granted == "" and "SCHED_FIFO 80" in line and "nice -10" in line and "CAP_SYS_NICE" in line
+    assert granted == "" and "SCHED_FIFO 80" in line and "nice -10" in line and "rtprio" in line
     assert loop_mod.raise_priority(0, 0) == ("", "priority left as is")
