@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import socket
 import threading
@@ -24,6 +25,8 @@ from vilc.protocol import session as session_mod
 RELEASE_TIMEOUT_S = 0.5
 
 _lock = threading.Lock()
+
+log = logging.getLogger("vilc.client.transport")
 
 
 class _Shared:
@@ -279,7 +282,10 @@ class ClientTransport:
             if shared.users <= 0:
                 if _sessions.get(self._session_key) is shared:
                     del _sessions[self._session_key]
-                shared.session.close()
+                try:
+                    shared.session.close()
+                except zenoh.ZError as exc:  # "close operation timed out" on a loaded machine: nothing is left to do
+                    log.warning("closing the Zenoh session: %s", exc)
 
 
 class PendingQuery:

@@ -36,7 +36,11 @@ class EmbeddedServer:
         env = dict(os.environ)
         env.setdefault("MUJOCO_GL", "egl")
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, env=env)
-        self._wait_ready(startup_timeout)
+        try:
+            self._wait_ready(startup_timeout)
+        except BaseException:  # whatever went wrong (a probe's error, Ctrl-C), the process is not left behind
+            self.stop()
+            raise
 
     def _wait_ready(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout

@@ -1,4 +1,6 @@
-"""The realtime loop thread, and the two threads that take the GIL between its ticks, run under
+"""The server process: its threads' priorities, and a start that fails leaves nothing behind.
+
+The realtime loop thread, and the two threads that take the GIL between its ticks, run under
 SCHED_FIFO where the process may (root or CAP_SYS_NICE); the lockstep loop, which has no deadline,
 keeps the ordinary priority and leaves the CPU to the others."""
 
@@ -6,6 +8,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 import pytest
 
@@ -72,3 +75,30 @@ def test_a_refused_sched_fifo_falls_back_to_nice_then_to_nothing(monkeypatch):
     granted, line = loop_mod.raise_priority(-10, 80)
     assert granted == "" and "SCHED_FIFO 80" in line and "nice -10" in line and "rtprio" in line
     assert loop_mod.raise_priority(0, 0) == ("", "priority left as is")
+
+
+def test_a_server_whose_start_fails_is_not_left_running(monkeypatch):
+    """An error while waiting for the server to answer (here Zenoh's, as a loaded machine gave one) stops it."""
+    import subprocess
+
+    import zenoh
+
+    from vilc.tools import embedded
+
+    started: list[subprocess.Popen] = []
+    real_popen = subprocess.Popen
+
+    def popen(*a, **kw):
+        started.append(real_popen(*a, **kw))
+        return started[-1]
+
+    class Failing:
+        def __init__(self, *a, **kw):
+            time.sleep(0.5)
+            raise zenoh.ZError("close operation timed out!")
+
+    monkeypatch.setattr(embedded.subprocess, "Popen", popen)
+    monkeypatch.setattr(embedded, "Arm", Failing)
+    with pytest.raises(zenoh.ZError):
+        embedded.EmbeddedServer(clock="realtime")
+    assert len(started) == 1 and started[0].poll() is not None  # stopped, by its own PID
