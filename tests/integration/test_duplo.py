@@ -117,7 +117,7 @@ def test_a_varying_profile_is_recovered_by_the_improved_variant(duplo_rig, tmp_p
     # the controller really used a varying stiffness (the simulator records it)
     assert ds.k_true[:, 2].max() > 1000 and ds.k_true[:, 2].min() < 500
     train_ds, val_ds = ds.subset(range(3)), ds.subset([3])
-    result = T.train(train_ds, val_ds, "32x16", M.variant("improved"), epochs=100, seed=0, threads=2)
+    result = T.train(train_ds, val_ds, "32x16", M.variant("improved"), epochs=100, seed=0, threads=1)
     for part in (train_ds, val_ds):
         rmse = np.sqrt(T.stiffness_mse(result.net, part, identifiable_only=True))
         rel = rmse / part.k_true[part.identifiable()].mean()

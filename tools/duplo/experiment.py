@@ -187,7 +187,9 @@ def _learn(cfg: ExperimentConfig, recordings: list[str], task) -> dict:
         bar.set_postfix_str(f"{n} demos, {model}, {vname}")
         train_ds = ds.subset(range(n))
         v = M.variant(vname)
-        res = T.train(train_ds, val, model, v, epochs=cfg.epochs, seed=cfg.seed, threads=2)
+        # one thread: these networks' ops are microseconds, and torch's second thread waits for a core
+        # whenever anything else runs (measured on 2 cores at load 6: 3.6 s with one, 30 s with two)
+        res = T.train(train_ds, val, model, v, epochs=cfg.epochs, seed=cfg.seed, threads=1)
         row = {
             "model": model, "variant": vname, "demos": n,
             "force_mse": {"train": res.history[-1]["train_force_mse"], "val": res.history[-1]["val_force_mse"]},
