@@ -269,16 +269,6 @@ class ArmLink:
         result = self.skill_result(skill_id)
         return result is not None and result.finished
 
-    def _since(self) -> tuple[float, int]:
-        return time.monotonic(), self.stepper.ticks if self.stepper is not None else 0
-
-    def _elapsed(self, since: tuple[float, int]) -> float:
-        """Seconds since ``since`` (from :meth:`_since`): robot time under a held lockstep clock (a loaded
-        machine may step slower than real time, and the skill's end comes with its ticks), else wall time."""
-        if self.stepper is not None:
-            return (self.stepper.ticks - since[1]) * self.info.tick_s
-        return time.monotonic() - since[0]
-
     def wait_for_skill(self, timeout: float | None = None, skill_id: int | None = None) -> SkillResult:
         """Block until the skill ended; returns its result (raises Timeout, ServerGone). ``timeout`` [s]:
         wall time, or robot time under a held lockstep clock."""

@@ -46,6 +46,10 @@ log = logging.getLogger("vilc.server")
 HISTORY_CHUNK = 256  # states per history reply
 
 
+#: a free-running lockstep clock's shortest interval between two published states [ns] (1 kHz of wall time)
+FREE_RUN_PUBLISH_NS = 1_000_000
+
+
 class Server:
     """Everything of one robot's server, wired; :meth:`run` blocks in the loop."""
 
@@ -108,9 +112,13 @@ class Server:
     def _notify(self) -> None:
         if self.transport is not None:
             t0 = time.perf_counter_ns()
-            # inside a held lockstep step only its first and last states go out: a put and each
-            # subscriber's wake-up cost ~45 us of CPU per tick, more than the physics
-            self.transport.publish_states(skip=self.loop.gate.inside_step)
+            # Inside a held lockstep step only its first and last states go out, and a free-running
+            # lockstep clock publishes at most one a millisecond of wall time, as the realtime one: a
+            # put and each subscriber's wake-up cost ~45 us of CPU per tick, more than the physics
+            # (the rest are in the history, where a recorder fetches them).
+            loop = self.loop
+            self.transport.publish_states(skip=loop.gate.inside_step,
+                                          min_interval_ns=FREE_RUN_PUBLISH_NS if loop.free_running else 0)
             self.engine.record.publish_ns = time.perf_counter_ns() - t0
 
     def _publish_status(self, status: skill_pb2.SkillStatus) -> None:

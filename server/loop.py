@@ -232,6 +232,7 @@ class Loop:
         self._after_tick: deque[Callable[[], None]] = deque()
         self.between_ticks: Callable[[], None] | None = None  # e.g. MuJoCo's window's sync (--viewer)
         self._running = True
+        self.free_running = False  # lockstep: the last tick ran as fast as the machine allows (no holder, not idle)
         self._wait_end = 0
         self.state: RobotState | None = None
         # Set between ticks. Network handlers wait for it before running Python (ServerTransport), so
@@ -305,9 +306,11 @@ class Loop:
         if self.backend.paces_itself:
             pass  # the robot's own cycle paces the loop: the backend's read blocks until it
         elif self.clock_mode == "lockstep":
+            self.free_running = False
             if self.gate.before_tick(self._run_commands, lambda: bool(self._after_tick)):
                 self.idle_clock.reset()
             elif self.busy() or self.engine.current.id != IDLE_ID:
+                self.free_running = True
                 # Free run: no yield between ticks. The simulator's mj_step releases the GIL twice per tick,
                 # so the network threads get it; a time.sleep(0) here cost 25 us of CPU and a context
                 # switch per tick (measured: the lockstep period went from ~150 to ~85-120 us without it).

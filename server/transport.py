@@ -52,8 +52,7 @@ class ServerTransport:
     def __init__(self, keys: keys_mod.Keys, listen: str, telemetry: Telemetry, handlers: Handlers,
                  network: NetworkConfig | None = None, slack: threading.Event | None = None,
                  streams_on_loop: bool = False, prioritise: Callable[[], object] = lambda: None) -> None:
-        """``prioritise``: called first on each thread this starts (the daemon raises them under the
-        realtime clock: a thread that takes the GIL between ticks must not be preempted while it holds it)."""
+        """``prioritise``: called first on each thread this starts (realtime: raised, see the daemon)."""
         self.keys = keys
         self._prioritise = prioritise
         self._slack = slack  # set between the loop's ticks: handlers run Python only then
@@ -73,6 +72,7 @@ class ServerTransport:
         self.reply_here = False
         self.publish_skipped = 0
         self._next_seq = 0
+        self._last_put_ns = 0
         s = self.session
         self.pub_state = s.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP,
                                              priority=zenoh.Priority.REAL_TIME, express=True)
@@ -119,10 +119,12 @@ class ServerTransport:
             self._pump.start()
 
     # ------------------------------------------------------------------ from the loop thread
-    def publish_states(self, skip: bool = False) -> None:
+    def publish_states(self, skip: bool = False, min_interval_ns: int = 0) -> None:
         """Publish the state records written since the last call (the loop calls this between ticks),
         and wake the outbox for what the tick queued. ``skip``: leave them in the history unpublished
-        (the inside of a lockstep step; a recorder fetches them from the history)."""
+        (the inside of a lockstep step; a recorder fetches them from the history); so too while less
+        than ``min_interval_ns`` [ns] has passed since the last put."""
+        skip = skip or bool(min_interval_ns and time.perf_counter_ns() - self._last_put_ns < min_interval_ns)
         if skip:
             self.unpublished += max(0, self.telemetry.latest + 1 - self._next_seq)
             self._next_seq = max(self._next_seq, self.telemetry.latest + 1)
@@ -172,6 +174,7 @@ class ServerTransport:
             if rec is not None:
                 self.pub_state.put(rec)
                 self.published += 1
+        self._last_put_ns = time.perf_counter_ns()
 
     # ------------------------------------------------------------------ Zenoh callbacks
     @staticmethod

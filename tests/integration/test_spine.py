@@ -173,6 +173,9 @@ BAD_SKILLS = {
 def test_bad_skill_request_is_refused_with_its_field(lockstep, case):
     _, arm = lockstep
     payload, field, reason = BAD_SKILLS[case]
+    deadline = time.monotonic() + 10.0  # the arm at rest first (an earlier test may have left it settling)
+    while np.abs(arm.state.dq).max() > 1e-3 and time.monotonic() < deadline:
+        arm.wait_for_state(arm.state.seq + 10)
     q_before = arm.get_joints()
     reply = codec.decode(skill_pb2.SkillReply, arm.transport.query(arm.keys.skill, payload, 10.0))
     assert not reply.accepted
@@ -202,8 +205,8 @@ def test_garbage_on_every_key_leaves_the_server_running(lockstep):
     reply = codec.decode(sim_pb2.SimReply, t.query(arm.keys.sim("step"), mismatched, 10.0))
     assert not reply.ok and "reset request but was sent to sim/step" in reply.reason
     t.query(arm.keys.info, garbage, 10.0)  # info takes no payload: answered regardless
-    deadline = time.monotonic() + 5.0
-    while arm.state.safety["stream_refused"] == refused0 and time.monotonic() < deadline:
+    deadline = time.monotonic() + 5.0  # the count comes with a state, the notice on the status key: either first
+    while (arm.state.safety["stream_refused"] == refused0 or not arm.notices) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert arm.state.safety["stream_refused"] == refused0 + 1
     assert arm.bad_messages >= 2
