@@ -120,12 +120,15 @@ class Arm(ArmLink):
         keeps Theorem 1's guard on it. Damping defaults to the thesis's d = 2 sqrt(k).
         :func:`vilc.client.requests.pose_playback` builds the same request from typed options."""
         profile = stiffness if callable(stiffness) else None
+        k: npt.ArrayLike = THESIS_STIFFNESS
         if profile is not None:  # its first value starts the skill; the rest are streamed
             k0 = np.asarray(profile(0.0, self.state), dtype=float).ravel()
             if k0.shape != (3,):
                 raise ValueError(f"the stiffness profile must return 3 values (k_x, k_y, k_z), got shape {k0.shape}")
-            stiffness, variable, block = [*k0, *THESIS_STIFFNESS[3:]], True, False
-        gains = rq.CartesianGains(stiffness, damping, damping_ratio, variable=variable)
+            k, variable, block = [*k0, *THESIS_STIFFNESS[3:]], True, False
+        elif not callable(stiffness):
+            k = stiffness
+        gains = rq.CartesianGains(k, damping, damping_ratio, variable=variable)
         if profile is not None:  # as before: a streamed profile replaces a per-sample one and a model
             stiffness_profile = learned_model = None
         req = rq.pose_playback(trajectory, rate_hz, gains=gains, goal=rq.PlaybackGoal(goal_offset, extend_s),

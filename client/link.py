@@ -14,7 +14,7 @@ import weakref
 import numpy as np
 
 from vilc.client.clock import WALL, Clock
-from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
+from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, common_pb2, lease_pb2, robot_pb2, skill_pb2, state_pb2
@@ -119,6 +119,7 @@ class ArmLink:
             except codec.CodecError:  # a stranger's bytes that look like ours: keep the last good state
                 self.bad_messages += 1
             self._raw = None
+        assert self._latest is not None  # read only once the first state came (the constructor waits for it)
         return self._latest
 
     def _on_status(self, payload: bytes) -> None:
@@ -176,17 +177,11 @@ class ArmLink:
         """Take the robot's commander lease now (the first command takes it anyway). ``force=True`` takes it
         from another client (an operator's override): that client's running skill ends and the arm holds.
         Raises NotInControl naming the holder when another client holds it and ``force`` is False."""
-        reply = self._t.lease(take=True, force=force, timeout=timeout)
-        refused = codec.refusal_of(reply)
-        if refused is not None:
-            raise refusal("lease", refused[1])
+        self._t.lease(take=True, force=force, timeout=timeout)
 
     def release_control(self, timeout: float = 5.0) -> None:
         """Give the lease back (close() and exit do this): a running skill of this client ends, the arm holds."""
-        reply = self._t.lease(take=False, timeout=timeout)
-        refused = codec.refusal_of(reply)
-        if refused is not None:
-            raise refusal(*refused)
+        self._t.lease(take=False, timeout=timeout)
 
     @property
     def in_control(self) -> bool:
@@ -213,8 +208,9 @@ class ArmLink:
             data = self._t.query(self.keys.robot_ops, codec.encode(request), timeout)
         else:  # a held lockstep clock: keep stepping while the hand moves
             pending = self._t.query_start(self.keys.robot_ops, codec.encode(request), timeout)
-            while (data := pending.poll()) is None:
+            while (got := pending.poll()) is None:
                 self.clock.advance(0.0, 10)
+            data = got
         return decode_reply(robot_pb2.RobotReply, data, "robot reply")
 
     # ------------------------------------------------------------------ state
@@ -238,11 +234,11 @@ class ArmLink:
         """Block until a state with ``seq >= min_seq`` arrived."""
         deadline = time.monotonic() + timeout
         with self._cond:
-            while self._seq < min_seq:
+            while (seq := -1 if self._seq is None else self._seq) < min_seq:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise Timeout(f"no state with seq >= {min_seq} within {timeout:g} s (newest {self._seq})")
-                self.clock.wait(self._cond, min(left, 0.05), max(1, min(100, min_seq - self._seq)))
+                self.clock.wait(self._cond, min(left, 0.05), max(1, min(100, min_seq - seq)))
         return self.state
 
     # ------------------------------------------------------------------ skills
@@ -268,16 +264,6 @@ class ArmLink:
     def is_skill_done(self, skill_id: int | None = None) -> bool:
         result = self.skill_result(skill_id)
         return result is not None and result.finished
-
-    def _since(self) -> tuple[float, int]:
-        return time.monotonic(), self.stepper.ticks if self.stepper is not None else 0
-
-    def _elapsed(self, since: tuple[float, int]) -> float:
-        """Seconds since ``since`` (from :meth:`_since`): robot time under a held lockstep clock (a loaded
-        machine may step slower than real time, and the skill's end comes with its ticks), else wall time."""
-        if self.stepper is not None:
-            return (self.stepper.ticks - since[1]) * self.info.tick_s
-        return time.monotonic() - since[0]
 
     def wait_for_skill(self, timeout: float | None = None, skill_id: int | None = None) -> SkillResult:
         """Block until the skill ended; returns its result (raises Timeout, ServerGone). ``timeout`` [s]:

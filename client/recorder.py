@@ -30,6 +30,7 @@ from collections import deque
 from dataclasses import asdict, dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
+from typing import IO, cast
 
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -139,8 +140,9 @@ class Recorder:
         self._missing: dict[int, float] = {}  # seq → when it was found missing (monotonic s)
         self._next_seq = -1
         self._t0 = time.monotonic()
-        try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
+        self._stopped = False
+        try:  # the writer needs only write, tell, flush and close of its file: a duck-typed one
+            self._writer = Writer(cast(IO[bytes], self._file), chunk_size=chunk_size, compression=comp)
             self._writer.start(profile=PROFILE, library=f"vilc {_client_version()}")
             self._channels = self._register()
             info = arm.info
@@ -261,7 +263,7 @@ class Recorder:
     # ------------------------------------------------------------------ end
     def stop(self) -> RecordingSummary:
         """Stop recording, fetch what is still missing, write the summary; returns it (also printed if lossy)."""
-        if self._writer is None:
+        if self._stopped:
             return self.summary
         for sub in self._subs:  # nothing new arrives while we finish
             self.arm.transport.unsubscribe(sub)
@@ -280,7 +282,7 @@ class Recorder:
             s.error = s.error or self._os_reason(exc)
         finally:
             self._file.close()
-            self._writer = None
+            self._stopped = True
         try:
             s.bytes = self.path.stat().st_size
         except OSError:

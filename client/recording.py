@@ -18,6 +18,7 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, cast
 
 import numpy as np
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
@@ -84,7 +85,8 @@ def _records(path: Path, recover: bool, problems: list[str]) -> Iterator[object]
     last_good = 0
     chunks = 0
     try:
-        reader = StreamReader(f, emit_chunks=True, validate_crcs=True, record_size_limit=1 << 30)
+        # the reader only calls read(): a duck-typed file that counts what was read
+        reader = StreamReader(cast(IO[bytes], f), emit_chunks=True, validate_crcs=True, record_size_limit=1 << 30)
         for record in reader.records:
             if isinstance(record, Chunk):
                 for inner in breakup_chunk(record, validate_crc=True):

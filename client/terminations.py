@@ -27,7 +27,7 @@ class Termination(ABC):
         return AllOf([*_flatten(self, AllOf), *_flatten(other, AllOf)])
 
 
-def _flatten(t: Termination, kind: type) -> list[Termination]:
+def _flatten(t: Termination, kind: type[AnyOf] | type[AllOf]) -> list[Termination]:
     return list(t.items) if isinstance(t, kind) else [t]
 
 
@@ -76,7 +76,7 @@ class FinalJoints(Termination):
 class FinalPose(Termination):
     """End when the trajectory is over and the pose is within tolerances [m], [rad] of the goal."""
 
-    pose: object = None
+    pose: poses.PoseLike | None = None
     tolerance: float = 1e-3
     rotation_tolerance: float = 1e-2
     velocity_tolerance: float = 1e-2

@@ -9,7 +9,7 @@ import socket
 import threading
 import weakref
 from collections.abc import Callable
-from typing import TypeVar
+from typing import NoReturn, TypeVar
 
 import zenoh
 from google.protobuf.message import Message
@@ -61,20 +61,17 @@ M = TypeVar("M", bound=Message)
 
 
 def decode_reply(cls: type[M], data: bytes, what: str) -> M:
-    """A server's reply of type ``cls``; raises Refused (its field and reason) when it refuses,
-    ProtocolError when the bytes are not such a message. Every reply shape goes through here."""
+    """A server's (granting) reply of type ``cls``; raises ProtocolError when the bytes are not such a
+    message. A refusal never gets here: it is an error reply, raised by :func:`raise_refusal`."""
     try:
-        reply = codec.decode(cls, data, what=what)
+        return codec.decode(cls, data, what=what)
     except codec.CodecError as exc:
         raise ProtocolError(str(exc)) from None
-    refused = codec.refusal_of(reply)
-    if refused is not None:
-        raise errors.refusal(*refused)
-    return reply
 
 
-def raise_refusal(key: str, err: bytes) -> None:
-    """An error reply on ``key``: raise the Refused it carries (ProtocolError when it is not a Refusal)."""
+def raise_refusal(key: str, err: bytes) -> NoReturn:
+    """An error reply on ``key``: raise the Refused it carries (ProtocolError when it is not a Refusal).
+    The one place a server's refusal becomes an exception — every query's refusal is such a reply."""
     try:
         refusal = codec.decode(common_pb2.Refusal, err, what=f"error reply on {key}")
     except codec.CodecError:
@@ -133,7 +130,8 @@ class ClientTransport:
     def no_reply(self, key: str, timeout: float) -> str:
         """The Timeout message of a query on ``key`` that got no reply, naming the likely cause."""
         commands = (self.keys.skill, self.keys.robot_ops, f"{self.keys.root}/sim/")
-        if self._tls_cn and key.startswith(commands) and self._tls_cn != session_mod.ROLE_CN["commander"]:
+        if self.tls is not None and self._tls_cn and key.startswith(commands) and \
+                self._tls_cn != session_mod.ROLE_CN["commander"]:
             return (f"no reply on {key} within {timeout:g} s: this client's certificate (CN {self._tls_cn}, "
                     f"{self.tls.folder}) may be a viewer, which the router's access control does not allow to "
                     "command (it drops the request); connect with a commander's certificate (vilc certs DIR "
@@ -187,14 +185,12 @@ class ClientTransport:
                         self.keys.lease_token(self.client_id))
 
     def lease(self, take: bool, force: bool = False, timeout: float = 5.0) -> lease_pb2.LeaseReply:
-        """Take (``force``: from another holder) or release the commander lease; the server's reply."""
+        """Take (``force``: from another holder) or release the commander lease; the server's reply.
+        Raises NotInControl when another client holds it, Refused when there is nothing to release."""
         req = lease_pb2.LeaseRequest(take=lease_pb2.TakeControl(force=force)) if take else \
             lease_pb2.LeaseRequest(release=lease_pb2.ReleaseControl())
         data = self.query(self.keys.lease, codec.encode(req), timeout, command=take)
-        try:
-            return codec.decode(lease_pb2.LeaseReply, data, what="lease reply")
-        except codec.CodecError as exc:
-            raise ProtocolError(str(exc)) from None
+        return decode_reply(lease_pb2.LeaseReply, data, "lease reply")
 
     def _release_lease(self) -> None:
         """The last user of this robot on this session closes: give the lease back, drop the token."""

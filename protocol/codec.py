@@ -83,23 +83,9 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = ""
     return msg
 
 
-#: each reply type's flag: false means refused, with ``field`` and ``reason`` saying what and why
-REPLY_FLAG: dict[type[Message], str] = {skill_pb2.SkillReply: "accepted", sim_pb2.SimReply: "ok",
-                                        robot_pb2.RobotReply: "ok", lease_pb2.LeaseReply: "granted"}
-
-
-def refusal_of(reply: Message) -> tuple[str, str] | None:
-    """(field, reason) of a refused reply — a SkillReply, SimReply, RobotReply, LeaseReply, or the
-    ``Refusal`` of an error reply — or None when ``reply`` grants what was asked."""
-    if isinstance(reply, common_pb2.Refusal):
-        return reply.field, reply.reason
-    if getattr(reply, REPLY_FLAG[type(reply)]):
-        return None
-    return reply.field, reply.reason  # type: ignore[attr-defined]
-
-
 def refusal_bytes(field: str, reason: str) -> bytes:
-    """An encoded ``Refusal`` (the payload of an error reply): field first, then reason."""
+    """An encoded ``Refusal``, the payload of an error reply — the one shape of every refusal: ``field``
+    (the request's field at fault, e.g. ``"start.min_jerk_joints.duration"``) first, then ``reason``."""
     return encode(common_pb2.Refusal(field=field, reason=reason))
 
 
@@ -358,8 +344,8 @@ def copy(msg: M) -> M:
 
 
 def sim_state_reply(record: bytes | None) -> bytes:
-    """An encoded ``SimReply(ok=True)`` carrying the fixed-layout State ``record`` (None: no state yet)."""
-    msg = sim_pb2.SimReply(ok=True)
+    """An encoded ``SimReply`` carrying the fixed-layout State ``record`` (None: no state yet)."""
+    msg = sim_pb2.SimReply()
     if record is not None:
         msg.state.CopyFrom(decode(state_pb2.State, record, what="state record"))
     return encode(msg)

@@ -16,6 +16,9 @@ key                           what                                              
 ``vilc/<robot>/lease``        take or release the commander lease (queryable)        ``LeaseRequest`` → ``LeaseReply``
 ``vilc/<robot>/lease/<id>``   liveliness token of a commanding client                —
 ============================  =====================================================  ==========================
+
+A query that is refused, on any queryable, is answered with an error reply carrying a ``Refusal``
+(field, then reason); the reply types above mean granted.
 """
 
 from __future__ import annotations

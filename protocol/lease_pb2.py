@@ -24,15 +24,15 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19vilc/protocol/lease.proto\x12\x04vilc\"J\n\x0bLeaseHolder\x12\x11\n\tclient_id\x18\x01 \x01(\t\x12\x0c\n\x04host\x18\x02 \x01(\t\x12\x0b\n\x03pid\x18\x03 \x01(\r\x12\r\n\x05since\x18\x04 \x01(\x01\"\x1c\n\x0bTakeControl\x12\r\n\x05\x66orce\x18\x01 \x01(\x08\"\x10\n\x0eReleaseControl\"z\n\x0cLeaseRequest\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12!\n\x04take\x18\x02 \x01(\x0b\x32\x11.vilc.TakeControlH\x00\x12\'\n\x07release\x18\x03 \x01(\x0b\x32\x14.vilc.ReleaseControlH\x00\x42\x04\n\x02op\"y\n\nLeaseReply\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\x0f\n\x07granted\x18\x02 \x01(\x08\x12\r\n\x05\x66ield\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12!\n\x06holder\x18\x05 \x01(\x0b\x32\x11.vilc.LeaseHolder\"\x86\x01\n\x0bLeaseStatus\x12\x1f\n\x05\x65vent\x18\x01 \x01(\x0e\x32\x10.vilc.LeaseEvent\x12!\n\x06holder\x18\x02 \x01(\x0b\x32\x11.vilc.LeaseHolder\x12#\n\x08previous\x18\x03 \x01(\x0b\x32\x11.vilc.LeaseHolder\x12\x0e\n\x06\x64\x65tail\x18\x04 \x01(\t*w\n\nLeaseEvent\x12\x1b\n\x17LEASE_EVENT_UNSPECIFIED\x10\x00\x12\x12\n\x0eLEASE_ACQUIRED\x10\x01\x12\x12\n\x0eLEASE_RELEASED\x10\x02\x12\x0e\n\nLEASE_LOST\x10\x03\x12\x14\n\x10LEASE_TAKEN_OVER\x10\x04\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19vilc/protocol/lease.proto\x12\x04vilc\"J\n\x0bLeaseHolder\x12\x11\n\tclient_id\x18\x01 \x01(\t\x12\x0c\n\x04host\x18\x02 \x01(\t\x12\x0b\n\x03pid\x18\x03 \x01(\r\x12\r\n\x05since\x18\x04 \x01(\x01\"\x1c\n\x0bTakeControl\x12\r\n\x05\x66orce\x18\x01 \x01(\x08\"\x10\n\x0eReleaseControl\"z\n\x0cLeaseRequest\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12!\n\x04take\x18\x02 \x01(\x0b\x32\x11.vilc.TakeControlH\x00\x12\'\n\x07release\x18\x03 \x01(\x0b\x32\x14.vilc.ReleaseControlH\x00\x42\x04\n\x02op\"g\n\nLeaseReply\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12!\n\x06holder\x18\x05 \x01(\x0b\x32\x11.vilc.LeaseHolderJ\x04\x08\x02\x10\x05R\x07grantedR\x05\x66ieldR\x06reason\"\x86\x01\n\x0bLeaseStatus\x12\x1f\n\x05\x65vent\x18\x01 \x01(\x0e\x32\x10.vilc.LeaseEvent\x12!\n\x06holder\x18\x02 \x01(\x0b\x32\x11.vilc.LeaseHolder\x12#\n\x08previous\x18\x03 \x01(\x0b\x32\x11.vilc.LeaseHolder\x12\x0e\n\x06\x64\x65tail\x18\x04 \x01(\t*w\n\nLeaseEvent\x12\x1b\n\x17LEASE_EVENT_UNSPECIFIED\x10\x00\x12\x12\n\x0eLEASE_ACQUIRED\x10\x01\x12\x12\n\x0eLEASE_RELEASED\x10\x02\x12\x0e\n\nLEASE_LOST\x10\x03\x12\x14\n\x10LEASE_TAKEN_OVER\x10\x04\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'vilc.protocol.lease_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_LEASEEVENT']._serialized_start=543
-  _globals['_LEASEEVENT']._serialized_end=662
+  _globals['_LEASEEVENT']._serialized_start=525
+  _globals['_LEASEEVENT']._serialized_end=644
   _globals['_LEASEHOLDER']._serialized_start=35
   _globals['_LEASEHOLDER']._serialized_end=109
   _globals['_TAKECONTROL']._serialized_start=111
@@ -42,7 +42,7 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_LEASEREQUEST']._serialized_start=159
   _globals['_LEASEREQUEST']._serialized_end=281
   _globals['_LEASEREPLY']._serialized_start=283
-  _globals['_LEASEREPLY']._serialized_end=404
-  _globals['_LEASESTATUS']._serialized_start=407
-  _globals['_LEASESTATUS']._serialized_end=541
+  _globals['_LEASEREPLY']._serialized_end=386
+  _globals['_LEASESTATUS']._serialized_start=389
+  _globals['_LEASESTATUS']._serialized_end=523
 # @@protoc_insertion_point(module_scope)

@@ -52,18 +52,12 @@ class LeaseRequest(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., take: _Optional[_Union[TakeControl, _Mapping]] = ..., release: _Optional[_Union[ReleaseControl, _Mapping]] = ...) -> None: ...
 
 class LeaseReply(_message.Message):
-    __slots__ = ("protocol_version", "granted", "field", "reason", "holder")
+    __slots__ = ("protocol_version", "holder")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
-    GRANTED_FIELD_NUMBER: _ClassVar[int]
-    FIELD_FIELD_NUMBER: _ClassVar[int]
-    REASON_FIELD_NUMBER: _ClassVar[int]
     HOLDER_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
-    granted: bool
-    field: str
-    reason: str
     holder: LeaseHolder
-    def __init__(self, protocol_version: _Optional[int] = ..., granted: _Optional[bool] = ..., field: _Optional[str] = ..., reason: _Optional[str] = ..., holder: _Optional[_Union[LeaseHolder, _Mapping]] = ...) -> None: ...
+    def __init__(self, protocol_version: _Optional[int] = ..., holder: _Optional[_Union[LeaseHolder, _Mapping]] = ...) -> None: ...
 
 class LeaseStatus(_message.Message):
     __slots__ = ("event", "holder", "previous", "detail")

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19vilc/protocol/robot.proto\x12\x04vilc\"\t\n\x07Recover\"\x0f\n\rGripperHoming\"+\n\x0bGripperMove\x12\r\n\x05width\x18\x01 \x01(\x01\x12\r\n\x05speed\x18\x02 \x01(\x01\"i\n\x0cGripperGrasp\x12\r\n\x05width\x18\x01 \x01(\x01\x12\r\n\x05speed\x18\x02 \x01(\x01\x12\r\n\x05\x66orce\x18\x03 \x01(\x01\x12\x15\n\repsilon_inner\x18\x04 \x01(\x01\x12\x15\n\repsilon_outer\x18\x05 \x01(\x01\"\xd7\x01\n\x0cRobotRequest\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12 \n\x07recover\x18\x02 \x01(\x0b\x32\r.vilc.RecoverH\x00\x12-\n\x0egripper_homing\x18\x03 \x01(\x0b\x32\x13.vilc.GripperHomingH\x00\x12)\n\x0cgripper_move\x18\x04 \x01(\x0b\x32\x11.vilc.GripperMoveH\x00\x12+\n\rgripper_grasp\x18\x05 \x01(\x0b\x32\x12.vilc.GripperGraspH\x00\x42\x04\n\x02op\"h\n\nRobotReply\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\n\n\x02ok\x18\x02 \x01(\x08\x12\r\n\x05\x66ield\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12\x15\n\rgripper_width\x18\x05 \x01(\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19vilc/protocol/robot.proto\x12\x04vilc\"\t\n\x07Recover\"\x0f\n\rGripperHoming\"+\n\x0bGripperMove\x12\r\n\x05width\x18\x01 \x01(\x01\x12\r\n\x05speed\x18\x02 \x01(\x01\"i\n\x0cGripperGrasp\x12\r\n\x05width\x18\x01 \x01(\x01\x12\r\n\x05speed\x18\x02 \x01(\x01\x12\r\n\x05\x66orce\x18\x03 \x01(\x01\x12\x15\n\repsilon_inner\x18\x04 \x01(\x01\x12\x15\n\repsilon_outer\x18\x05 \x01(\x01\"\xd7\x01\n\x0cRobotRequest\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12 \n\x07recover\x18\x02 \x01(\x0b\x32\r.vilc.RecoverH\x00\x12-\n\x0egripper_homing\x18\x03 \x01(\x0b\x32\x13.vilc.GripperHomingH\x00\x12)\n\x0cgripper_move\x18\x04 \x01(\x0b\x32\x11.vilc.GripperMoveH\x00\x12+\n\rgripper_grasp\x18\x05 \x01(\x0b\x32\x12.vilc.GripperGraspH\x00\x42\x04\n\x02op\"V\n\nRobotReply\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\x15\n\rgripper_width\x18\x05 \x01(\x01J\x04\x08\x02\x10\x05R\x02okR\x05\x66ieldR\x06reasonb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -42,5 +42,5 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_ROBOTREQUEST']._serialized_start=216
   _globals['_ROBOTREQUEST']._serialized_end=431
   _globals['_ROBOTREPLY']._serialized_start=433
-  _globals['_ROBOTREPLY']._serialized_end=537
+  _globals['_ROBOTREPLY']._serialized_end=519
 # @@protoc_insertion_point(module_scope)

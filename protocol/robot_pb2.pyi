@@ -50,15 +50,9 @@ class RobotRequest(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., recover: _Optional[_Union[Recover, _Mapping]] = ..., gripper_homing: _Optional[_Union[GripperHoming, _Mapping]] = ..., gripper_move: _Optional[_Union[GripperMove, _Mapping]] = ..., gripper_grasp: _Optional[_Union[GripperGrasp, _Mapping]] = ...) -> None: ...
 
 class RobotReply(_message.Message):
-    __slots__ = ("protocol_version", "ok", "field", "reason", "gripper_width")
+    __slots__ = ("protocol_version", "gripper_width")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
-    OK_FIELD_NUMBER: _ClassVar[int]
-    FIELD_FIELD_NUMBER: _ClassVar[int]
-    REASON_FIELD_NUMBER: _ClassVar[int]
     GRIPPER_WIDTH_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
-    ok: bool
-    field: str
-    reason: str
     gripper_width: float
-    def __init__(self, protocol_version: _Optional[int] = ..., ok: _Optional[bool] = ..., field: _Optional[str] = ..., reason: _Optional[str] = ..., gripper_width: _Optional[float] = ...) -> None: ...
+    def __init__(self, protocol_version: _Optional[int] = ..., gripper_width: _Optional[float] = ...) -> None: ...

@@ -110,7 +110,7 @@ def resolve(host: str) -> list[str]:
         raise ValueError(f"host {host!r} does not resolve: {exc}") from None
     out: list[str] = []
     for info in infos:
-        addr = info[4][0].split("%", 1)[0]  # fe80::1%eth0: the zone is not part of the address
+        addr = str(info[4][0]).split("%", 1)[0]  # fe80::1%eth0: the zone is not part of the address
         if addr not in out:
             out.append(addr)
     if not out:

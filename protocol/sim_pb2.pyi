@@ -101,19 +101,13 @@ class SimRequest(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., reset: _Optional[_Union[SimReset, _Mapping]] = ..., apply_wrench: _Optional[_Union[ApplyWrench, _Mapping]] = ..., clear_wrench: _Optional[_Union[ClearWrench, _Mapping]] = ..., body_pose: _Optional[_Union[BodyPose, _Mapping]] = ..., set_body_pose: _Optional[_Union[SetBodyPose, _Mapping]] = ..., step: _Optional[_Union[Step, _Mapping]] = ..., release: _Optional[_Union[Release, _Mapping]] = ..., render: _Optional[_Union[Render, _Mapping]] = ...) -> None: ...
 
 class SimReply(_message.Message):
-    __slots__ = ("protocol_version", "ok", "field", "reason", "state", "pose", "png")
+    __slots__ = ("protocol_version", "state", "pose", "png")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
-    OK_FIELD_NUMBER: _ClassVar[int]
-    FIELD_FIELD_NUMBER: _ClassVar[int]
-    REASON_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
     POSE_FIELD_NUMBER: _ClassVar[int]
     PNG_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
-    ok: bool
-    field: str
-    reason: str
     state: _state_pb2.State
     pose: _common_pb2.Pose
     png: bytes
-    def __init__(self, protocol_version: _Optional[int] = ..., ok: _Optional[bool] = ..., field: _Optional[str] = ..., reason: _Optional[str] = ..., state: _Optional[_Union[_state_pb2.State, _Mapping]] = ..., pose: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., png: _Optional[bytes] = ...) -> None: ...
+    def __init__(self, protocol_version: _Optional[int] = ..., state: _Optional[_Union[_state_pb2.State, _Mapping]] = ..., pose: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., png: _Optional[bytes] = ...) -> None: ...

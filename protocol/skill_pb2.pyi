@@ -301,18 +301,12 @@ class SkillCommand(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., start: _Optional[_Union[SkillRequest, _Mapping]] = ..., stop: _Optional[_Union[StopSkill, _Mapping]] = ...) -> None: ...
 
 class SkillReply(_message.Message):
-    __slots__ = ("protocol_version", "accepted", "skill_id", "field", "reason")
+    __slots__ = ("protocol_version", "skill_id")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
-    ACCEPTED_FIELD_NUMBER: _ClassVar[int]
     SKILL_ID_FIELD_NUMBER: _ClassVar[int]
-    FIELD_FIELD_NUMBER: _ClassVar[int]
-    REASON_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
-    accepted: bool
     skill_id: int
-    field: str
-    reason: str
-    def __init__(self, protocol_version: _Optional[int] = ..., accepted: _Optional[bool] = ..., skill_id: _Optional[int] = ..., field: _Optional[str] = ..., reason: _Optional[str] = ...) -> None: ...
+    def __init__(self, protocol_version: _Optional[int] = ..., skill_id: _Optional[int] = ...) -> None: ...
 
 class SkillStatus(_message.Message):
     __slots__ = ("skill_id", "name", "state", "reason", "detail", "start_seq", "end_seq", "time")

@@ -8,6 +8,7 @@ from typing import Generic, TypeVar
 
 K = TypeVar("K")
 V = TypeVar("V")
+D = TypeVar("D")
 
 
 class LRU(Generic[K, V]):
@@ -24,7 +25,7 @@ class LRU(Generic[K, V]):
         self._d: OrderedDict[K, V] = OrderedDict()
         self.evicted = 0
 
-    def get(self, key: K, default: V) -> V:
+    def get(self, key: K, default: D) -> V | D:
         return self._d.get(key, default)
 
     def set(self, key: K, value: V) -> None:

@@ -222,7 +222,7 @@ def _choice(key: str, value: str, valid: tuple[str, ...]) -> None:
 
 def _convert(path: str, hint: Any, value: Any) -> Any:
     origin = get_origin(hint)
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         if not isinstance(value, dict):
             raise ConfigError(f"{path}: expected a table of keys, got {value!r}")
         return from_dict(hint, value, path)

@@ -109,7 +109,7 @@ class Server:
         if self.transport is not None:
             self.transport.send_status(lambda: codec.encode(skill_pb2.StatusUpdate(skill=status)), wake=False)
 
-    def _on_lease_change(self, event: int, previous: Holder | None, new: Holder | None) -> None:
+    def _on_lease_change(self, event: lease_pb2.LeaseEvent, previous: Holder | None, new: Holder | None) -> None:
         """The lease changed hands (a network thread): report it; a commander that is gone or was taken over
         leaves no skill running behind it (unless lease.on_loss = "finish"): no skill runs without a commander."""
         detail = ""
@@ -151,58 +151,59 @@ class Server:
 
     # ------------------------------------------------------------------ handlers (network threads)
     def on_lease(self, payload: bytes, client: str | None) -> bytes:
+        """vilc/<robot>/lease: take or release the commander lease; a LeaseReply with the holder after
+        it, or raises Refusal (field ``lease`` when another client holds it, so the client raises
+        NotInControl)."""
         try:
             req = codec.decode(lease_pb2.LeaseRequest, payload, what="lease query")
         except codec.CodecError as exc:
-            return codec.encode(lease_pb2.LeaseReply(granted=False, field="payload", reason=str(exc)))
+            raise Refusal("payload", str(exc)) from None
         which = req.WhichOneof("op")
         if which == "take":
             ok, reason, holder = self.lease.take(client, req.take.force)
-            field = "" if ok else ("take.force" if client else "lease")
+            field = "lease"
         elif which == "release":
             ok, reason = self.lease.release(client)
-            holder, field = self.lease.holder, "" if ok else "release"
+            holder, field = self.lease.holder, "release"
         else:
-            return codec.encode(lease_pb2.LeaseReply(granted=False, field="op", reason="set take or release"))
-        reply = lease_pb2.LeaseReply(granted=ok, field=field, reason=reason)
+            raise Refusal("op", "set take or release")
+        if not ok:
+            raise Refusal(field, reason)
+        reply = lease_pb2.LeaseReply()
         if holder is not None:
             reply.holder.CopyFrom(holder.to_proto())
         return codec.encode(reply)
 
     def on_skill(self, payload: bytes, client: str | None = None) -> bytes:
-        try:
-            self.lease.check(client, "skill command")
-        except Refusal as r:
-            return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
+        """vilc/<robot>/skill: start or stop a skill; a SkillReply with its id, or raises Refusal naming
+        the request's field at fault."""
+        self.lease.check(client, "skill command")
         try:
             cmd = codec.decode(skill_pb2.SkillCommand, payload, what="skill query")
         except codec.CodecError as exc:
-            return codec.encode(skill_pb2.SkillReply(accepted=False, field="payload", reason=str(exc)))
+            raise Refusal("payload", str(exc)) from None
         which = cmd.WhichOneof("command")
         if which == "start":
             fault = self.backend.fault
             if fault:  # not under torque control: a skill would command nothing
-                return codec.encode(skill_pb2.SkillReply(accepted=False, field="start",
-                                                         reason=f"the robot is not under control: {fault}"))
-            try:
-                spec = build_mod.build(cmd.start, self.build_ctx)
-            except Refusal as r:
-                return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
+                raise Refusal("start", f"the robot is not under control: {fault}")
+            spec = build_mod.build(cmd.start, self.build_ctx)
             reply: list[bytes] = []
 
             def before_start(skill_id: int) -> None:  # this thread's work, done before the tick that starts it
                 if self.transport is not None:  # for recorders: what was asked, under which id
                     self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(accepted=skill_pb2.SkillAccepted(
                         skill_id=skill_id, request=cmd.start, wall_time=time.time()))), wake=False)
-                reply.append(codec.encode(skill_pb2.SkillReply(accepted=True, skill_id=skill_id)))
+                reply.append(codec.encode(skill_pb2.SkillReply(skill_id=skill_id)))
 
             self.engine.submit(spec, before_start)
             return reply[0]
         if which == "stop":
             ok, reason = self.engine.request_stop(cmd.stop.skill_id)
-            return codec.encode(skill_pb2.SkillReply(accepted=ok, skill_id=cmd.stop.skill_id,
-                                                     field="" if ok else "stop.skill_id", reason=reason))
-        return codec.encode(skill_pb2.SkillReply(accepted=False, field="command", reason="set start or stop"))
+            if not ok:
+                raise Refusal("stop.skill_id", reason)
+            return codec.encode(skill_pb2.SkillReply(skill_id=cmd.stop.skill_id))
+        raise Refusal("command", "set start or stop")
 
     def on_stream(self, payload: bytes, client: str | None = None) -> None:
         msg = None

@@ -77,10 +77,13 @@ def _urdf_limits(urdf: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np.nd
         limit = None if joint is None else joint.find("limit")
         if limit is None:
             raise ConfigError(f"{urdf}: joint {name!r} has no <limit>; a Franka URDF names every arm joint's limits")
-        lo.append(float(limit.get("lower")))
-        hi.append(float(limit.get("upper")))
-        vel.append(float(limit.get("velocity")))
-        eff.append(float(limit.get("effort")))
+        lower, upper, velocity, effort = (limit.get(a) for a in ("lower", "upper", "velocity", "effort"))
+        if lower is None or upper is None or velocity is None or effort is None:
+            raise ConfigError(f"{urdf}: joint {name!r}'s <limit> lacks one of lower, upper, velocity, effort")
+        lo.append(float(lower))
+        hi.append(float(upper))
+        vel.append(float(velocity))
+        eff.append(float(effort))
     return np.array(lo), np.array(hi), np.array(vel), np.array(eff)
 
 

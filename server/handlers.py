@@ -10,13 +10,18 @@ from typing import Any
 from vilc.protocol import keys as keys_mod
 from vilc.protocol import session as session_mod
 from vilc.server.config import NetworkConfig
+from vilc.server.errors import Refusal
+
+#: how a handler that answers later (sim, robot) answers: the reply's bytes, or a Refusal, which the
+#: transport sends as an error reply (the one shape of every refusal)
+Reply = Callable[[bytes | Refusal], None]
 
 
 @dataclass
 class Handlers:
-    """What the daemon does with each request. Each returns the reply's bytes (or None when it
-    replies later through :meth:`ServerTransport.reply_later`).
-
+    """What the daemon does with each request. A query's handler returns the reply's bytes or raises
+    :class:`~vilc.server.errors.Refusal` (sent as an error reply carrying a ``Refusal``); ``sim`` and
+    ``robot`` answer later through the :data:`Reply` they are given.
 
     The commanding handlers also get the sender's client id (the attachment of its message; None when
     it sent none or not a valid one), which the daemon checks against the commander lease.
@@ -26,11 +31,11 @@ class Handlers:
     stream: Callable[[bytes, str | None], None]
     history: Callable[[bytes, bytes], Iterable[bytes]]  # (payload, sender) → one reply per item
     info: Callable[[], bytes]
-    sim: Callable[[str, bytes, Callable[[bytes], None], str | None], None]
+    sim: Callable[[str, bytes, Reply, str | None], None]
     lease: Callable[[bytes, str | None], bytes]  # take / release the commander lease
     token: Callable[[str, bool], None]  # a lease token (client id) appeared / went away
     link_gone: Callable[[str], None]  # the last link to a Zenoh session (its zid) closed
-    robot: Callable[[bytes, Callable[[bytes], None], str | None], None] | None = None  # recover, gripper (replies later)
+    robot: Callable[[bytes, Reply, str | None], None] | None = None  # recover, gripper (replies later)
 
 
 def server_session_config(keys: keys_mod.Keys, listen: str, network: NetworkConfig | None = None) -> dict[str, Any]:

@@ -57,7 +57,8 @@ class Holder:
 
 #: called with (event, previous holder, new holder) whenever the lease changes hands; a lost or taken-over
 #: lease must end the running skill (the daemon's job)
-ChangeSink = Callable[[int, Holder | None, Holder | None], None]
+# (event, holder before, holder after); the event is a lease_pb2.LeaseEvent value (an int at run time)
+ChangeSink = Callable[["lease_pb2.LeaseEvent", "Holder | None", "Holder | None"], None]
 
 
 class Lease:
@@ -184,6 +185,7 @@ class Lease:
             if self.holder is None or self.holder.client_id != client_id or self._confirmed:
                 return
             lost = self._free()
+        assert lost is not None  # the holder was checked under the lock
         log.warning("commander %s holds no liveliness token %.1f s after its first command", lost.describe(),
                     self.token_grace_s)
         self.on_change(lease_pb2.LEASE_LOST, lost, None)

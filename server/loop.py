@@ -26,9 +26,13 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from vilc.server.backends.base import Backend, RobotState
 from vilc.server.skills.engine import IDLE_ID, Engine
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger("vilc.server.loop")
 
@@ -296,7 +300,7 @@ class Loop:
         self.engine.record.period_ns = now - self._wait_end if self._wait_end else 0
         self._wait_end = now
 
-    def _tick(self, state: RobotState) -> object:
+    def _tick(self, state: RobotState) -> np.ndarray:
         self.slack.clear()  # a robot that paces the loop: its read was the wait, the tick starts here
         engine = self.engine
         now = time.perf_counter_ns()

@@ -57,7 +57,7 @@ class RobotModel:
         self.dq = np.zeros(n)
         self.M = np.zeros((n, n))
         self.Minv_Jt = np.zeros((n, 6))
-        self.M_llt = None
+        self.M_llt: eigenpy.LLT | None = None  # the reference path's factorisation of M (the kernels keep their own)
         self.J = np.zeros((6, n))
         self.Lambda = np.zeros((6, 6))
         self.Lambda_inv = np.zeros((6, 6))
@@ -156,8 +156,8 @@ class RobotModel:
                                 self._L_6, self.Lambda, self._col, self.dJ_dq)
             self._dyn_seq = self.seq
             return
-        self.M_llt = eigenpy.LLT(self.M)
-        self.Minv_Jt[:] = self.M_llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
+        self.M_llt = llt = eigenpy.LLT(self.M)
+        self.Minv_Jt[:] = llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
         np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)
         self._Lambda_inv_diag += LAMBDA_EPS
         self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)

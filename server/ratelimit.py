@@ -20,6 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 
@@ -191,7 +192,7 @@ class QueryPump:
     (:attr:`tick_done`, set by the loop thread), so its GIL time falls in the loop's slack."""
 
     def __init__(self) -> None:
-        self.rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
+        self.rings: list[tuple[Any, Callable[[zenoh.Query], None]]] = []  # (the queryable's ring, its handler)
         self.jobs: list[Iterator[None]] = []  # replies in progress (history), one part per round
         self.tick_done = threading.Event()
         self._stop = threading.Event()

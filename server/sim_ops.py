@@ -3,7 +3,8 @@ table (one method per operation).
 
 Each method runs on a network thread: it validates (raising Refusal with the field under its
 message) and hands the work to the loop thread, where the :class:`SimulatorBackend` is touched only
-between ticks. Every query is answered, with the state, a pose, a picture or a refusal.
+between ticks. Every query is answered, with the state, a pose, a picture or a Refusal (which the
+transport sends as an error reply).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from vilc.server.backends.base import Backend, SimulatorBackend
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
+from vilc.server.handlers import Reply
 from vilc.server.lease import Lease
 from vilc.server.loop import Loop
 from vilc.server.skills import validate as v
@@ -25,9 +27,6 @@ from vilc.server.skills.engine import Engine
 from vilc.server.telemetry import Telemetry
 
 log = logging.getLogger("vilc.server")
-
-Reply = Callable[[bytes], None]
-
 
 def refuse_if_full(queued: int, limit: int, what: str) -> None:
     """Refuse a request when ``queued`` of its kind wait already (a flood must not grow the queue)."""
@@ -44,10 +43,6 @@ def guarded(fn: Callable[[], Any], what: str) -> Callable[[], None]:
             log.exception("%s failed", what)
 
     return run
-
-
-def refusing(field: str, reason: str) -> bytes:
-    return codec.encode(sim_pb2.SimReply(ok=False, field=field, reason=reason))
 
 
 class SimOps:
@@ -79,23 +74,23 @@ class SimOps:
             if op != "body_pose":  # a read (where the objects are): open to viewers, as state is
                 self.lease.check(client, f"sim/{op} request")
         except Refusal as r:
-            return reply(refusing(r.field, r.reason))
+            return reply(r)
         if not self.backend.simulated:
-            return reply(refusing("op", f"the server runs the {self.config.backend} backend, not a simulator; "
+            return reply(Refusal("op", f"the server runs the {self.config.backend} backend, not a simulator; "
                                         "vilc/<robot>/sim/** works only with --backend mujoco"))
         try:
             req = codec.decode(sim_pb2.SimRequest, payload, what=f"sim/{op} query")
         except codec.CodecError as exc:
-            return reply(refusing("payload", str(exc)))
+            return reply(Refusal("payload", str(exc)))
         which = req.WhichOneof("op")
         if which is None:
-            return reply(refusing("op", "is not set"))
+            return reply(Refusal("op", "is not set"))
         if which != op:
-            return reply(refusing("op", f"the message is a {which} request but was sent to sim/{op}"))
+            return reply(Refusal("op", f"the message is a {which} request but was sent to sim/{op}"))
         try:
             self.table[which](getattr(req, which), reply)
         except Refusal as r:
-            reply(refusing(f"{which}.{r.field}" if not r.field.startswith(which) else r.field, r.reason))
+            reply(Refusal(f"{which}.{r.field}" if not r.field.startswith(which) else r.field, r.reason))
 
     # ------------------------------------------------------------------ helpers
     def state_reply(self) -> bytes:
@@ -108,10 +103,10 @@ class SimOps:
             try:
                 fn()
             except Refusal as r:
-                reply(refusing(r.field, r.reason))
+                reply(r)
             except Exception as exc:
                 log.exception("sim/%s", op)
-                reply(refusing(op, f"failed on the server: {type(exc).__name__}: {exc}"))
+                reply(Refusal(op, f"failed on the server: {type(exc).__name__}: {exc}"))
 
         return run
 
@@ -122,7 +117,7 @@ class SimOps:
 
     @staticmethod
     def _ok(reply: Reply) -> None:
-        reply(codec.encode(sim_pb2.SimReply(ok=True)))
+        reply(codec.encode(sim_pb2.SimReply()))
 
     # ------------------------------------------------------------------ the operations
     def step(self, m: sim_pb2.Step, reply: Reply) -> None:
@@ -183,7 +178,7 @@ class SimOps:
 
         def do_pose() -> None:
             p, quat = self.sim.body_pose(m.body)
-            reply(codec.encode(sim_pb2.SimReply(ok=True, pose=common_pb2.Pose(position=p, quaternion=quat))))
+            reply(codec.encode(sim_pb2.SimReply(pose=common_pb2.Pose(position=p, quaternion=quat))))
 
         self._on_loop(do_pose, "body_pose", reply)
 
@@ -218,7 +213,7 @@ class SimOps:
             if not ready.wait(5.0):
                 raise Refusal("render", "the loop took no snapshot within 5 s; is the server stopping?")
             png = self.sim.render(width, height, camera, taken[0])
-            reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
+            reply(codec.encode(sim_pb2.SimReply(png=png)))
 
         def render() -> None:  # this thread only waits; the drawing runs in the render worker process
             try:

@@ -160,7 +160,7 @@ def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, desc: RobotDescription
         s.stiffness_diagonal = s.stiffness_diagonal and diag
     if "tau" in fields:
         s.tau = v.joint_torques("tau", msg.tau, desc)
-    if gate is not None and s.position is not None:
+    if gate is not None and s.position is not None and s.rotation is not None:  # a pose: both or neither
         gate.accepted(skill.id, s.position, s.rotation)
     return s
 

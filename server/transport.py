@@ -31,7 +31,7 @@ from vilc.protocol import codec
 from vilc.protocol import keys as keys_mod
 from vilc.server.config import NetworkConfig
 from vilc.server.errors import Refusal
-from vilc.server.handlers import Handlers, server_session_config
+from vilc.server.handlers import Handlers, Reply, server_session_config
 from vilc.server.ratelimit import Admission, QueryPump, sender_of
 from vilc.server.telemetry import Telemetry
 
@@ -195,17 +195,24 @@ class ServerTransport:
         finally:
             query.drop()
 
+    @staticmethod
+    def _refuse(query: zenoh.Query, r: Refusal) -> None:
+        """The one way a refusal goes out: an error reply carrying a ``Refusal`` (field, then reason)."""
+        try:
+            query.reply_err(codec.refusal_bytes(r.field, r.reason))
+        finally:
+            query.drop()
+
+    def _answer(self, query: zenoh.Query, data: bytes | Refusal) -> None:
+        self._refuse(query, data) if isinstance(data, Refusal) else self._reply(query, data)
+
     def _reply_or_refuse(self, query: zenoh.Query, produce: Callable[[], bytes]) -> None:
         """Reply with ``produce()``, or with an error reply carrying the Refusal it raised."""
         try:
-            data = produce()
+            data: bytes | Refusal = produce()
         except Refusal as r:
-            try:
-                query.reply_err(codec.refusal_bytes(r.field, r.reason))
-            finally:
-                query.drop()
-            return
-        self._reply(query, data)
+            data = r
+        self._answer(query, data)
 
     def _between_ticks(self) -> None:
         """Wait (the GIL released) until the loop is between two ticks; at most a few ticks' time
@@ -227,10 +234,14 @@ class ServerTransport:
 
     def _guard(self, what: str, fn: Callable[[], None], query: zenoh.Query | None = None,
                answered: Callable[[], bool] = lambda: False) -> None:
-        """Run a handler; if it raises, log it and — for a query not ``answered()`` yet — reply with a
-        Refusal naming the failure: every query gets an answer, a handler's bug included."""
+        """Run a handler; a Refusal it raises before it answered goes back as one; anything else is
+        logged and — for a query not ``answered()`` yet — answered with a Refusal naming the failure:
+        every query gets an answer, a handler's bug included."""
         try:
             fn()
+        except Refusal as r:
+            if query is not None and not answered():
+                self._refuse(query, r)
         except Exception as exc:  # a bug in a handler must not take the session down
             log.exception("handling %s", what)
             if query is not None and not answered():
@@ -294,13 +305,13 @@ class ServerTransport:
 
     def _on_skill(self, query: zenoh.Query) -> None:
         if self._admit("skill", query):
-            self._guard("skill", lambda: self._reply(query, self.handlers.skill(self._payload(query),
-                                                                                 self._client(query))), query)
+            self._guard("skill", lambda: self._reply_or_refuse(
+                query, lambda: self.handlers.skill(self._payload(query), self._client(query))), query)
 
     def _on_lease(self, query: zenoh.Query) -> None:
         if self._admit("lease", query):
-            self._guard("lease", lambda: self._reply(query, self.handlers.lease(self._payload(query),
-                                                                                 self._client(query))), query)
+            self._guard("lease", lambda: self._reply_or_refuse(
+                query, lambda: self.handlers.lease(self._payload(query), self._client(query))), query)
 
     def _on_link(self, event) -> None:
         if event.kind != zenoh.SampleKind.DELETE:
@@ -321,7 +332,7 @@ class ServerTransport:
                 query.reply(query.key_expr, data)
                 yield
         except Refusal as r:
-            query.reply_err(codec.refusal_bytes(r.field, r.reason))
+            query.reply_err(codec.refusal_bytes(r.field, r.reason))  # dropped below, with the others
         except Exception as exc:  # answered, even after some chunks: the client sees the error
             log.exception("handling history")
             self._reply_error(query, "history", exc)
@@ -342,36 +353,29 @@ class ServerTransport:
         if self._admit("info", query):
             self._guard("info", lambda: self._reply_or_refuse(query, self.handlers.info), query)
 
-    def _deferred(self, query: zenoh.Query) -> tuple[Callable[[bytes], None], Callable[[], bool]]:
-        """A reply function for a handler that answers later (from the outbox), and whether it did."""
+    def _answer_later(self, name: str, query: zenoh.Query, handler: Callable[[bytes, Reply, str | None], None]) -> None:
+        """Hand a query to a handler that answers later (from the outbox) through a :data:`Reply`."""
+        if not self._admit(name, query):
+            return
+        payload, client = self._payload(query), self._client(query)
         sent = []
 
-        def reply(data: bytes) -> None:
+        def reply(data: bytes | Refusal) -> None:
             sent.append(True)
             if self.reply_here:
-                self._reply(query, data)
+                self._answer(query, data)
             else:
-                self.later(lambda: self._reply(query, data))
+                self.later(lambda: self._answer(query, data))
 
-        return reply, lambda: bool(sent)
+        self._guard(name.split("/")[0], lambda: handler(payload, reply, client), query, lambda: bool(sent))
 
     def _on_sim(self, query: zenoh.Query) -> None:
-        key = str(query.key_expr)
-        op = key.rsplit("/", 1)[-1]
-        if not self._admit(f"sim/{op}", query):
-            return
-        payload = self._payload(query)
-        reply, answered = self._deferred(query)
-        client = self._client(query)
-        self._guard("sim", lambda: self.handlers.sim(op, payload, reply, client), query, answered)
+        op = str(query.key_expr).rsplit("/", 1)[-1]
+        self._answer_later(f"sim/{op}", query, lambda p, reply, c: self.handlers.sim(op, p, reply, c))
 
     def _on_robot(self, query: zenoh.Query) -> None:
-        if not self._admit("robot", query):
-            return
-        payload = self._payload(query)
-        reply, answered = self._deferred(query)
-        client = self._client(query)
-        self._guard("robot", lambda: self.handlers.robot(payload, reply, client), query, answered)
+        assert self.handlers.robot is not None  # declared only with a robot handler
+        self._answer_later("robot", query, self.handlers.robot)
 
     def close(self) -> None:
         self._stop.set()

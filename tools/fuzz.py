@@ -502,7 +502,7 @@ class Stranger:
                 got["ok"] += 1
                 if name == "sim/reset":  # its reply carries the first state after the reset
                     rep = sim_pb2.SimReply.FromString(reply.ok.payload.to_bytes())
-                    if rep.ok and rep.HasField("state"):
+                    if rep.HasField("state"):
                         self.reset_seqs.add(rep.state.seq)
                 return
             err = reply.err.payload.to_bytes()

@@ -22,6 +22,8 @@ Variants (selectable by name):
 
 from __future__ import annotations
 
+import functools
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +80,9 @@ def architecture(name: str) -> tuple[int, ...]:
 class StiffnessNet(nn.Module):
     """features (N, 18) → translational stiffness (N, 3) [N/m]."""
 
+    mean: torch.Tensor  # the features' normalisation, shape (n_in,) (buffers: saved with the weights)
+    std: torch.Tensor
+
     def __init__(self, hidden: tuple[int, ...], mean: np.ndarray | None = None, std: np.ndarray | None = None,
                  k_min: float = K_MIN, k_max: float = K_MAX, n_in: int = 18, z_clip: float = 0.0) -> None:
         super().__init__()
@@ -110,4 +115,5 @@ def force_model(k: torch.Tensor, dp: torch.Tensor, dv: torch.Tensor) -> torch.Te
 
 
 def l1_penalty(net: StiffnessNet) -> torch.Tensor:
-    return sum(layer.weight.abs().sum() for layer in net.linear_layers())
+    # in sum()'s order (the first + the second + ...), typed as a tensor: a net has at least one layer
+    return functools.reduce(operator.add, [layer.weight.abs().sum() for layer in net.linear_layers()])

@@ -122,7 +122,7 @@ def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str
             raise TrainingError(f"{arch}/{v.name}: a weight or the loss became NaN/inf in epoch {epoch + 1}; "
                                 "lower the learning rate or check the dataset for extreme values")
         entry = {"epoch": epoch + 1, "train_loss": total / n}
-        if val_t is not None:
+        if val_ds is not None and val_t is not None:
             te = time.perf_counter()
             entry["val_force_mse"] = force_mse(net, val_ds, v, val_t)
             eval_s += time.perf_counter() - te

@@ -142,8 +142,8 @@ class LibfrankaModel(RobotModel):
                                         self.Lambda, self._col)
             self._dyn_seq = self.seq
             return
-        self.M_llt = eigenpy.LLT(self.M)
-        self.Minv_Jt[:] = self.M_llt.solve(self.J.T)
+        self.M_llt = llt = eigenpy.LLT(self.M)
+        self.Minv_Jt[:] = llt.solve(self.J.T)
         np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)
         self.Lambda_inv.flat[::7] += LAMBDA_EPS
         self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)

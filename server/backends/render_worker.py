@@ -22,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+from typing import IO
 
 import numpy as np
 
@@ -44,30 +45,34 @@ class RenderWorker:
         buf = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
         mujoco.mj_saveModel(model, None, buf)
         self._mjb = buf.tobytes()
-        self._proc: subprocess.Popen | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
         self._lock = threading.Lock()
 
-    def _start(self) -> subprocess.Popen:
+    def _start(self) -> tuple[subprocess.Popen[bytes], IO[bytes], IO[bytes]]:
+        """The worker (started now if it is not running), its stdin and its stdout."""
         if self._proc is None or self._proc.poll() is not None:
             env = dict(os.environ)
             env.setdefault("MUJOCO_GL", "egl")
             env.setdefault("LP_NUM_THREADS", "1")  # Mesa's software rasteriser: one thread, not one per core
             self._proc = subprocess.Popen([sys.executable, "-m", "vilc.server.backends.render_worker"],
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+            assert self._proc.stdin is not None  # both are pipes (PIPE above)
             pickle.dump(self._mjb, self._proc.stdin)
-        return self._proc
+        proc = self._proc
+        assert proc.stdin is not None and proc.stdout is not None
+        return proc, proc.stdin, proc.stdout
 
     def render(self, width: int, height: int, camera: str, qpos: np.ndarray, mocap_pos: np.ndarray,
                mocap_quat: np.ndarray) -> bytes:
         """A PNG of the scene at ``qpos``; raises RenderError with the worker's reason."""
         with self._lock:
-            proc = self._start()
+            proc, stdin, stdout = self._start()
             watchdog = threading.Timer(RENDER_TIMEOUT_S, proc.kill)  # a hung worker: EOF below, then a new one
             watchdog.start()
             try:
-                pickle.dump((width, height, camera, qpos, mocap_pos, mocap_quat), proc.stdin)
-                proc.stdin.flush()
-                status, value = pickle.load(proc.stdout)  # blocks in read(): the GIL is free meanwhile
+                pickle.dump((width, height, camera, qpos, mocap_pos, mocap_quat), stdin)
+                stdin.flush()
+                status, value = pickle.load(stdout)  # blocks in read(): the GIL is free meanwhile
             except (OSError, EOFError, pickle.UnpicklingError) as exc:
                 proc.kill()
                 proc.wait()
@@ -82,7 +87,7 @@ class RenderWorker:
     def close(self) -> None:
         with self._lock:
             proc, self._proc = self._proc, None
-            if proc is not None and proc.poll() is None:
+            if proc is not None and proc.poll() is None and proc.stdin is not None:
                 try:
                     pickle.dump(None, proc.stdin)
                     proc.stdin.close()
@@ -139,7 +144,7 @@ def serve(inp, out) -> None:
             while len(renderers) > MAX_RENDERERS:
                 renderers.pop(next(iter(renderers))).close()
             r.update_scene(d, camera=camera if camera else -1)
-            reply = ("ok", _png(r.render()))
+            reply: tuple[str, bytes | str] = ("ok", _png(r.render()))
         except RenderError as exc:
             reply = ("error", str(exc))
         except Exception as exc:  # the server must get an answer whatever went wrong

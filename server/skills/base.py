@@ -131,7 +131,7 @@ class Capabilities:
 class Ending:
     """Why a termination handler fired."""
 
-    reason: int  # common_pb2.TerminationReason
+    reason: common_pb2.TerminationReason
     detail: str
 
 

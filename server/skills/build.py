@@ -158,7 +158,7 @@ def nullspace_params(m: skill_pb2.NullSpace, ctx: BuildContext) -> tuple[np.ndar
     return q, k, d
 
 
-def damping_rule(stiffness: np.ndarray, damping_values, damping_ratio: float | None, prefix: str = "") -> DampingRule:
+def damping_rule(stiffness: np.ndarray | None, damping_values, damping_ratio: float | None, prefix: str = "") -> DampingRule:
     if len(damping_values):
         D, _ = v.matrix6(f"{prefix}damping", damping_values)
         return DampingRule("explicit", D=D)

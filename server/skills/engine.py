@@ -54,7 +54,7 @@ class Skill:
 
     id: int
     spec: SkillSpec
-    state: int = common_pb2.SKILL_RUNNING
+    state: common_pb2.SkillState = common_pb2.SKILL_RUNNING
     t0: float = 0.0
     start_seq: int = 0
 
@@ -348,11 +348,13 @@ class Engine:
         self._start_skill(hold, state)
         self.current = hold
 
-    def _finish(self, skill: Skill, final: int, reason: int, detail: str, state: RobotState) -> None:
+    def _finish(self, skill: Skill, final: common_pb2.SkillState,
+                reason: common_pb2.TerminationReason, detail: str, state: RobotState) -> None:
         skill.state = final
         self._status(skill, final, reason, detail, state)
 
-    def _status(self, skill: Skill, final: int, reason: int, detail: str, state: RobotState) -> None:
+    def _status(self, skill: Skill, final: common_pb2.SkillState,
+                reason: common_pb2.TerminationReason, detail: str, state: RobotState) -> None:
         msg = skill_pb2.SkillStatus(skill_id=skill.id, name=skill.name, state=final, reason=reason, detail=detail,
                                     start_seq=skill.start_seq, end_seq=self.seq, time=state.time)
         try:

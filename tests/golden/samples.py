@@ -48,8 +48,7 @@ def samples() -> dict[str, object]:
         "state": _state(),
         "skill_start": skill_pb2.SkillCommand(start=start),
         "skill_stop": skill_pb2.SkillCommand(stop=skill_pb2.StopSkill(skill_id=3)),
-        "skill_reply_refused": skill_pb2.SkillReply(accepted=False, field="start.min_jerk_joints.q_goal[3]",
-                                                    reason="-3.1 rad is below joint 4's limit"),
+        "skill_reply": skill_pb2.SkillReply(skill_id=3),  # a refusal is a Refusal in an error reply (below)
         "status": skill_pb2.StatusUpdate(skill=skill_pb2.SkillStatus(
             skill_id=3, name="press", state=common_pb2.SKILL_DONE, reason=common_pb2.TERMINATION_CONTACT_WRENCH,
             detail="|fz| = 15.2", start_seq=100, end_seq=2100, time=2.1)),

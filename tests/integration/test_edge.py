@@ -190,6 +190,8 @@ def test_every_skill_query_from_racing_clients_is_answered(rig):
             try:
                 codec.decode(skill_pb2.SkillReply, arm.transport.query(arm.keys.skill, codec.encode(cmd), 10.0))
                 answered.append(i)
+            except Refused:  # a stop of a skill that is not running: answered with its refusal
+                answered.append(i)
             except Timeout as exc:
                 failures.append(exc)
 

@@ -140,18 +140,20 @@ def test_a_second_gripper_command_while_one_runs_is_refused_as_busy(server):
                 handler=zenoh.handlers.Callback(lambda r: first.append(r.ok.payload.to_bytes()), done.set))
     time.sleep(0.3)  # the first move is under way (0.08 m at 0.05 m/s takes over a second)
     (second,) = _ask(session, k.robot_ops, near, attachment=me)
-    reply = codec.decode(robot_pb2.RobotReply, second[0][1])
-    assert not reply.ok and "busy with gripper_move" in reply.reason, reply
+    assert second[0][0] == "err"
+    reply = codec.decode(common_pb2.Refusal, second[0][1])
+    assert reply.field == "gripper_move" and "busy with gripper_move" in reply.reason, reply
     assert done.wait(35.0) and first
-    assert codec.decode(robot_pb2.RobotReply, first[0]).ok
+    assert codec.decode(robot_pb2.RobotReply, first[0]).gripper_width < 0.002  # granted: the fingers closed
     # a speed so slow the move would outlast the gripper's timeout is refused at once (it held the
     # gripper 30 s, and every other command was refused as busy meanwhile)
     crawl = codec.encode(robot_pb2.RobotRequest(gripper_move=robot_pb2.GripperMove(width=0.04, speed=5e-324)))
     (slow,) = _ask(session, k.robot_ops, crawl, timeout=2.0, attachment=me)
-    reply = codec.decode(robot_pb2.RobotReply, slow[0][1])
-    assert not reply.ok and reply.field == "gripper_move.speed" and "below the slowest" in reply.reason, reply
+    assert slow[0][0] == "err"
+    reply = codec.decode(common_pb2.Refusal, slow[0][1])
+    assert reply.field == "gripper_move.speed" and "below the slowest" in reply.reason, reply
     (third,) = _ask(session, k.robot_ops, near, timeout=30.0, attachment=me)  # free again once it ended
-    assert codec.decode(robot_pb2.RobotReply, third[0][1]).ok
+    assert third[0][0] == "ok"
     assert s.alive()
     assert np.isfinite(codec.decode(robot_pb2.RobotReply, third[0][1]).gripper_width)
     token.undeclare()

@@ -174,10 +174,10 @@ def test_bad_skill_request_is_refused_with_its_field(lockstep, case):
     _, arm = lockstep
     payload, field, reason = BAD_SKILLS[case]
     q_before = arm.get_joints()
-    reply = codec.decode(skill_pb2.SkillReply, arm.transport.query(arm.keys.skill, payload, 10.0))
-    assert not reply.accepted
-    assert reply.field == field
-    assert reason in reply.reason
+    with pytest.raises(Refused) as refused:
+        arm.transport.query(arm.keys.skill, payload, 10.0)
+    assert refused.value.field == field
+    assert reason in refused.value.reason
     seq = arm.state.seq
     arm.wait_for_state(seq + 50)  # still ticking
     assert np.abs(arm.get_joints() - q_before).max() < 1e-3  # and holding
@@ -196,11 +196,12 @@ def test_garbage_on_every_key_leaves_the_server_running(lockstep):
     with pytest.raises(Refused, match="payload"):
         t.query(arm.keys.history, garbage, 10.0)
     for op in ("step", "reset", "apply_wrench", "render"):
-        reply = codec.decode(sim_pb2.SimReply, t.query(arm.keys.sim(op), garbage, 10.0))
-        assert not reply.ok and reply.field == "payload"
+        with pytest.raises(Refused) as refused:
+            t.query(arm.keys.sim(op), garbage, 10.0)
+        assert refused.value.field == "payload"
     mismatched = codec.encode(sim_pb2.SimRequest(reset=sim_pb2.SimReset()))
-    reply = codec.decode(sim_pb2.SimReply, t.query(arm.keys.sim("step"), mismatched, 10.0))
-    assert not reply.ok and "reset request but was sent to sim/step" in reply.reason
+    with pytest.raises(Refused, match="reset request but was sent to sim/step"):
+        t.query(arm.keys.sim("step"), mismatched, 10.0)
     t.query(arm.keys.info, garbage, 10.0)  # info takes no payload: answered regardless
     deadline = time.monotonic() + 5.0
     while arm.state.safety["stream_refused"] == refused0 and time.monotonic() < deadline:

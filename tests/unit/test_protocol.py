@@ -93,8 +93,8 @@ def test_decode_refuses_wrong_version_missing_version_garbage_and_size():
 
 
 def test_encode_stamps_version_and_refuses_non_top_level():
-    msg = skill_pb2.SkillReply(accepted=True)
-    assert codec.decode(skill_pb2.SkillReply, codec.encode(msg)).accepted
+    msg = skill_pb2.SkillReply(skill_id=7)
+    assert codec.decode(skill_pb2.SkillReply, codec.encode(msg)) == skill_pb2.SkillReply(protocol_version=1, skill_id=7)
     with pytest.raises(TypeError, match="not a top-level vilc message"):
         codec.encode(common_pb2.Pose())
 

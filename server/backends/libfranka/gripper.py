@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -50,6 +50,9 @@ class LibfrankaGripper(Gripper):
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "vilc.server.backends.libfranka", "gripper-worker", package, ip],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        assert self.proc.stdin is not None and self.proc.stdout is not None  # both are pipes (PIPE above)
+        self._to_worker: IO[str] = self.proc.stdin
+        self._from_worker: IO[str] = self.proc.stdout
         self._reader = threading.Thread(target=self._read, name="vilc-gripper", daemon=True)
         self._reader.start()
         if not self._ready.wait(WORKER_START_S) or self._fatal:
@@ -62,7 +65,7 @@ class LibfrankaGripper(Gripper):
         return self.proc.poll() is None
 
     def _read(self) -> None:
-        for line in self.proc.stdout:
+        for line in self._from_worker:
             try:
                 msg = json.loads(line)
             except ValueError:
@@ -88,7 +91,7 @@ class LibfrankaGripper(Gripper):
         proc = self.proc
         if proc.poll() is None:
             try:
-                proc.stdin.close()
+                self._to_worker.close()
                 proc.wait(2.0)
             except (OSError, subprocess.TimeoutExpired):
                 proc.terminate()
@@ -108,8 +111,8 @@ class LibfrankaGripper(Gripper):
             with self._replied:
                 self._reply = None
                 try:
-                    self.proc.stdin.write(json.dumps({"id": req_id, "op": op, "args": list(args)}) + "\n")
-                    self.proc.stdin.flush()
+                    self._to_worker.write(json.dumps({"id": req_id, "op": op, "args": list(args)}) + "\n")
+                    self._to_worker.flush()
                 except OSError as exc:
                     return GripperReply(False, self._width, f"gripper {op}: the gripper worker is gone ({exc})")
                 deadline = time.monotonic() + self.timeout_s

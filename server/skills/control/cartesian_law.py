@@ -74,7 +74,8 @@ class CartesianLaw:
         self._max_eps2 = self._max_eps ** 2
         self._max_p2 = self.max_error[0] ** 2
         self._R_d = np.eye(3)  # the (clipped) desired rotation the geometric law uses
-        self.K_M_inv = None if K_M is None else np.linalg.inv(np.asarray(K_M, float))
+        # the desired inertia's inverse, shape (6, 6); without a K_M, shaping keeps the arm's own (identity)
+        self.K_M_inv = np.eye(6) if K_M is None else np.linalg.inv(np.asarray(K_M, float))
         self.geometric = geometric
         self.coriolis = coriolis
         self.acceleration_feedforward = acceleration_feedforward
@@ -96,7 +97,7 @@ class CartesianLaw:
                            | (klaw.ACCELERATION_FEEDFORWARD if acceleration_feedforward else 0)
                            | (klaw.CORIOLIS if coriolis else 0))
             self._limits = np.array([self.max_error[0], self._max_p2, self._max_eps, self._max_eps2])
-            self._K_M_inv = np.eye(6) if self.K_M_inv is None else np.ascontiguousarray(self.K_M_inv)
+            self._K_M_inv = np.ascontiguousarray(self.K_M_inv)
             self._R = np.zeros((3, 3))
             self._e6 = np.zeros(6)
             self._a = np.zeros(6)
@@ -171,6 +172,7 @@ class CartesianLaw:
         out.wrench[:] = h
         # null-space posture tau_n, projected: N tau_n = tau_n - J^T Lambda (J M^-1) tau_n
         tn = self._tn
+        assert self.q_null is not None  # start() set it
         np.subtract(self.q_null, state.q, out=tn)
         tn *= self.K_null
         tn -= self.D_null * state.dq

@@ -22,9 +22,11 @@ class DampingRule:
     def __init__(self, kind: str, zeta: float = 1.0, D: np.ndarray | None = None) -> None:
         if kind not in ("sqrt", "ratio", "explicit"):
             raise ValueError(f"unknown damping rule {kind!r}")
+        if kind == "explicit" and D is None:
+            raise ValueError("the explicit damping rule needs its D, shape (6, 6) [Ns/m, Nms/rad]")
         self.kind = kind
         self.zeta = float(zeta)
-        self.D = None if D is None else np.asarray(D, float)
+        self.D = None if D is None or kind != "explicit" else np.asarray(D, float)  # only the explicit rule reads it
         self._lam = np.ones(6)
         self._sqrt_key: bytes | None = None  # the full stiffness whose square root _sqrt_D holds
         self._sqrt_D = np.zeros((6, 6))
@@ -47,7 +49,7 @@ class DampingRule:
             imp.derive_damping = self.kind != "explicit"
             return
         np.copyto(self._lam, ctx.model.Lambda.diagonal())
-        if self.kind == "explicit":
+        if self.D is not None:  # the explicit rule (the only one with a D)
             imp.derive_damping = False
             imp.D[:] = self.D
             k = np.maximum(imp.K.diagonal(), 1e-9)

@@ -11,6 +11,7 @@ from vilc.server.skills.trajectory.profiles import min_jerk
 
 class MinJerkJoints(TrajectoryGenerator):
     space = Space.JOINT
+    duration: float  # always timed [s]
 
     def __init__(self, q_goal: np.ndarray, duration: float) -> None:
         self.q_goal = np.asarray(q_goal, dtype=float).copy()

@@ -19,6 +19,7 @@ from vilc.server.skills.trajectory.profiles import min_jerk
 
 class PosePlayback(TrajectoryGenerator):
     space = Space.CARTESIAN
+    duration: float  # the samples' span and the extension [s]
 
     def __init__(self, positions: np.ndarray, rotations: np.ndarray, rate_hz: float, goal_offset: np.ndarray,
                  extend_s: float, stiffness: np.ndarray | None = None, velocity_feedforward: bool = False) -> None:

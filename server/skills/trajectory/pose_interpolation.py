@@ -23,6 +23,7 @@ class PoseInterpolation(TrajectoryGenerator):
     """Base of the goal-pose generators; ``goal_from_start`` decides the goal once the start is known."""
 
     space = Space.CARTESIAN
+    duration: float  # always timed [s]
 
     def __init__(self, duration: float, profile: Profile) -> None:
         self.duration = float(duration)
