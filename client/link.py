@@ -223,12 +223,14 @@ class ArmLink:
             return self._cache
 
     def get_joints(self) -> np.ndarray:
-        """Joint positions [rad], shape (7,): a copy (``arm.state.q`` is the shared, read-only one)."""
-        return self.state.q.copy()
+        """Joint positions of the newest state [rad], shape (7,): ``arm.state.q`` itself, read-only (no
+        copy; ``.copy()`` it to change it)."""
+        return self.state.q
 
     def get_pose(self) -> np.ndarray:
-        """End-effector pose in the base frame, shape (4, 4): a copy (``arm.state.O_T_EE`` is read-only)."""
-        return self.state.O_T_EE.copy()
+        """End-effector pose of the newest state in the base frame O, shape (4, 4), translation [m]:
+        ``arm.state.O_T_EE`` itself, read-only (no copy; ``.copy()`` it to make a target from it)."""
+        return self.state.O_T_EE
 
     def wait_for_state(self, min_seq: int, timeout: float = 5.0) -> ArmState:
         """Block until a state with ``seq >= min_seq`` arrived."""

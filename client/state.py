@@ -13,8 +13,9 @@ from vilc.protocol import common_pb2, geometry, state_pb2
 class ArmState:
     """One tick of the server, as numpy. Frames: base frame O; units SI; shapes in brackets.
 
-    Its arrays are read-only: one ArmState is shared by every reader of ``arm.state`` (copy to change
-    one; ``arm.get_joints()`` and ``arm.get_pose()`` return copies)."""
+    Its arrays are read-only: one ArmState is shared by every reader of ``arm.state``, and
+    ``arm.get_joints()`` and ``arm.get_pose()`` hand out these very arrays, uncopied (copy one to
+    change it; writing to it raises ValueError)."""
 
     seq: int  # tick sequence number
     time: float  # robot time [s]

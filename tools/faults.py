@@ -34,7 +34,7 @@ if sys.argv[2] == "goto":
     print(sid, arm.transport.client_id, flush=True)
     time.sleep(120)
 s = arm.start_impedance_stream(stiffness=[800] * 3 + [50] * 3, timeout_s=30.0)
-T = arm.get_pose()
+T = arm.get_pose().copy()
 y0 = T[1, 3]
 for i in range(12000):  # the target swings sideways, ±5 cm at 0.5 Hz, sent at 100 Hz, for at most 2 minutes
     T[1, 3] = y0 + 0.05 * math.sin(math.pi * i * 0.01)

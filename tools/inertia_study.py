@@ -110,7 +110,7 @@ def _table_height(arm: Arm, sim: Sim) -> float:
 
 def _contact(arm: Arm, sim: Sim, ratio: float, z_table: float) -> dict:
     sim.reset()
-    above = arm.get_pose()
+    above = arm.get_pose().copy()
     above[2, 3] = z_table + 0.01
     arm.goto_pose(above, duration=4.0, name="above_table")
     cols, _, _, done, safety0 = _shaped_trial(arm, sim, ratio, (2, -0.01 - PRESS_M), lambda clock: clock.step(4000))

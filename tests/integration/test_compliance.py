@@ -139,7 +139,7 @@ def test_static_stiffness_and_streamed_stiffness(rig):
 @pytest.mark.timeout(300)
 def test_contact_termination_fires_within_5_ms_of_the_crossing(rig):
     arm, sim = rig
-    T = arm.get_pose()
+    T = arm.get_pose().copy()
     T[2, 3] = 0.08
     arm.goto_pose(T, 2.0)
     threshold = 6.0

@@ -45,7 +45,7 @@ def recorded(server, tmp_path_factory):
             with sim.lockstep(arm) as clock:
                 stream = arm.start_impedance_stream(stiffness=[600] * 3 + [40] * 3, timeout_s=1.0)
                 clock.follow(stream)
-                T = arm.get_pose()
+                T = arm.get_pose().copy()
                 for k in range(200):
                     T[1, 3] += 1e-4
                     stream.send(T, stiffness=[600 + k] * 3 + [40] * 3)

@@ -86,3 +86,22 @@ def test_a_state_handed_to_readers_is_read_only():
             getattr(s, name)[0] = 1.0
     assert s.q.tolist() == list(msg.q)  # the values themselves are untouched
     assert not s.position.flags.writeable  # a view of a read-only array stays read-only
+
+
+def test_get_joints_and_get_pose_hand_out_the_read_only_state_arrays_uncopied():
+    import threading
+
+    from vilc.client.link import ArmLink
+
+    msg = golden.samples()["state"]
+    link = object.__new__(ArmLink)  # no transport: the state cache only, filled by a state that arrived
+    link._cond, link._raw, link._latest, link._cache = threading.Condition(), None, msg, None
+    q, T = link.get_joints(), link.get_pose()
+    assert q is link.state.q and T is link.state.O_T_EE  # the shared arrays themselves, no copy
+    assert q.tolist() == list(msg.q) and T.shape == (4, 4)
+    for a in (q, T, T[:3, 3]):
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = 1.0
+    target = T.copy()  # what a caller does to make a target from the pose
+    target[2, 3] += 0.1
+    assert target.flags.writeable and link.get_pose()[2, 3] == pytest.approx(target[2, 3] - 0.1)
