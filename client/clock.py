@@ -51,18 +51,23 @@ class WallClock:
     chunk = 0
 
     def now(self, tick_s: float) -> float:
+        """The monotonic wall time [s]."""
         return time.monotonic()
 
     def wait(self, cond: threading.Condition, seconds: float, ticks: int) -> None:
+        """Wait on ``cond`` (held) up to ``seconds`` [s]; ``ticks`` is a held clock's and unused here."""
         cond.wait(seconds)
 
     def advance(self, seconds: float, ticks: int) -> None:
+        """Sleep ``seconds`` [s]: the server's own clock moves the robot meanwhile."""
         time.sleep(seconds)
 
     def follow(self, stream: Any) -> None:
+        """Nothing: a free-running server takes stream messages when they arrive."""
         pass
 
     def unfollow(self, stream: Any) -> None:
+        """Nothing (see :meth:`follow`)."""
         pass
 
 

@@ -260,10 +260,12 @@ class ArmLink:
         decode_reply(skill_pb2.SkillReply, data, "stop reply")
 
     def skill_result(self, skill_id: int | None = None) -> SkillResult | None:
+        """The newest known result of ``skill_id`` (default: the last one submitted), or None."""
         with self._cond:
             return self._results.get(skill_id or self._last_skill)
 
     def is_skill_done(self, skill_id: int | None = None) -> bool:
+        """Whether ``skill_id`` (default: the last one submitted) has ended, as the server last reported."""
         result = self.skill_result(skill_id)
         return result is not None and result.finished
 
@@ -331,6 +333,7 @@ class ArmLink:
         return result
 
     def publish_stream(self, payload: bytes) -> None:
+        """Publish an encoded StreamTarget on the stream key (a stream handle's send does this)."""
         self._t.put(self.keys.stream, payload)
 
     # ------------------------------------------------------------------ telemetry
@@ -371,9 +374,11 @@ class ArmLink:
     # ------------------------------------------------------------------ lifecycle
     @property
     def transport(self) -> ClientTransport:
+        """The Zenoh transport this Arm uses (shared by the process's Arms and Sims on the same endpoint)."""
         return self._t
 
     def close(self) -> None:
+        """Close the connection; the last user of the robot in this process gives the lease back."""
         _OPEN_ARMS.discard(self)
         self._t.close()
 

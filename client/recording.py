@@ -46,6 +46,7 @@ class Recording:
 
     @property
     def ticks(self) -> int:
+        """How many states the recording holds."""
         return int(self.state["seq"].size)
 
     def skill_rows(self, skill_id: int) -> np.ndarray:

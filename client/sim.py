@@ -66,6 +66,7 @@ class Sim:
             wrench=w, frame=frame, duration=duration or 0.0)))
 
     def clear_wrench(self) -> None:
+        """Remove the external wrench (:meth:`apply_wrench`) at once."""
         self._call("clear_wrench", sim_pb2.SimRequest(clear_wrench=sim_pb2.ClearWrench()))
 
     def body_pose(self, name: str, timeout: float = SIM_TIMEOUT_S) -> np.ndarray:
@@ -74,6 +75,7 @@ class Sim:
         return geometry.pose_matrix(r.pose.position, r.pose.quaternion)
 
     def set_body_pose(self, name: str, pose: poses.PoseLike) -> None:
+        """Move the free body (object) ``name`` to ``pose`` (4x4, or (position [m] (3,), quaternion w-x-y-z (4,)))."""
         self._call("set_body_pose", sim_pb2.SimRequest(set_body_pose=sim_pb2.SetBodyPose(body=name, pose=poses.to_proto(pose))))
 
     def render(self, width: int = 960, height: int = 720, camera: str = "") -> bytes:
@@ -111,6 +113,7 @@ class Sim:
             self.release()
 
     def close(self) -> None:
+        """Close the connection (shared with the process's Arms on the same endpoint)."""
         self._t.close()
 
     def __enter__(self) -> "Sim":
@@ -140,6 +143,7 @@ class Stepper:
             self.streams.append(stream)
 
     def unfollow(self, stream) -> None:
+        """Stop waiting for ``stream``'s messages."""
         if stream in self.streams:
             self.streams.remove(stream)
 
@@ -156,9 +160,13 @@ class Stepper:
             cond.acquire()
 
     def advance(self, seconds: float, ticks: int) -> ArmState | None:
+        """Step ``ticks`` (``seconds`` is a wall clock's and unused); the newest stepped state."""
         return self.step(ticks)
 
     def step(self, ticks: int = 1, *, wrench: npt.ArrayLike | None = None, frame: str = "ee") -> ArmState | None:
+        """Advance exactly ``ticks`` ticks, once every followed stream's newest message has arrived;
+        ``wrench`` (f, m) [N, Nm] shape (6,) on ``frame`` is exerted from the first of them (one round
+        trip). The newest state of the arms, or None."""
         self.streams = [s for s in self.streams if not s.closed]
         sync = [s.sync for s in self.streams if s.seq > 0]
         self.state = self.sim.step(ticks, sync, self.arms, wrench=wrench, frame=frame)

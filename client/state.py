@@ -62,6 +62,7 @@ class ArmState:
 
     @classmethod
     def from_message(cls, m: state_pb2.State) -> "ArmState":
+        """The ArmState of a decoded State message (arrays read-only; absent ones NaN, zeros or identity)."""
         a = np.asarray
         return cls(
             seq=m.seq, time=m.time, wall_time=m.wall_time, q=a(m.q), dq=a(m.dq), tau_J=a(m.tau_J),
@@ -78,10 +79,12 @@ class ArmState:
 
 
 def skill_state_name(value: int) -> str:
+    """``common_pb2.SkillState`` value → ``"running"``, ``"done"``, ...; 0 → ``"unknown"``."""
     return common_pb2.SkillState.Name(value).removeprefix("SKILL_").lower() if value else "unknown"
 
 
 def reason_name(value: int) -> str:
+    """``common_pb2.TerminationReason`` value → ``"time"``, ``"contact_wrench"``, ...; 0 → ``""``."""
     return common_pb2.TerminationReason.Name(value).removeprefix("TERMINATION_").lower() if value else ""
 
 
@@ -100,9 +103,11 @@ class SkillResult:
 
     @property
     def finished(self) -> bool:
+        """Whether the skill has ended (done, failed, stopped or preempted)."""
         return self.state not in ("running", "unknown")
 
     @classmethod
     def from_message(cls, s) -> "SkillResult":
+        """The result a SkillStatus message reports."""
         return cls(s.skill_id, s.name, skill_state_name(s.state), reason_name(s.reason), s.detail, s.start_seq,
                    s.end_seq, s.time)

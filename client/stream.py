@@ -86,6 +86,7 @@ class JointStreamHandle(_Stream):
     """Targets for a joint-stream skill."""
 
     def send(self, q: npt.ArrayLike, dq: npt.ArrayLike | None = None) -> int:
+        """Send joint targets ``q`` [rad] (7,) and optional velocities ``dq`` [rad/s] (7,); the message's seq."""
         return self._send(stream_pb2.StreamTarget(q=_flat(q), dq=_flat(dq)))
 
 
@@ -93,4 +94,5 @@ class TorqueStream(_Stream):
     """Torques for a torque pass-through skill."""
 
     def send(self, tau: npt.ArrayLike) -> int:
+        """Send joint torques ``tau`` [Nm] (7,), gravity excluded; the message's seq."""
         return self._send(stream_pb2.StreamTarget(tau=_flat(tau)))

@@ -36,6 +36,7 @@ class AnyOf(Termination):
     items: list[Termination]
 
     def to_proto(self) -> skill_pb2.Termination:
+        """The Termination message: the skill ends when any item fires."""
         return skill_pb2.Termination(any=skill_pb2.TerminationList(items=[i.to_proto() for i in self.items]))
 
 
@@ -44,6 +45,7 @@ class AllOf(Termination):
     items: list[Termination]
 
     def to_proto(self) -> skill_pb2.Termination:
+        """The Termination message: the skill ends when all items have fired."""
         return skill_pb2.Termination(all=skill_pb2.TerminationList(items=[i.to_proto() for i in self.items]))
 
 

@@ -140,6 +140,7 @@ class ClientTransport:
                 f"'{self.keys.robot}' on {self.endpoint}?")
 
     def subscribe(self, key: str, callback: Callable[[bytes], None]):
+        """Call ``callback(payload)`` for every sample on ``key`` (on Zenoh's thread); the subscriber."""
         def on_sample(sample: zenoh.Sample) -> None:
             callback(sample.payload.to_bytes())
 
@@ -149,6 +150,7 @@ class ClientTransport:
         return sub
 
     def unsubscribe(self, sub) -> None:
+        """Undeclare a subscriber of :meth:`subscribe`."""
         if sub in self._declared:
             self._declared.remove(sub)
             try:
@@ -171,6 +173,7 @@ class ClientTransport:
         return bool(list(info.peers_zid()) or list(info.routers_zid()))
 
     def server_alive(self, timeout: float = 1.0) -> bool:
+        """Whether the server's liveliness token answers within ``timeout`` [s]."""
         replies = self.session.liveliness().get(self.keys.alive, timeout=timeout)
         return any(r.ok is not None for r in replies)
 
@@ -208,6 +211,7 @@ class ClientTransport:
 
     # ------------------------------------------------------------------ messages
     def put(self, key: str, payload: bytes) -> None:
+        """Publish ``payload`` on ``key`` (a command key first takes this robot's lease token); never blocks."""
         pub = self._publishers.get(key)
         if pub is None:
             self._commanding(key)
@@ -251,6 +255,7 @@ class ClientTransport:
         return out
 
     def close(self) -> None:
+        """Undeclare this transport's subscribers and publishers; the last user of a session closes it."""
         if self._closed:
             return
         self._closed = True

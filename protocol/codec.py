@@ -256,6 +256,7 @@ class StateEncoder:
         self.views["protocol_version"][0] = PROTOCOL_VERSION
 
     def tobytes(self) -> bytes:
+        """The encoded State: a copy of the buffer, ``LAYOUT.size`` bytes."""
         return bytes(self.buffer)
 
 

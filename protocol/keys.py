@@ -51,11 +51,14 @@ _CLIENT_ID = re.compile(r"^[A-Za-z0-9_\-.]{1,64}\.[0-9]{1,10}\.[0-9a-f]{1,32}$")
 
 
 def make_client_id(host: str, pid: int, nonce: str) -> str:
+    """A client id ``<host>.<pid>.<nonce>`` (the host's odd characters replaced by ``-``, at most 64 of
+    them; ``nonce``: 1–32 hex digits, the Zenoh session id); ValueError when it is not valid."""
     host = re.sub(r"[^A-Za-z0-9_\-.]", "-", host)[:64] or "host"
     return check_client_id(f"{host}.{int(pid)}.{nonce}")
 
 
 def check_client_id(client_id: str) -> str:
+    """Return ``client_id`` if it is ``<host>.<pid>.<1-32 hex digits>``, else raise ValueError saying so."""
     if not isinstance(client_id, str) or not _CLIENT_ID.match(client_id):
         raise ValueError(f"client id {client_id!r} is not <host>.<pid>.<session id: 1-32 hex digits>")
     return client_id
@@ -78,38 +81,47 @@ class Keys:
 
     @property
     def root(self) -> str:
+        """``vilc/<robot>``: the prefix of every key of this robot."""
         return f"{PREFIX}/{self.robot}"
 
     @property
     def state(self) -> str:
+        """``vilc/<robot>/state``: every tick's State (publication, 1 kHz)."""
         return f"{self.root}/state"
 
     @property
     def skill(self) -> str:
+        """``vilc/<robot>/skill``: submit or stop a skill (queryable: SkillCommand → SkillReply)."""
         return f"{self.root}/skill"
 
     @property
     def status(self) -> str:
+        """``vilc/<robot>/status``: skill status, accepted requests, stream notices, lease changes (StatusUpdate)."""
         return f"{self.root}/status"
 
     @property
     def stream(self) -> str:
+        """``vilc/<robot>/stream``: targets for the running skill (StreamTarget)."""
         return f"{self.root}/stream"
 
     @property
     def history(self) -> str:
+        """``vilc/<robot>/history``: the last seconds of telemetry (queryable: HistoryRequest → StateBatch)."""
         return f"{self.root}/history"
 
     @property
     def info(self) -> str:
+        """``vilc/<robot>/info``: where the server comes from (queryable → ServerInfo)."""
         return f"{self.root}/info"
 
     @property
     def alive(self) -> str:
+        """``vilc/<robot>/alive``: the server's liveliness token."""
         return f"{self.root}/alive"
 
     @property
     def robot_ops(self) -> str:
+        """``vilc/<robot>/robot``: error recovery and the gripper (queryable: RobotRequest → RobotReply)."""
         return f"{self.root}/robot"
 
     @property
@@ -119,9 +131,11 @@ class Keys:
 
     @property
     def lease_all(self) -> str:
+        """``vilc/<robot>/lease/**``: every commander's liveliness token (what the server watches)."""
         return f"{self.root}/lease/**"
 
     def lease_token(self, client_id: str) -> str:
+        """``vilc/<robot>/lease/<client_id>``: the liveliness token a commanding client holds."""
         return f"{self.root}/lease/{check_client_id(client_id)}"
 
     def client_of_token(self, key: str) -> str | None:
@@ -134,9 +148,11 @@ class Keys:
 
     @property
     def sim_all(self) -> str:
+        """``vilc/<robot>/sim/**``: every simulator operation (what the server declares)."""
         return f"{self.root}/sim/**"
 
     def sim(self, op: str) -> str:
+        """``vilc/<robot>/sim/<op>`` for one of :data:`SIM_OPS`; ValueError for another ``op``."""
         if op not in SIM_OPS:
             raise ValueError(f"unknown sim op {op!r}; valid: {', '.join(SIM_OPS)}")
         return f"{self.root}/sim/{op}"

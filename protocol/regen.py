@@ -20,6 +20,7 @@ HERE = Path(__file__).resolve().parent
 
 
 def proto_files() -> list[Path]:
+    """The ``*.proto`` files of this folder, sorted."""
     return sorted(HERE.glob("*.proto"))
 
 
@@ -45,6 +46,7 @@ def generate(out_dir: Path) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Regenerate the modules (``--check``: only report stale ones); the exit status, 1 when stale."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="only report stale generated modules")
     args = parser.parse_args(argv)

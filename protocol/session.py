@@ -69,6 +69,7 @@ class Locator:
 
     @property
     def local_socket(self) -> bool:
+        """Whether the locator is a local socket (``unixsock-stream``, ``unixpipe``), not a network address."""
         return self.proto in LOCAL_PROTOCOLS
 
 
@@ -182,6 +183,7 @@ class TlsFiles:
         return None if chosen is None else cls.from_dir(chosen)
 
     def path(self, which: str) -> str:
+        """The path of one of the folder's files, ``which`` a key of ``TLS_FILES`` (``ca``, ``cert``, ``key``)."""
         return str(self.folder / TLS_FILES[which])
 
     def common_name(self) -> str:

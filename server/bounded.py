@@ -26,9 +26,11 @@ class LRU(Generic[K, V]):
         self.evicted = 0
 
     def get(self, key: K, default: D) -> V | D:
+        """The value of ``key``, else ``default`` (the order is left as it is)."""
         return self._d.get(key, default)
 
     def set(self, key: K, value: V) -> None:
+        """Set ``key`` (now the most recent), forgetting the least recently set one beyond ``cap``."""
         d = self._d
         if key in d:
             d.move_to_end(key)

@@ -139,6 +139,7 @@ class ServerConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def validate(self) -> "ServerConfig":
+        """This configuration, every value checked (ConfigError naming the key and what would be valid)."""
         from vilc.server.backends.registry import backend_names  # it imports this module
 
         _choice("backend", self.backend, backend_names())
@@ -212,6 +213,7 @@ class ServerConfig:
             raise ConfigError(f"network.link_lease_ms: {net.link_lease_ms} is outside [100, 600000] ms")
 
     def to_dict(self) -> dict[str, Any]:
+        """The configuration as nested dicts (what ``info`` reports as JSON)."""
         return dataclasses.asdict(self)
 
 

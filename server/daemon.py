@@ -133,6 +133,7 @@ class Server:
             self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(lease=msg)))
 
     def run(self) -> None:
+        """Run the loop until :meth:`stop` (the calling thread becomes the 1 kHz loop), then close."""
         sys.setswitchinterval(self.config.gil_switch_us * 1e-6)
         log.info("vilc-server %s: robot %s (%s, %s backend, %s clock) on %s", package_version(), self.config.robot,
                  self.desc.name, self.config.backend, self.config.clock, self.config.listen)
@@ -142,9 +143,11 @@ class Server:
             self.close()
 
     def stop(self) -> None:
+        """Ask the loop to end after its tick (from any thread)."""
         self.loop.stop()
 
     def close(self) -> None:
+        """Close the transport (the session, its queryables and tokens)."""
         if self.transport is not None:
             self.transport.close()
             self.transport = None
@@ -206,6 +209,8 @@ class Server:
         raise Refusal("command", "set start or stop")
 
     def on_stream(self, payload: bytes, client: str | None = None) -> None:
+        """vilc/<robot>/stream: validate one StreamTarget and hand it to the running skill (newest wins);
+        a refused one is counted and told on the status key (a StreamNotice, rate-limited per reason)."""
         msg = None
         try:
             self.lease.check(client, "stream message")
@@ -254,10 +259,12 @@ class Server:
         return (codec.state_batch(records) for records in chunks)
 
     def on_info(self) -> bytes:
+        """vilc/<robot>/info: the encoded ServerInfo (robot, backend, clock, version, configuration)."""
         return codec.encode(codec.copy(self.info))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line of ``vilc-server``."""
     p = argparse.ArgumentParser(prog="vilc-server", description="The vilc Control-PC daemon: runs skills at 1 kHz.")
     p.add_argument("--robot", help="robot name in the keys vilc/<robot>/... (default panda)")
     p.add_argument("--robot-model", choices=config_mod.ROBOT_MODELS, help="which arm (default panda)")
@@ -293,6 +300,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def config_from_args(args: argparse.Namespace) -> ServerConfig:
+    """The validated ServerConfig of the command line (the ``--config`` file, then each ``--set``, then the
+    other flags, a later one winning)."""
     flags: dict = {}
     for key in ("robot", "robot_model", "backend", "clock", "kernels"):
         if getattr(args, key) is not None:
@@ -342,6 +351,7 @@ def _network_flags(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``vilc-server``: build the server from the command line and run it; the exit status."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display
     args = parse_args(argv)
     if args.benchmark_empty_loop:

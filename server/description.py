@@ -53,10 +53,12 @@ class RobotDescription:
 
     @property
     def dof(self) -> int:
+        """The arm's joints (7)."""
         return len(self.arm_joints)
 
     @property
     def mesh_dir(self) -> Path:
+        """The folder of the robot's meshes."""
         return self.urdf.parent.parent / "meshes"
 
     def urdf_text_with_stl_meshes(self) -> str:
@@ -88,6 +90,7 @@ def _urdf_limits(urdf: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np.nd
 
 
 def panda() -> RobotDescription:
+    """The Panda's description: limits from example-robot-data's URDF, joints (7,) [rad], [rad/s], [Nm]."""
     urdf = example_robot_data_file("robots/panda_description/urdf/panda.urdf")
     arm = tuple(f"panda_joint{i}" for i in range(1, 8))
     q_min, q_max, dq_max, tau_max = _urdf_limits(urdf, arm)
@@ -108,6 +111,7 @@ def panda() -> RobotDescription:
 
 
 def fr3() -> RobotDescription:  # the FR3, its URDF from franky-sim (vilc.server.backends.fr3_description)
+    """The FR3's description (its URDF from franky-sim)."""
     from vilc.server.backends.fr3_description import fr3 as build  # imported here: it imports this module
     return build()
 
@@ -116,6 +120,7 @@ ROBOTS = {"panda": panda, "fr3": fr3}
 
 
 def load(robot: str) -> RobotDescription:
+    """The description of ``robot`` (``panda``, ``fr3``); ConfigError naming the valid ones."""
     try:
         return ROBOTS[robot]()
     except KeyError:

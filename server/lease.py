@@ -44,14 +44,17 @@ class Holder:
 
     @classmethod
     def of(cls, client_id: str) -> "Holder":
+        """The holder a client id names, holding from now."""
         host, pid, zid = keys_mod.parse_client_id(client_id)
         return cls(client_id, host, pid, zid, time.time())
 
     def describe(self) -> str:
+        """``client <id> (host, pid, holding for N s)``: what a refusal names."""
         age = max(0.0, time.time() - self.since)
         return f"client {self.client_id} (host {self.host}, pid {self.pid}, holding for {age:.1f} s)"
 
     def to_proto(self) -> lease_pb2.LeaseHolder:
+        """The LeaseHolder message."""
         return lease_pb2.LeaseHolder(client_id=self.client_id, host=self.host, pid=self.pid, since=self.since)
 
 
@@ -152,6 +155,7 @@ class Lease:
         return True, "", new
 
     def release(self, client_id: str | None) -> tuple[bool, str]:
+        """Give the lease back: (True, ""), or (False, why) when ``client_id`` does not hold it."""
         with self._lock:
             holder = self.holder
             if holder is None or holder.client_id != client_id:

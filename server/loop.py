@@ -79,9 +79,12 @@ class RealtimeClock:
         self.skipped = 0  # slots skipped after falling behind
 
     def reset(self) -> None:
+        """Start the slot grid again at the next wait (after a pause)."""
         self.slot_ns = 0
 
     def wait(self) -> None:
+        """Sleep, then spin, to the next slot of the period grid (skipping slots more than a period
+        late, counted in ``skipped``), calling ``idle`` on each turn of the spin."""
         now = time.perf_counter_ns()
         if self.slot_ns == 0:
             self.slot_ns = now
@@ -107,6 +110,7 @@ class RealtimeClock:
 
     @property
     def deadline_ns(self) -> int:
+        """The end of the current slot [ns, perf_counter], 0 before the first."""
         return self.slot_ns + self.period_ns if self.slot_ns else 0
 
 
@@ -144,10 +148,12 @@ class StepGate:
         return len(self._requests)
 
     def release(self) -> None:
+        """Stop holding: the lockstep clock runs freely again."""
         self.holding = False
         self._event.set()
 
     def wake(self) -> None:
+        """Wake the loop waiting at the gate (a new request, a stream message)."""
         self._event.set()
 
     def before_tick(self, run_commands: Callable[[], None], tick_wanted: Callable[[], bool] = lambda: False) -> bool:
@@ -254,12 +260,14 @@ class Loop:
                 log.exception("loop command failed")
 
     def stop(self) -> None:
+        """End the loop after the current tick (from any thread)."""
         self._running = False
         self.slack.set()
         self.gate.release()
 
     # ------------------------------------------------------------------ run
     def run(self) -> None:
+        """Run ticks on this thread until :meth:`stop`, the backend pacing them (realtime or lockstep)."""
         reduce_timer_slack()
         log.info(raise_priority(self.nice))
         self.state = self.backend.start()

@@ -200,5 +200,6 @@ class RobotModel:
         return data.oMf[self.ee_id].homogeneous.copy()
 
     def gravity_at(self, q: np.ndarray) -> np.ndarray:
+        """The gravity torques g(q) [Nm], shape (7,), at joints ``q`` [rad] (7,) (fresh data: any thread)."""
         data = self.model.createData()
         return pin.computeGeneralizedGravity(self.model, data, np.asarray(q, dtype=float)).copy()

@@ -91,6 +91,7 @@ class PassiveViewer:
         self.syncs += 1
 
     def close(self) -> None:
+        """Close the viewer's window (once)."""
         if not self.closed:
             self.closed = True
             try:

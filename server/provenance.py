@@ -9,6 +9,7 @@ from pathlib import Path
 
 
 def package_version() -> str:
+    """The installed vilc version, or ``0+unknown``."""
     try:
         return metadata.version("vilc")
     except metadata.PackageNotFoundError:
@@ -16,6 +17,7 @@ def package_version() -> str:
 
 
 def git_revision() -> str:
+    """The commit of the source tree the server runs from, or "" outside a checkout."""
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=2)

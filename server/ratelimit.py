@@ -81,6 +81,7 @@ class TokenBucket:
         self.stamp: float | None = None  # the time of the last refill; the first take starts the clock
 
     def take(self, now: float, n: float = 1.0) -> bool:
+        """Take ``n`` tokens at time ``now`` [s] if there are that many (refilled at ``rate`` per s up to ``burst``)."""
         if self.stamp is None:
             self.stamp = now
         elif now > self.stamp:  # (an earlier ``now`` from another thread is not a refill backwards)
@@ -205,9 +206,11 @@ class QueryPump:
         return q
 
     def start(self) -> None:
+        """Start the thread that answers the queries."""
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop that thread (within 2 s)."""
         self._stop.set()
         self.tick_done.set()
         if self._thread.is_alive():

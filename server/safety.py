@@ -126,6 +126,7 @@ class Safety:
                 self.counts[i] += 1
 
     def count(self, name: str, n: int = 1) -> None:
+        """Add ``n`` to the safety counter ``name`` (reported in every state)."""
         self.counts[_I[name]] += n
 
     # ------------------------------------------------------------------ impedance
@@ -137,6 +138,8 @@ class Safety:
         self._has_prev = False
 
     def limit_stiffness(self, imp: Impedance) -> None:
+        """Bound the stiffness ``imp.K`` (6, 6) in place: each axis within [k_lo, k_hi] [N/m, Nm/rad] (a full
+        matrix's eigenvalues), and its rise per tick within Theorem 1's rate for a rise-limited skill; counted."""
         K = imp.K
         if self._fast:
             if not imp.diagonal and (self._clip_K[0](K[:3, :3]) | self._clip_K[1](K[3:, 3:])):
@@ -217,6 +220,7 @@ class Safety:
             K[:] = self.K_prev + s * (K - self.K_prev)
 
     def limit_damping(self, imp: Impedance) -> None:
+        """Bound the damping ``imp.D`` (6, 6) in place to [d_lo, d_hi] [Ns/m, Nms/rad] per axis; counted."""
         D = imp.D
         if self._fast:
             hit = self._ki.limit_damping_diagonal(D, imp.diagonal, self.d_lo, self.d_hi)

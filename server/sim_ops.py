@@ -65,6 +65,7 @@ class SimOps:
 
     @property
     def sim(self) -> SimulatorBackend:
+        """The backend as a :class:`SimulatorBackend` (the only kind that gets here)."""
         assert isinstance(self.backend, SimulatorBackend)  # handle() refuses sim/** on any other backend
         return self.backend
 
@@ -121,6 +122,8 @@ class SimOps:
 
     # ------------------------------------------------------------------ the operations
     def step(self, m: sim_pb2.Step, reply: Reply) -> None:
+        """sim/step: set the optional wrench, run ``m.ticks`` ticks once the named stream messages have
+        arrived, then reply with the state (lockstep clock only)."""
         if self.config.clock != "lockstep":
             raise Refusal("ticks", f"stepping needs the lockstep clock; this server runs {self.config.clock}")
         if not 1 <= m.ticks <= limits.MAX_STEP_TICKS:
@@ -142,10 +145,12 @@ class SimOps:
                                guarded(before, "sim/step wrench") if before is not None else None)
 
     def release(self, m: sim_pb2.Release, reply: Reply) -> None:
+        """sim/release: stop holding the lockstep clock."""
         self.loop.gate.release()
         self._ok(reply)
 
     def reset(self, m: sim_pb2.SimReset, reply: Reply) -> None:
+        """sim/reset: teleport to ``q`` [rad] (7,) (none: home) between ticks; reply with the first state after."""
         q = v.joints("q", m.q, self.desc) if len(m.q) else None
 
         def do_reset() -> None:
@@ -156,6 +161,7 @@ class SimOps:
         self._on_loop(do_reset, "reset", reply)
 
     def apply_wrench(self, m: sim_pb2.ApplyWrench, reply: Reply) -> None:
+        """sim/apply_wrench: push body ``frame`` with (f, m) [N, Nm] (6,) for ``duration`` [s] (0: until cleared)."""
         w = v.wrench("wrench", m.wrench)
         duration = v.duration("duration", m.duration)
         frame = v.name("frame", m.frame) or "ee"
@@ -167,6 +173,7 @@ class SimOps:
         self._on_loop(push, "apply_wrench", reply)
 
     def clear_wrench(self, m: sim_pb2.ClearWrench, reply: Reply) -> None:
+        """sim/clear_wrench: end the applied wrench."""
         def clear() -> None:
             self.sim.clear_wrench()
             self._ok(reply)
@@ -174,6 +181,7 @@ class SimOps:
         self._on_loop(clear, "clear_wrench", reply)
 
     def body_pose(self, m: sim_pb2.BodyPose, reply: Reply) -> None:
+        """sim/body_pose: the pose of body ``m.body`` (position [m] (3,), quaternion w-x-y-z), base frame."""
         self.sim.body_id(v.name("body", m.body), "body")
 
         def do_pose() -> None:
@@ -183,6 +191,7 @@ class SimOps:
         self._on_loop(do_pose, "body_pose", reply)
 
     def set_body_pose(self, m: sim_pb2.SetBodyPose, reply: Reply) -> None:
+        """sim/set_body_pose: place a free body at ``m.pose``, at rest."""
         v.name("body", m.body)
         p, R = v.pose("pose", m.pose)
         quat = geometry.matrix_to_quat(R)
@@ -193,6 +202,8 @@ class SimOps:
         self._on_loop(place, "set_body_pose", reply)
 
     def render(self, m: sim_pb2.Render, reply: Reply) -> None:
+        """sim/render: a PNG of ``width`` x ``height`` pixels (default 960 x 720) from ``camera``, drawn in
+        the render worker from a snapshot taken between ticks."""
         width = int(m.width or 960)
         height = int(m.height or 720)
         lo, hi = limits.MIN_RENDER_PIXELS, limits.MAX_RENDER_PIXELS

@@ -34,6 +34,7 @@ FIELDS = ("pose", "twist", "q", "dq", "stiffness", "damping", "tau")
 
 
 def present_fields(msg: stream_pb2.StreamTarget) -> list[str]:
+    """The StreamTarget fields a message sets (``pose``, ``twist``, ``q``, ``dq``, ``stiffness``, ``damping``, ``tau``)."""
     out = []
     if msg.HasField("pose"):
         out.append("pose")
@@ -108,6 +109,7 @@ class StreamGate:
         return q, Rq
 
     def accepted(self, skill_id: int, p: np.ndarray, R: np.ndarray) -> None:
+        """Remember the pose the running skill ``skill_id`` was given: position [m] (3,), rotation (3, 3)."""
         self._prev = (skill_id, p, R)
 
 
@@ -183,6 +185,7 @@ class NoticeLimiter:
         self._last: LRU[str, float] = LRU(cap)
 
     def allow(self, key: str) -> bool:
+        """Whether a notice for reason ``key`` may go out now (and, if so, count it as sent)."""
         now = time.monotonic()
         if now - self._last.get(key, -1e9) >= self.interval_s:
             self._last.set(key, now)

@@ -378,6 +378,7 @@ class ServerTransport:
         self._answer_later("robot", query, self.handlers.robot)
 
     def close(self) -> None:
+        """Stop the threads, undeclare the stream subscriber and the liveliness token, close the session."""
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=2.0)

@@ -70,6 +70,7 @@ class ImpedanceDataset:
 
     @staticmethod
     def concat(parts: Sequence["ImpedanceDataset"]) -> "ImpedanceDataset":
+        """One dataset of ``parts``, rows in order (rate and orientation reference of the first); DatasetError for none."""
         if not parts:
             raise DatasetError("no recordings to build a dataset from")
         cat = lambda name: np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
@@ -149,6 +150,7 @@ def check(ds: ImpedanceDataset) -> None:
 
 
 def save(ds: ImpedanceDataset, path: str | os.PathLike) -> Path:
+    """Write ``ds`` to ``path`` (a compressed ``.npz``); the path written."""
     p = Path(path)
     np.savez_compressed(p, **{k: getattr(ds, k) for k in ("features", "dp", "dv", "f_c", "f_coriolis", "k_true",
                                                           "time", "demo")}, sources=np.array(ds.sources),

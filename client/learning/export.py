@@ -13,6 +13,8 @@ from vilc.protocol import codec, geometry, model_pb2
 
 
 def to_proto(net: StiffnessNet, name: str = "", r_ref: np.ndarray = R_REF) -> model_pb2.ImpedanceModel:
+    """The ImpedanceModel message of ``net`` for the server's in-loop evaluation: its layers, the feature
+    normalisation, the stiffness range [N/m] and ``r_ref``, the orientation reference, rotation (3, 3)."""
     layers = []
     modules = list(net.mlp)
     for i, mod in enumerate(modules):

@@ -64,6 +64,7 @@ VARIANTS = {
 
 
 def variant(name: str) -> Variant:
+    """The feature variant called ``name`` (a key of ``VARIANTS``); ValueError for another."""
     try:
         return VARIANTS[name]
     except KeyError:
@@ -71,6 +72,7 @@ def variant(name: str) -> Variant:
 
 
 def architecture(name: str) -> tuple[int, ...]:
+    """The hidden layer widths of architecture ``name`` (e.g. ``"32x16"`` → (32, 16)); ValueError for another."""
     try:
         return ARCHITECTURES[name]
     except KeyError:
@@ -100,12 +102,14 @@ class StiffnessNet(nn.Module):
         self.hidden = tuple(hidden)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """Features (N, 18) → translational stiffness (N, 3) [N/m], within [k_min, k_max]."""
         z = (features - self.mean) / self.std
         if self.z_clip > 0:
             z = torch.clamp(z, -self.z_clip, self.z_clip)
         return self.k_min + (self.k_max - self.k_min) * torch.sigmoid(self.mlp(z))
 
     def linear_layers(self) -> list[nn.Linear]:
+        """The dense layers, input first."""
         return [m for m in self.mlp if isinstance(m, nn.Linear)]
 
 
@@ -115,5 +119,6 @@ def force_model(k: torch.Tensor, dp: torch.Tensor, dv: torch.Tensor) -> torch.Te
 
 
 def l1_penalty(net: StiffnessNet) -> torch.Tensor:
+    """The sum of |w| over every dense layer's weights (a scalar tensor)."""
     # in sum()'s order (the first + the second + ...), typed as a tensor: a net has at least one layer
     return functools.reduce(operator.add, [layer.weight.abs().sum() for layer in net.linear_layers()])

@@ -56,6 +56,7 @@ def force_mse(net: StiffnessNet, ds: ImpedanceDataset, v: Variant, tensors: dict
 
 
 def predict(net: StiffnessNet, features: np.ndarray) -> np.ndarray:
+    """Stiffness [N/m], shape (N, 3), of ``net`` for features (N, 18), without gradients."""
     with torch.no_grad():
         return net(torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))).double().numpy()
 

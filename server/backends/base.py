@@ -51,16 +51,22 @@ class Gripper(ABC):
     """A parallel gripper (Franka Hand, or the simulated one). Calls block until done."""
 
     @abstractmethod
-    def homing(self) -> GripperReply: ...
+    def homing(self) -> GripperReply:
+        """Home the hand (a full open and close that calibrates its width)."""
 
     @abstractmethod
-    def move(self, width: float, speed: float) -> GripperReply: ...
+    def move(self, width: float, speed: float) -> GripperReply:
+        """Move the fingers to ``width`` [m] at ``speed`` [m/s]; not ok when they stop short or a number is
+        out of range."""
 
     @abstractmethod
-    def grasp(self, width: float, speed: float, force: float, epsilon_inner: float, epsilon_outer: float) -> GripperReply: ...
+    def grasp(self, width: float, speed: float, force: float, epsilon_inner: float, epsilon_outer: float) -> GripperReply:
+        """Close at ``speed`` [m/s] and hold with ``force`` [N]; ok when the width ends in
+        [width - epsilon_inner, width + epsilon_outer] [m]."""
 
     @abstractmethod
-    def width(self) -> float: ...
+    def width(self) -> float:
+        """The fingers' opening now [m]."""
 
 
 TickFn = Callable[[RobotState], np.ndarray]
@@ -108,6 +114,7 @@ class Backend(ABC):
 
     @property
     def gripper(self) -> Gripper | None:
+        """The robot's gripper, or None when it has none."""
         return None
 
     def control(self, tick: TickFn, running: Callable[[], bool], wait: Callable[[], None]) -> None:

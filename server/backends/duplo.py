@@ -39,6 +39,7 @@ class DuploGeometry:
 
     @property
     def base_top(self) -> float:
+        """Height of the base plate's top above its bottom [m]."""
         return self.height
 
     @property

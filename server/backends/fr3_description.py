@@ -40,6 +40,7 @@ class Fr3Description(RobotDescription):
 
     @property
     def mesh_dir(self) -> Path:
+        """The folder of the FR3's meshes, beside its URDF."""
         return self.urdf.parent / "meshes"
 
 
@@ -57,6 +58,7 @@ def franky_sim_file(relative: str) -> Path:
 
 
 def fr3() -> RobotDescription:
+    """The FR3's description, from franky-sim's URDF; ConfigError when its limits are not the FR3's."""
     urdf = franky_sim_file("franky_sim/assets/fr3.urdf")
     _, _, dq_max, tau_max = _urdf_limits(urdf, ARM_JOINTS)
     if not np.allclose(dq_max, FR3_DQ_MAX):

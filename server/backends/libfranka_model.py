@@ -45,13 +45,17 @@ MAX_FD_STEP_S = 0.0055
 class FrankaDynamics(Protocol):
     """libfranka's Model on a robot state; each returns a flat column-major list."""
 
-    def mass(self, raw: Any) -> list[float]: ...  # 49
+    def mass(self, raw: Any) -> list[float]:
+        """The mass matrix M [kg m²], 49 values, column-major (7, 7)."""
 
-    def coriolis(self, raw: Any) -> list[float]: ...  # 7
+    def coriolis(self, raw: Any) -> list[float]:
+        """The Coriolis torques C(q, dq) dq [Nm], 7 values."""
 
-    def gravity(self, raw: Any) -> list[float]: ...  # 7
+    def gravity(self, raw: Any) -> list[float]:
+        """The gravity torques g(q) [Nm], 7 values."""
 
-    def zero_jacobian(self, raw: Any) -> list[float]: ...  # 42
+    def zero_jacobian(self, raw: Any) -> list[float]:
+        """The end effector's Jacobian in the base frame, 42 values, column-major (6, 7)."""
 
 
 class DynamicsSource(Protocol):

@@ -52,6 +52,7 @@ class MomentumObserver:
             self._work = np.zeros((2, n))
 
     def reset(self) -> None:
+        """Forget the estimate: the next update starts integrating from the momentum then (a teleport, a reset)."""
         self.r[:] = 0.0
         self._integral[:] = 0.0
         self._started = False

@@ -85,6 +85,7 @@ class RenderWorker:
         return value
 
     def close(self) -> None:
+        """Stop the worker process (end of input, then a kill after 5 s)."""
         with self._lock:
             proc, self._proc = self._proc, None
             if proc is not None and proc.poll() is None and proc.stdin is not None:
@@ -106,6 +107,7 @@ def _png(image: np.ndarray) -> bytes:
 
 
 def serve(inp, out) -> None:
+    """The worker's loop: read the model from ``inp``, then answer each pickled request with a PNG or an error on ``out``."""
     import mujoco
 
     with tempfile.TemporaryDirectory(prefix="vilc-render-") as tmp:  # gone once loaded

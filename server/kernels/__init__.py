@@ -55,6 +55,7 @@ def configure(mode: str) -> None:
 
 
 def mode() -> str:
+    """``"compiled"`` or ``"reference"``: which path the tick runs."""
     return _mode
 
 

@@ -26,11 +26,13 @@ def inline(fn):
 
 
 def warmer(fn: Callable[[], None]) -> Callable[[], None]:
+    """Register ``fn`` to be called by :func:`warm_up` (a decorator)."""
     _WARMERS.append(fn)
     return fn
 
 
 def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel by calling each registered warmer once."""
     from vilc.server.kernels import (dynamics, impedance, joint, law, measurement, mlp, observer,  # noqa: F401
                                       telemetry, torque, trajectory)
 
@@ -39,5 +41,6 @@ def warm_up() -> None:
 
 
 def freeze() -> None:
+    """Forbid further compiles: a kernel called with new types raises instead of compiling in a tick."""
     for d in KERNELS:
         d.disable_compile()

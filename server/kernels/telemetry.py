@@ -22,6 +22,7 @@ U32 = 0xFFFFFFFF
 
 @inline
 def put(u8, off, x, scratch, bytes8):
+    """Write float ``x`` as 8 little-endian bytes at ``u8[off:off + 8]`` (``bytes8`` views ``scratch``)."""
     scratch[0] = x
     for j in range(8):
         u8[off + j] = bytes8[j]
@@ -29,6 +30,7 @@ def put(u8, off, x, scratch, bytes8):
 
 @inline
 def put_vector(u8, off, v, scratch, bytes8):
+    """Write the floats of ``v`` one after the other at ``u8[off:]``, 8 bytes each."""
     for i in range(v.shape[0]):
         put(u8, off + 8 * i, v[i], scratch, bytes8)
 

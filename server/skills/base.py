@@ -162,7 +162,8 @@ class TrajectoryGenerator(ABC):
         """Capture initial conditions (the state the skill starts from)."""
 
     @abstractmethod
-    def step(self, ctx: TickContext, out: Desired) -> None: ...
+    def step(self, ctx: TickContext, out: Desired) -> None:
+        """Write this tick's desired motion (``ctx.t`` [s] since the skill started) into ``out``."""
 
 
 class FeedbackController(ABC):
@@ -200,7 +201,8 @@ class TerminationHandler(ABC):
         """Capture initial conditions; may read the generator's duration and goal."""
 
     @abstractmethod
-    def check(self, ctx: TickContext, desired: Desired, command: Command) -> Ending | None: ...
+    def check(self, ctx: TickContext, desired: Desired, command: Command) -> Ending | None:
+        """An Ending when the skill should end this tick, else None (after the controller's command)."""
 
 
 # Which SkillState a termination reason leads to.

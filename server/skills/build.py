@@ -152,6 +152,8 @@ def _hold(m: skill_pb2.Hold, ctx: BuildContext) -> TrajectoryGenerator:
 
 
 def nullspace_params(m: skill_pb2.NullSpace, ctx: BuildContext) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None]:
+    """The null-space posture of a Cartesian controller: joints [rad] (7,) (None: where it starts),
+    stiffness [Nm/rad] (7,) and damping [Nms/rad] (7,) (None: 2 sqrt(k))."""
     q = v.joints("nullspace.q", m.q, ctx.desc) if len(m.q) else None
     k = v.per_joint("nullspace.stiffness", m.stiffness, ctx.desc, ctx.config.nullspace_stiffness, upper=1000.0)
     d = v.per_joint("nullspace.damping", m.damping, ctx.desc, 2.0 * np.sqrt(k), upper=200.0) if len(m.damping) else None
@@ -159,6 +161,8 @@ def nullspace_params(m: skill_pb2.NullSpace, ctx: BuildContext) -> tuple[np.ndar
 
 
 def damping_rule(stiffness: np.ndarray | None, damping_values, damping_ratio: float | None, prefix: str = "") -> DampingRule:
+    """The damping rule of a Cartesian controller: explicit ``damping_values`` (6 or 36 values) [Ns/m,
+    Nms/rad], else ``damping_ratio`` zeta, else d = 2 sqrt(k). ``stiffness`` is not read."""
     if len(damping_values):
         D, _ = v.matrix6(f"{prefix}damping", damping_values)
         return DampingRule("explicit", D=D)

@@ -65,6 +65,7 @@ class Skill:
 
     @property
     def name(self) -> str:
+        """The skill's name (its request's)."""
         return self.spec.name
 
 
@@ -94,6 +95,7 @@ class Inbox:
             self.last_seq.set(sender, seq)
 
     def offer(self, sample: StreamSample) -> None:
+        """Hand a validated sample to the next tick (one not used yet is superseded and counted)."""
         prev = self.latest
         if prev is not None and not prev.used:
             self.superseded += 1
@@ -101,6 +103,7 @@ class Inbox:
         self.latest = sample
 
     def seen(self, sender: int, seq: int) -> bool:
+        """Whether a message of ``sender`` with ``seq`` or later has arrived."""
         return self.last_seq.get(sender, 0) >= seq
 
 

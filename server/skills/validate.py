@@ -17,6 +17,7 @@ UNIT_QUATERNION_TOLERANCE = 1e-3
 
 
 def finite_number(field: str, value: float) -> float:
+    """``value`` as a float; Refusal(``field``) when it is NaN or infinite."""
     v = float(value)
     if not np.isfinite(v):
         raise Refusal(field, f"{v} is not a finite number")
@@ -24,6 +25,7 @@ def finite_number(field: str, value: float) -> float:
 
 
 def positive(field: str, value: float, what: str = "a positive number") -> float:
+    """``value`` as a float > 0; Refusal(``field``) naming ``what`` otherwise."""
     v = finite_number(field, value)
     if not v > 0:
         raise Refusal(field, f"{v} is not {what} (> 0)")
@@ -31,6 +33,7 @@ def positive(field: str, value: float, what: str = "a positive number") -> float
 
 
 def non_negative(field: str, value: float) -> float:
+    """``value`` as a float >= 0; Refusal(``field``) otherwise."""
     v = finite_number(field, value)
     if not v >= 0:
         raise Refusal(field, f"{v} is negative; it must be >= 0")
@@ -71,6 +74,7 @@ def name(field: str, text: str) -> str:
 
 
 def norm_at_most(field: str, values: np.ndarray, upper: float, unit: str) -> None:
+    """Refusal(``field``) when the Euclidean norm of ``values`` is above ``upper`` [``unit``]."""
     n = math.hypot(*values.tolist())  # scaled: no overflow for 1e308
     if not n <= upper:
         raise Refusal(field, f"its norm {n:g} {unit} is above the limit {upper:g} {unit}")

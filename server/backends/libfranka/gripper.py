@@ -62,6 +62,7 @@ class LibfrankaGripper(Gripper):
 
     @property
     def alive(self) -> bool:
+        """Whether the gripper's worker process still runs."""
         return self.proc.poll() is None
 
     def _read(self) -> None:

@@ -15,6 +15,7 @@ NO_LOWPASS_HZ = 1000.0
 
 
 def import_pylibfranka() -> ModuleType:
+    """Franka's Python bindings (``pylibfranka``, the FR3); ConfigError saying how to install them."""
     try:
         import pylibfranka
     except ImportError as exc:
@@ -25,6 +26,7 @@ def import_pylibfranka() -> ModuleType:
 
 
 def import_panda_py() -> ModuleType:
+    """libfranka 0.9 as panda-python bundles it (the Panda); ConfigError saying how to install it."""
     try:
         from panda_py import libfranka
     except ImportError as exc:

@@ -23,6 +23,7 @@ class VirtualWalls(TerminationHandler):
         self.lookahead_s = lookahead_s if lookahead_s > 0 else DEFAULT_LOOKAHEAD_S
 
     def contains(self, p: np.ndarray) -> bool:
+        """Whether position ``p`` [m] (3,) lies in the box [lower, upper]."""
         return bool(np.all(p >= self.lower) and np.all(p <= self.upper))
 
     def check(self, ctx: TickContext, desired: Desired, command: Command) -> Ending | None:

@@ -24,6 +24,7 @@ class Hold(TrajectoryGenerator):
             self._hold = ktraj.hold
 
     def follow(self, spaces: frozenset[Space]) -> bool:
+        """Hold the pose when the controller follows Cartesian targets, else the joints; always True."""
         self.space = Space.JOINT if Space.CARTESIAN not in spaces else Space.CARTESIAN
         return True
 

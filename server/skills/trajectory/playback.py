@@ -51,6 +51,7 @@ class PosePlayback(TrajectoryGenerator):
             self._E = np.zeros((3, 3))
 
     def outside(self, lower: np.ndarray, upper: np.ndarray) -> tuple[str, str] | None:
+        """The first sample outside the box [lower, upper] [m] (3,) each, as (field, reason); None when all are inside."""
         inside = np.all((self.positions >= lower) & (self.positions <= upper), axis=1)
         if not inside.all():
             return f"positions[{int(np.argmin(inside))}]", "is outside the skill's virtual walls"
