@@ -46,7 +46,8 @@ def rotation_to_quat(rotation: npt.ArrayLike | None) -> np.ndarray:
         return np.array([1.0, 0.0, 0.0, 0.0])
     r = np.asarray(rotation, dtype=float)
     if r.shape == (4,):
-        return r / np.linalg.norm(r)
+        unit: np.ndarray = r / np.linalg.norm(r)
+        return unit
     if r.shape == (3, 3):
         return geometry.matrix_to_quat(r)
     if r.shape == (3,):

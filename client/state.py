@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vilc.protocol import common_pb2, geometry, state_pb2
+from vilc.protocol import common_pb2, geometry, skill_pb2, state_pb2
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,7 @@ class SkillResult:
         return self.state not in ("running", "unknown")
 
     @classmethod
-    def from_message(cls, s) -> "SkillResult":
+    def from_message(cls, s: skill_pb2.SkillStatus) -> "SkillResult":
         """The result a SkillStatus message reports."""
         return cls(s.skill_id, s.name, skill_state_name(s.state), reason_name(s.reason), s.detail, s.start_seq,
                    s.end_seq, s.time)

@@ -89,7 +89,8 @@ def matrix_to_quat(rot: npt.ArrayLike) -> np.ndarray:
     k = np.argmax(t, axis=-1)
     q = np.take_along_axis(cands, k[..., None, None], axis=-2)[..., 0, :]
     q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    unit: np.ndarray = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return unit
 
 
 def pose_matrix(position: npt.ArrayLike, quat: npt.ArrayLike) -> np.ndarray:

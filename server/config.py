@@ -309,4 +309,5 @@ def load(file: str | Path | None = None, overrides: list[dict[str, Any]] | None 
             raise ConfigError(f"--config {p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") from None
     for o in overrides or []:
         data = _merge(data, o)
-    return from_dict(ServerConfig, data).validate()
+    config: ServerConfig = from_dict(ServerConfig, data)
+    return config.validate()

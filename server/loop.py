@@ -26,7 +26,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from vilc.server.backends.base import Backend, RobotState
 from vilc.server.skills.engine import IDLE_ID, Engine
@@ -321,7 +321,7 @@ class Loop:
         return tau
 
 
-def empty_loop_benchmark(seconds: float, period_s: float = 0.001, spin_us: float = 250.0) -> dict:
+def empty_loop_benchmark(seconds: float, period_s: float = 0.001, spin_us: float = 250.0) -> dict[str, Any]:
     """The same realtime clock with no work: this machine's own pacing limit, for ``vilc bench``.
 
     Returns period statistics [us] and deadline misses (a tick whose slot started late by more than

@@ -175,7 +175,8 @@ class RobotModel:
     def M_inv(self) -> np.ndarray:
         """M^-1 (7, 7) of this tick (a new array; the tick's own code uses ``Minv_Jt``)."""
         self.dynamics()
-        return eigenpy.LLT(self.M).solve(self._eye_n)
+        M_inv: np.ndarray = eigenpy.LLT(self.M).solve(self._eye_n)
+        return M_inv
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -197,9 +198,11 @@ class RobotModel:
         """End-effector pose for joints ``q``, 4x4, without touching the per-tick outputs."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
-        return data.oMf[self.ee_id].homogeneous.copy()
+        T: np.ndarray = data.oMf[self.ee_id].homogeneous.copy()
+        return T
 
     def gravity_at(self, q: np.ndarray) -> np.ndarray:
         """The gravity torques g(q) [Nm], shape (7,), at joints ``q`` [rad] (7,) (fresh data: any thread)."""
         data = self.model.createData()
-        return pin.computeGeneralizedGravity(self.model, data, np.asarray(q, dtype=float)).copy()
+        g: np.ndarray = pin.computeGeneralizedGravity(self.model, data, np.asarray(q, dtype=float)).copy()
+        return g

@@ -13,6 +13,7 @@ import logging
 import os
 import threading
 import time
+from typing import Any
 
 log = logging.getLogger("vilc.server.viewer")
 
@@ -29,7 +30,7 @@ def display() -> str:
 class PassiveViewer:
     """A handle on MuJoCo's passive viewer; :meth:`maybe_sync` is the loop thread's between-tick work."""
 
-    def __init__(self, handle, rate_hz: float = MAX_RATE_HZ) -> None:
+    def __init__(self, handle: Any, rate_hz: float = MAX_RATE_HZ) -> None:
         self.handle = handle
         self.period_ns = int(1e9 / min(rate_hz, MAX_RATE_HZ))
         self._next = 0
@@ -37,7 +38,7 @@ class PassiveViewer:
         self.closed = False
 
     @classmethod
-    def open(cls, backend, rate_hz: float = MAX_RATE_HZ) -> "PassiveViewer | None":
+    def open(cls, backend: Any, rate_hz: float = MAX_RATE_HZ) -> "PassiveViewer | None":
         """The window on ``backend``'s simulation, or None (logged: why) where none can open."""
         if not getattr(backend, "simulated", False) or not hasattr(backend, "m"):
             log.warning("--viewer: the %s backend has no simulation to show; running without a window",
@@ -56,7 +57,7 @@ class PassiveViewer:
             return None
         # launch_passive waits for its window thread, which never answers when GLFW fails on this display:
         # wait for it on a thread of our own, with a limit
-        box: list = []
+        box: list[Any] = []
 
         def launch() -> None:
             try:

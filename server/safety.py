@@ -199,7 +199,8 @@ class Safety:
         """:meth:`rise_bound` with its zeta alpha sqrt(m) given."""
         k = np.maximum(k, RISE_FLOOR)
         sk = np.sqrt(k)
-        return 2.0 * self.alpha * sk ** 3 / (sk + damping_term)
+        bound: np.ndarray = 2.0 * self.alpha * sk ** 3 / (sk + damping_term)
+        return bound
 
     def _limit_rise(self, imp: Impedance) -> None:
         K = imp.K

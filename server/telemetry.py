@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -188,7 +189,7 @@ class Telemetry:
         return out if ok.all() else out[ok]
 
     def history_chunks(self, seconds: float = 0.0, since_seq: int = 0, until_seq: int = 0, tick_s: float = 0.001,
-                       chunk: int = 256):
+                       chunk: int = 256) -> Iterator[np.ndarray]:
         """The same records in chunks of ``chunk`` (an iterator): each copy is short, so the network
         thread that builds a large reply never holds the GIL long enough to delay a tick."""
         start, end = self.history_range(seconds, since_seq, until_seq, tick_s)

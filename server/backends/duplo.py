@@ -14,6 +14,7 @@ server exposes them through ``body_pose`` and the scene's info.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -72,8 +73,9 @@ CONDIM = 3
 TIMESTEP = 0.001
 
 
-def _geom(body, name, gtype, size, pos, rgba, world: bool, g: DuploGeometry, margin: float = 0.0,
-          solref=SOLREF, priority: int = 0):
+def _geom(body: mujoco.MjsBody, name: str, gtype: mujoco.mjtGeom, size: Sequence[float], pos: Sequence[float],
+          rgba: Sequence[float], world: bool, g: DuploGeometry, margin: float = 0.0,
+          solref: Sequence[float] = SOLREF, priority: int = 0) -> mujoco.MjsGeom:
     contype, conaffinity = (WORLD_CONTYPE, WORLD_CONAFFINITY) if world else (ARM_CONTYPE, ARM_CONAFFINITY)
     return body.add_geom(name=name, type=gtype, size=size, pos=pos, rgba=rgba, contype=contype,
                          conaffinity=conaffinity, condim=CONDIM, friction=[g.friction, 0.005, 0.0001],

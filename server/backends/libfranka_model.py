@@ -157,4 +157,5 @@ class LibfrankaModel(RobotModel):
         """End-effector pose for joints ``q``: the URDF's flange pose times the robot's F_T_EE, 4x4."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
-        return data.oMf[self.flange_id].homogeneous @ self.F_T_EE
+        T: np.ndarray = data.oMf[self.flange_id].homogeneous @ self.F_T_EE
+        return T

@@ -239,8 +239,8 @@ class MujocoBackend(SimulatorBackend):
 
     def body_id(self, name: str, field: str = "body") -> int:
         if name in ("ee", ""):
-            return self.ee_body
-        bid = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, name)
+            return int(self.ee_body)
+        bid = int(mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, name))
         if bid < 0:
             bodies = [self.m.body(i).name for i in range(1, self.m.nbody)]
             raise Refusal(field, f"no body {name!r} in the scene; bodies: ee, {', '.join(bodies)}")

@@ -22,7 +22,7 @@ import subprocess
 import sys
 import tempfile
 import threading
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
@@ -39,7 +39,8 @@ class RenderError(RuntimeError):
 class RenderWorker:
     """A lazily started worker process for one compiled model; :meth:`render` is thread-safe."""
 
-    def __init__(self, model) -> None:
+    def __init__(self, model: Any) -> None:
+        """``model``: the simulation's MjModel, sent to the worker compiled (mjb)."""
         import mujoco
 
         buf = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
@@ -82,7 +83,8 @@ class RenderWorker:
                 watchdog.cancel()
         if status != "ok":
             raise RenderError(value)
-        return value
+        png: bytes = value
+        return png
 
     def close(self) -> None:
         """Stop the worker process (end of input, then a kill after 5 s)."""
@@ -106,7 +108,7 @@ def _png(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def serve(inp, out) -> None:
+def serve(inp: IO[bytes], out: IO[bytes]) -> None:
     """The worker's loop: read the model from ``inp``, then answer each pickled request with a PNG or an error on ``out``."""
     import mujoco
 

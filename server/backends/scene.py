@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+import numpy.typing as npt
 
 from vilc.protocol import geometry
 from vilc.server.description import RobotDescription
@@ -86,7 +87,7 @@ def _add_cell(spec: mujoco.MjSpec) -> None:
     _camera(wb, "duplo", eye=(0.64, -0.17, 0.12), target=(0.5, 0.0, 0.035), fovy=40)
 
 
-def _camera(body, name: str, eye, target, fovy: float) -> None:
+def _camera(body: mujoco.MjsBody, name: str, eye: npt.ArrayLike, target: npt.ArrayLike, fovy: float) -> None:
     """A camera at ``eye`` looking at ``target`` with the world's z up."""
     eye, target = np.asarray(eye, float), np.asarray(target, float)
     fwd = target - eye

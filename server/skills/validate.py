@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from vilc.protocol import geometry, limits
+from vilc.protocol import common_pb2, geometry, limits
 from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
 
@@ -145,7 +145,7 @@ def quaternion(field: str, values: Sequence[float]) -> np.ndarray:
     return q / norm
 
 
-def pose(field: str, msg) -> tuple[np.ndarray, np.ndarray]:
+def pose(field: str, msg: common_pb2.Pose) -> tuple[np.ndarray, np.ndarray]:
     """Position (3,) and rotation matrix (3, 3) of a ``Pose`` message."""
     if not len(msg.position) and not len(msg.quaternion):
         raise Refusal(field, "is missing (a pose needs position (3) and quaternion (4))")
@@ -195,7 +195,8 @@ def per_joint(field: str, values: Sequence[float], desc: RobotDescription, defau
               *, lower: float = 0.0, upper: float | None = None) -> np.ndarray:
     """7 values, or 1 value for all joints, or none (the default)."""
     if len(values) == 0:
-        return np.broadcast_to(np.asarray(default, dtype=float), (desc.dof,)).copy()
+        out: np.ndarray = np.broadcast_to(np.asarray(default, dtype=float), (desc.dof,)).copy()
+        return out
     if len(values) == 1:
         v = vector(field, values, 1, lower=lower, upper=upper)
         return np.full(desc.dof, v[0])

@@ -7,7 +7,7 @@ import time
 from abc import abstractmethod
 from enum import Enum
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -17,6 +17,9 @@ from vilc.server.backends.libfranka.libs import REALTIME, ROBOT_SIDE_WORDS, _cla
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.errors import ConfigError
+
+if TYPE_CHECKING:  # pinocchio: not imported in the gripper worker
+    from vilc.server.model import RobotModel
 
 log = logging.getLogger("vilc.server.libfranka")
 
@@ -138,7 +141,7 @@ class _FrankaArm(Backend):
     def gripper(self) -> Gripper | None:
         return self._gripper
 
-    def make_model(self, finger_width: float = 0.08):
+    def make_model(self, finger_width: float = 0.08) -> RobotModel:
         """The server's RobotModel for this arm: libfranka's identified dynamics (see libfranka_model)."""
         from vilc.server.backends.libfranka_model import LibfrankaModel  # not in the gripper worker
 

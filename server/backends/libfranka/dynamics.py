@@ -21,7 +21,8 @@ class _PylibfrankaDynamics:
         g = raw.O_ddP_O  # the real robot reports (0, 0, -9.81); franky-sim reports zeros
         if g[0] == 0.0 and g[1] == 0.0 and g[2] == 0.0:
             raw.O_ddP_O = EARTH_GRAVITY
-        return self.model.gravity(raw)
+        g_tau: list[float] = self.model.gravity(raw)
+        return g_tau
 
 
 class _PandaDynamics:
@@ -34,7 +35,9 @@ class _PandaDynamics:
         self.coriolis = model.coriolis
 
     def zero_jacobian(self, raw: Any) -> list[float]:
-        return self.model.zero_jacobian(self.ee, raw)
+        J: list[float] = self.model.zero_jacobian(self.ee, raw)
+        return J
 
     def gravity(self, raw: Any) -> list[float]:
-        return self.model.gravity(raw, EARTH_GRAVITY)
+        g_tau: list[float] = self.model.gravity(raw, EARTH_GRAVITY)
+        return g_tau

@@ -42,7 +42,7 @@ class LibfrankaGripper(Gripper):
         self.timeout_s = timeout_s
         self._width = 0.0
         self._lock = threading.Lock()  # one command at a time (the hand does one thing at a time)
-        self._reply: dict | None = None
+        self._reply: dict[str, Any] | None = None
         self._replied = threading.Condition()
         self._next_id = 1
         self._ready = threading.Event()
@@ -193,7 +193,7 @@ def gripper_worker(package: str, ip: str) -> int:
               "move": "the fingers did not reach the width; something blocks them (use grasp to hold an object)",
               "grasp": "no object grasped: the fingers stopped outside [width - epsilon_inner, width + epsilon_outer]"}
     for line in sys.stdin:
-        req: dict = {}
+        req: dict[str, Any] = {}
         try:
             req = json.loads(line)
             ok = bool(ops[req["op"]](*req.get("args", [])))

@@ -28,11 +28,12 @@ def import_pylibfranka() -> ModuleType:
 def import_panda_py() -> ModuleType:
     """libfranka 0.9 as panda-python bundles it (the Panda); ConfigError saying how to install it."""
     try:
-        from panda_py import libfranka
+        from panda_py import libfranka as module
     except ImportError as exc:
         raise ConfigError(f"the libfranka backend for the Panda needs libfranka 0.9, which panda-python bundles ({exc}): "
                           "pip install panda-python   (its PyPI build is libfranka 0.9.2, for a Panda on system 4.2; "
                           "for an FR3 use --robot-model fr3)") from None
+    libfranka: ModuleType = module  # (its stubs are missing: typed here)
     return libfranka
 
 

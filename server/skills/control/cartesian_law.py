@@ -40,6 +40,7 @@ import numpy as np
 import pinocchio as pin
 
 from vilc.server import kernels
+from vilc.server.model import RobotModel
 from vilc.server.skills.base import Command, Desired, Impedance, TickContext
 
 
@@ -106,7 +107,7 @@ class CartesianLaw:
         if self.q_null is None:
             self.q_null = ctx.state.q.copy()
 
-    def pose_error(self, model, desired: Desired) -> bool:
+    def pose_error(self, model: RobotModel, desired: Desired) -> bool:
         """``dx`` = [p_d - p; R_e eps], clipped to ``max_error``; True when it was clipped."""
         dp = self.dx[:3]
         np.subtract(desired.position, model.position, out=dp)
@@ -128,7 +129,7 @@ class CartesianLaw:
         np.dot(model.rotation, eps, out=self.dx[3:])
         return clipped
 
-    def _geometric_wrench(self, model, desired: Desired, K: np.ndarray, out: np.ndarray) -> None:
+    def _geometric_wrench(self, model: RobotModel, desired: Desired, K: np.ndarray, out: np.ndarray) -> None:
         """h_Delta of (2.17)–(2.18); K's 3x3 diagonal blocks are K_Pt and K_Po in the EE frame."""
         R_e, R_d = model.rotation, self._R_d
         dp = self.dx[:3]

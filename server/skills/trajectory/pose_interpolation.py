@@ -81,20 +81,24 @@ class PoseInterpolation(TrajectoryGenerator):
 
 
 class MinJerkPose(PoseInterpolation):
+    goal: tuple[np.ndarray, np.ndarray]  # known when built: position [m] (3,), rotation (3, 3)
+
     def __init__(self, position: np.ndarray, rotation: np.ndarray, duration: float) -> None:
         super().__init__(duration, min_jerk)
         self.goal = (np.asarray(position, float).copy(), np.asarray(rotation, float).copy())
 
-    def goal_from_start(self, p0, R0):
+    def goal_from_start(self, p0: np.ndarray, R0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.goal
 
 
 class LinearPose(PoseInterpolation):
+    goal: tuple[np.ndarray, np.ndarray]  # known when built: position [m] (3,), rotation (3, 3)
+
     def __init__(self, position: np.ndarray, rotation: np.ndarray, duration: float) -> None:
         super().__init__(duration, linear)
         self.goal = (np.asarray(position, float).copy(), np.asarray(rotation, float).copy())
 
-    def goal_from_start(self, p0, R0):
+    def goal_from_start(self, p0: np.ndarray, R0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.goal
 
 
@@ -108,7 +112,7 @@ class RelativePose(PoseInterpolation):
         self.dR = np.asarray(rotation, float).copy()
         self.in_ee_frame = in_ee_frame
 
-    def goal_from_start(self, p0, R0):
+    def goal_from_start(self, p0: np.ndarray, R0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.in_ee_frame:
             return p0 + R0 @ self.dt_, R0 @ self.dR
         return p0 + self.dt_, self.dR @ R0
