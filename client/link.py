@@ -14,7 +14,7 @@ import weakref
 import numpy as np
 
 from vilc.client.clock import WALL, Clock
-from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout, refusal
+from vilc.client.errors import ProtocolError, Refused, ServerGone, SkillFailed, Timeout
 from vilc.client.state import ArmState, SkillResult
 from vilc.client.transport import ClientTransport, decode_reply
 from vilc.protocol import codec, common_pb2, lease_pb2, robot_pb2, skill_pb2, state_pb2
@@ -119,6 +119,7 @@ class ArmLink:
             except codec.CodecError:  # a stranger's bytes that look like ours: keep the last good state
                 self.bad_messages += 1
             self._raw = None
+        assert self._latest is not None  # read only once the first state came (the constructor waits for it)
         return self._latest
 
     def _on_status(self, payload: bytes) -> None:
@@ -176,17 +177,11 @@ class ArmLink:
         """Take the robot's commander lease now (the first command takes it anyway). ``force=True`` takes it
         from another client (an operator's override): that client's running skill ends and the arm holds.
         Raises NotInControl naming the holder when another client holds it and ``force`` is False."""
-        reply = self._t.lease(take=True, force=force, timeout=timeout)
-        refused = codec.refusal_of(reply)
-        if refused is not None:
-            raise refusal("lease", refused[1])
+        self._t.lease(take=True, force=force, timeout=timeout)
 
     def release_control(self, timeout: float = 5.0) -> None:
         """Give the lease back (close() and exit do this): a running skill of this client ends, the arm holds."""
-        reply = self._t.lease(take=False, timeout=timeout)
-        refused = codec.refusal_of(reply)
-        if refused is not None:
-            raise refusal(*refused)
+        self._t.lease(take=False, timeout=timeout)
 
     @property
     def in_control(self) -> bool:
@@ -213,8 +208,9 @@ class ArmLink:
             data = self._t.query(self.keys.robot_ops, codec.encode(request), timeout)
         else:  # a held lockstep clock: keep stepping while the hand moves
             pending = self._t.query_start(self.keys.robot_ops, codec.encode(request), timeout)
-            while (data := pending.poll()) is None:
+            while (got := pending.poll()) is None:
                 self.clock.advance(0.0, 10)
+            data = got
         return decode_reply(robot_pb2.RobotReply, data, "robot reply")
 
     # ------------------------------------------------------------------ state
@@ -227,22 +223,24 @@ class ArmLink:
             return self._cache
 
     def get_joints(self) -> np.ndarray:
-        """Joint positions [rad], shape (7,): a copy (``arm.state.q`` is the shared, read-only one)."""
-        return self.state.q.copy()
+        """Joint positions of the newest state [rad], shape (7,): ``arm.state.q`` itself, read-only (no
+        copy; ``.copy()`` it to change it)."""
+        return self.state.q
 
     def get_pose(self) -> np.ndarray:
-        """End-effector pose in the base frame, shape (4, 4): a copy (``arm.state.O_T_EE`` is read-only)."""
-        return self.state.O_T_EE.copy()
+        """End-effector pose of the newest state in the base frame O, shape (4, 4), translation [m]:
+        ``arm.state.O_T_EE`` itself, read-only (no copy; ``.copy()`` it to make a target from it)."""
+        return self.state.O_T_EE
 
     def wait_for_state(self, min_seq: int, timeout: float = 5.0) -> ArmState:
         """Block until a state with ``seq >= min_seq`` arrived."""
         deadline = time.monotonic() + timeout
         with self._cond:
-            while self._seq < min_seq:
+            while (seq := -1 if self._seq is None else self._seq) < min_seq:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise Timeout(f"no state with seq >= {min_seq} within {timeout:g} s (newest {self._seq})")
-                self.clock.wait(self._cond, min(left, 0.05), max(1, min(100, min_seq - self._seq)))
+                self.clock.wait(self._cond, min(left, 0.05), max(1, min(100, min_seq - seq)))
         return self.state
 
     # ------------------------------------------------------------------ skills
@@ -262,10 +260,12 @@ class ArmLink:
         decode_reply(skill_pb2.SkillReply, data, "stop reply")
 
     def skill_result(self, skill_id: int | None = None) -> SkillResult | None:
+        """The newest known result of ``skill_id`` (default: the last one submitted), or None."""
         with self._cond:
             return self._results.get(skill_id or self._last_skill)
 
     def is_skill_done(self, skill_id: int | None = None) -> bool:
+        """Whether ``skill_id`` (default: the last one submitted) has ended, as the server last reported."""
         result = self.skill_result(skill_id)
         return result is not None and result.finished
 
@@ -333,6 +333,7 @@ class ArmLink:
         return result
 
     def publish_stream(self, payload: bytes) -> None:
+        """Publish an encoded StreamTarget on the stream key (a stream handle's send does this)."""
         self._t.put(self.keys.stream, payload)
 
     # ------------------------------------------------------------------ telemetry
@@ -373,9 +374,11 @@ class ArmLink:
     # ------------------------------------------------------------------ lifecycle
     @property
     def transport(self) -> ClientTransport:
+        """The Zenoh transport this Arm uses (shared by the process's Arms and Sims on the same endpoint)."""
         return self._t
 
     def close(self) -> None:
+        """Close the connection; the last user of the robot in this process gives the lease back."""
         _OPEN_ARMS.discard(self)
         self._t.close()
 

@@ -6,15 +6,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vilc.protocol import common_pb2, geometry, state_pb2
+from vilc.protocol import common_pb2, geometry, skill_pb2, state_pb2
 
 
 @dataclass(frozen=True)
 class ArmState:
     """One tick of the server, as numpy. Frames: base frame O; units SI; shapes in brackets.
 
-    Its arrays are read-only: one ArmState is shared by every reader of ``arm.state`` (copy to change
-    one; ``arm.get_joints()`` and ``arm.get_pose()`` return copies)."""
+    Its arrays are read-only: one ArmState is shared by every reader of ``arm.state``, and
+    ``arm.get_joints()`` and ``arm.get_pose()`` hand out these very arrays, uncopied (copy one to
+    change it; writing to it raises ValueError)."""
 
     seq: int  # tick sequence number
     time: float  # robot time [s]
@@ -61,6 +62,7 @@ class ArmState:
 
     @classmethod
     def from_message(cls, m: state_pb2.State) -> "ArmState":
+        """The ArmState of a decoded State message (arrays read-only; absent ones NaN, zeros or identity)."""
         a = np.asarray
         return cls(
             seq=m.seq, time=m.time, wall_time=m.wall_time, q=a(m.q), dq=a(m.dq), tau_J=a(m.tau_J),
@@ -77,10 +79,12 @@ class ArmState:
 
 
 def skill_state_name(value: int) -> str:
+    """``common_pb2.SkillState`` value → ``"running"``, ``"done"``, ...; 0 → ``"unknown"``."""
     return common_pb2.SkillState.Name(value).removeprefix("SKILL_").lower() if value else "unknown"
 
 
 def reason_name(value: int) -> str:
+    """``common_pb2.TerminationReason`` value → ``"time"``, ``"contact_wrench"``, ...; 0 → ``""``."""
     return common_pb2.TerminationReason.Name(value).removeprefix("TERMINATION_").lower() if value else ""
 
 
@@ -99,9 +103,11 @@ class SkillResult:
 
     @property
     def finished(self) -> bool:
+        """Whether the skill has ended (done, failed, stopped or preempted)."""
         return self.state not in ("running", "unknown")
 
     @classmethod
-    def from_message(cls, s) -> "SkillResult":
+    def from_message(cls, s: skill_pb2.SkillStatus) -> "SkillResult":
+        """The result a SkillStatus message reports."""
         return cls(s.skill_id, s.name, skill_state_name(s.state), reason_name(s.reason), s.detail, s.start_seq,
                    s.end_seq, s.time)

@@ -27,7 +27,7 @@ class Termination(ABC):
         return AllOf([*_flatten(self, AllOf), *_flatten(other, AllOf)])
 
 
-def _flatten(t: Termination, kind: type) -> list[Termination]:
+def _flatten(t: Termination, kind: type[AnyOf] | type[AllOf]) -> list[Termination]:
     return list(t.items) if isinstance(t, kind) else [t]
 
 
@@ -36,6 +36,7 @@ class AnyOf(Termination):
     items: list[Termination]
 
     def to_proto(self) -> skill_pb2.Termination:
+        """The Termination message: the skill ends when any item fires."""
         return skill_pb2.Termination(any=skill_pb2.TerminationList(items=[i.to_proto() for i in self.items]))
 
 
@@ -44,6 +45,7 @@ class AllOf(Termination):
     items: list[Termination]
 
     def to_proto(self) -> skill_pb2.Termination:
+        """The Termination message: the skill ends when all items have fired."""
         return skill_pb2.Termination(all=skill_pb2.TerminationList(items=[i.to_proto() for i in self.items]))
 
 
@@ -76,7 +78,7 @@ class FinalJoints(Termination):
 class FinalPose(Termination):
     """End when the trajectory is over and the pose is within tolerances [m], [rad] of the goal."""
 
-    pose: object = None
+    pose: poses.PoseLike | None = None
     tolerance: float = 1e-3
     rotation_tolerance: float = 1e-2
     velocity_tolerance: float = 1e-2

@@ -144,6 +144,7 @@ class ServerConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def validate(self) -> "ServerConfig":
+        """This configuration, every value checked (ConfigError naming the key and what would be valid)."""
         from vilc.server.backends.registry import backend_names  # it imports this module
 
         _choice("backend", self.backend, backend_names())
@@ -222,6 +223,7 @@ class ServerConfig:
             raise ConfigError(f"network.link_lease_ms: {net.link_lease_ms} is outside [100, 600000] ms")
 
     def to_dict(self) -> dict[str, Any]:
+        """The configuration as nested dicts (what ``info`` reports as JSON)."""
         return dataclasses.asdict(self)
 
 
@@ -232,7 +234,7 @@ def _choice(key: str, value: str, valid: tuple[str, ...]) -> None:
 
 def _convert(path: str, hint: Any, value: Any) -> Any:
     origin = get_origin(hint)
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         if not isinstance(value, dict):
             raise ConfigError(f"{path}: expected a table of keys, got {value!r}")
         return from_dict(hint, value, path)
@@ -317,4 +319,5 @@ def load(file: str | Path | None = None, overrides: list[dict[str, Any]] | None 
             raise ConfigError(f"--config {p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") from None
     for o in overrides or []:
         data = _merge(data, o)
-    return from_dict(ServerConfig, data).validate()
+    config: ServerConfig = from_dict(ServerConfig, data)
+    return config.validate()

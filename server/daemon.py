@@ -126,7 +126,7 @@ class Server:
         if self.transport is not None:
             self.transport.send_status(lambda: codec.encode(skill_pb2.StatusUpdate(skill=status)), wake=False)
 
-    def _on_lease_change(self, event: int, previous: Holder | None, new: Holder | None) -> None:
+    def _on_lease_change(self, event: lease_pb2.LeaseEvent, previous: Holder | None, new: Holder | None) -> None:
         """The lease changed hands (a network thread): report it; a commander that is gone or was taken over
         leaves no skill running behind it (unless lease.on_loss = "finish"): no skill runs without a commander."""
         detail = ""
@@ -150,6 +150,7 @@ class Server:
             self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(lease=msg)))
 
     def run(self) -> None:
+        """Run the loop until :meth:`stop` (the calling thread becomes the 1 kHz loop), then close."""
         sys.setswitchinterval(self.config.gil_switch_us * 1e-6)
         log.info("vilc-server %s: robot %s (%s, %s backend, %s clock) on %s", package_version(), self.config.robot,
                  self.desc.name, self.config.backend, self.config.clock, self.config.listen)
@@ -159,69 +160,74 @@ class Server:
             self.close()
 
     def stop(self) -> None:
+        """Ask the loop to end after its tick (from any thread)."""
         self.loop.stop()
 
     def close(self) -> None:
+        """Close the transport (the session, its queryables and tokens)."""
         if self.transport is not None:
             self.transport.close()
             self.transport = None
 
     # ------------------------------------------------------------------ handlers (network threads)
     def on_lease(self, payload: bytes, client: str | None) -> bytes:
+        """vilc/<robot>/lease: take or release the commander lease; a LeaseReply with the holder after
+        it, or raises Refusal (field ``lease`` when another client holds it, so the client raises
+        NotInControl)."""
         try:
             req = codec.decode(lease_pb2.LeaseRequest, payload, what="lease query")
         except codec.CodecError as exc:
-            return codec.encode(lease_pb2.LeaseReply(granted=False, field="payload", reason=str(exc)))
+            raise Refusal("payload", str(exc)) from None
         which = req.WhichOneof("op")
         if which == "take":
             ok, reason, holder = self.lease.take(client, req.take.force)
-            field = "" if ok else ("take.force" if client else "lease")
+            field = "lease"
         elif which == "release":
             ok, reason = self.lease.release(client)
-            holder, field = self.lease.holder, "" if ok else "release"
+            holder, field = self.lease.holder, "release"
         else:
-            return codec.encode(lease_pb2.LeaseReply(granted=False, field="op", reason="set take or release"))
-        reply = lease_pb2.LeaseReply(granted=ok, field=field, reason=reason)
+            raise Refusal("op", "set take or release")
+        if not ok:
+            raise Refusal(field, reason)
+        reply = lease_pb2.LeaseReply()
         if holder is not None:
             reply.holder.CopyFrom(holder.to_proto())
         return codec.encode(reply)
 
     def on_skill(self, payload: bytes, client: str | None = None) -> bytes:
-        try:
-            self.lease.check(client, "skill command")
-        except Refusal as r:
-            return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
+        """vilc/<robot>/skill: start or stop a skill; a SkillReply with its id, or raises Refusal naming
+        the request's field at fault."""
+        self.lease.check(client, "skill command")
         try:
             cmd = codec.decode(skill_pb2.SkillCommand, payload, what="skill query")
         except codec.CodecError as exc:
-            return codec.encode(skill_pb2.SkillReply(accepted=False, field="payload", reason=str(exc)))
+            raise Refusal("payload", str(exc)) from None
         which = cmd.WhichOneof("command")
         if which == "start":
             fault = self.backend.fault
             if fault:  # not under torque control: a skill would command nothing
-                return codec.encode(skill_pb2.SkillReply(accepted=False, field="start",
-                                                         reason=f"the robot is not under control: {fault}"))
-            try:
-                spec = build_mod.build(cmd.start, self.build_ctx)
-            except Refusal as r:
-                return codec.encode(skill_pb2.SkillReply(accepted=False, field=r.field, reason=r.reason))
+                raise Refusal("start", f"the robot is not under control: {fault}")
+            spec = build_mod.build(cmd.start, self.build_ctx)
             reply: list[bytes] = []
 
             def before_start(skill_id: int) -> None:  # this thread's work, done before the tick that starts it
                 if self.transport is not None:  # for recorders: what was asked, under which id
                     self.transport.send_status(codec.encode(skill_pb2.StatusUpdate(accepted=skill_pb2.SkillAccepted(
                         skill_id=skill_id, request=cmd.start, wall_time=time.time()))), wake=False)
-                reply.append(codec.encode(skill_pb2.SkillReply(accepted=True, skill_id=skill_id)))
+                reply.append(codec.encode(skill_pb2.SkillReply(skill_id=skill_id)))
 
             self.engine.submit(spec, before_start)
             return reply[0]
         if which == "stop":
             ok, reason = self.engine.request_stop(cmd.stop.skill_id)
-            return codec.encode(skill_pb2.SkillReply(accepted=ok, skill_id=cmd.stop.skill_id,
-                                                     field="" if ok else "stop.skill_id", reason=reason))
-        return codec.encode(skill_pb2.SkillReply(accepted=False, field="command", reason="set start or stop"))
+            if not ok:
+                raise Refusal("stop.skill_id", reason)
+            return codec.encode(skill_pb2.SkillReply(skill_id=cmd.stop.skill_id))
+        raise Refusal("command", "set start or stop")
 
     def on_stream(self, payload: bytes, client: str | None = None) -> None:
+        """vilc/<robot>/stream: validate one StreamTarget and hand it to the running skill (newest wins);
+        a refused one is counted and told on the status key (a StreamNotice, rate-limited per reason)."""
         msg = None
         try:
             self.lease.check(client, "stream message")
@@ -270,10 +276,12 @@ class Server:
         return (codec.state_batch(records) for records in chunks)
 
     def on_info(self) -> bytes:
+        """vilc/<robot>/info: the encoded ServerInfo (robot, backend, clock, version, configuration)."""
         return codec.encode(codec.copy(self.info))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line of ``vilc-server``."""
     p = argparse.ArgumentParser(prog="vilc-server", description="The vilc Control-PC daemon: runs skills at 1 kHz.")
     p.add_argument("--robot", help="robot name in the keys vilc/<robot>/... (default panda)")
     p.add_argument("--robot-model", choices=config_mod.ROBOT_MODELS, help="which arm (default panda)")
@@ -309,6 +317,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def config_from_args(args: argparse.Namespace) -> ServerConfig:
+    """The validated ServerConfig of the command line (the ``--config`` file, then each ``--set``, then the
+    other flags, a later one winning)."""
     flags: dict = {}
     for key in ("robot", "robot_model", "backend", "clock", "kernels"):
         if getattr(args, key) is not None:
@@ -358,6 +368,7 @@ def _network_flags(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``vilc-server``: build the server from the command line and run it; the exit status."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display
     args = parse_args(argv)
     if args.benchmark_empty_loop:

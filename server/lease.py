@@ -44,20 +44,24 @@ class Holder:
 
     @classmethod
     def of(cls, client_id: str) -> "Holder":
+        """The holder a client id names, holding from now."""
         host, pid, zid = keys_mod.parse_client_id(client_id)
         return cls(client_id, host, pid, zid, time.time())
 
     def describe(self) -> str:
+        """``client <id> (host, pid, holding for N s)``: what a refusal names."""
         age = max(0.0, time.time() - self.since)
         return f"client {self.client_id} (host {self.host}, pid {self.pid}, holding for {age:.1f} s)"
 
     def to_proto(self) -> lease_pb2.LeaseHolder:
+        """The LeaseHolder message."""
         return lease_pb2.LeaseHolder(client_id=self.client_id, host=self.host, pid=self.pid, since=self.since)
 
 
 #: called with (event, previous holder, new holder) whenever the lease changes hands; a lost or taken-over
 #: lease must end the running skill (the daemon's job)
-ChangeSink = Callable[[int, Holder | None, Holder | None], None]
+# (event, holder before, holder after); the event is a lease_pb2.LeaseEvent value (an int at run time)
+ChangeSink = Callable[["lease_pb2.LeaseEvent", "Holder | None", "Holder | None"], None]
 
 
 class Lease:
@@ -151,6 +155,7 @@ class Lease:
         return True, "", new
 
     def release(self, client_id: str | None) -> tuple[bool, str]:
+        """Give the lease back: (True, ""), or (False, why) when ``client_id`` does not hold it."""
         with self._lock:
             holder = self.holder
             if holder is None or holder.client_id != client_id:
@@ -184,6 +189,7 @@ class Lease:
             if self.holder is None or self.holder.client_id != client_id or self._confirmed:
                 return
             lost = self._free()
+        assert lost is not None  # the holder was checked under the lock
         log.warning("commander %s holds no liveliness token %.1f s after its first command", lost.describe(),
                     self.token_grace_s)
         self.on_change(lease_pb2.LEASE_LOST, lost, None)

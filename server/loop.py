@@ -26,9 +26,13 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from vilc.server.backends.base import Backend, RobotState
 from vilc.server.skills.engine import IDLE_ID, Engine
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger("vilc.server.loop")
 
@@ -91,9 +95,12 @@ class RealtimeClock:
         self.skipped = 0  # slots skipped after falling behind
 
     def reset(self) -> None:
+        """Start the slot grid again at the next wait (after a pause)."""
         self.slot_ns = 0
 
     def wait(self) -> None:
+        """Sleep, then spin, to the next slot of the period grid (skipping slots more than a period
+        late, counted in ``skipped``), calling ``idle`` on each turn of the spin."""
         now = time.perf_counter_ns()
         if self.slot_ns == 0:
             self.slot_ns = now
@@ -119,6 +126,7 @@ class RealtimeClock:
 
     @property
     def deadline_ns(self) -> int:
+        """The end of the current slot [ns, perf_counter], 0 before the first."""
         return self.slot_ns + self.period_ns if self.slot_ns else 0
 
 
@@ -156,10 +164,12 @@ class StepGate:
         return len(self._requests)
 
     def release(self) -> None:
+        """Stop holding: the lockstep clock runs freely again."""
         self.holding = False
         self._event.set()
 
     def wake(self) -> None:
+        """Wake the loop waiting at the gate (a new request, a stream message)."""
         self._event.set()
 
     def before_tick(self, run_commands: Callable[[], None], tick_wanted: Callable[[], bool] = lambda: False) -> bool:
@@ -274,12 +284,14 @@ class Loop:
                 log.exception("loop command failed")
 
     def stop(self) -> None:
+        """End the loop after the current tick (from any thread)."""
         self._running = False
         self.slack.set()
         self.gate.release()
 
     # ------------------------------------------------------------------ run
     def run(self) -> None:
+        """Run ticks on this thread until :meth:`stop`, the backend pacing them (realtime or lockstep)."""
         reduce_timer_slack()
         self.priority, line = raise_priority(self.nice, self.rt_priority)
         log.info(line)
@@ -325,7 +337,7 @@ class Loop:
         self.engine.record.period_ns = now - self._wait_end if self._wait_end else 0
         self._wait_end = now
 
-    def _tick(self, state: RobotState) -> object:
+    def _tick(self, state: RobotState) -> np.ndarray:
         self.slack.clear()  # a robot that paces the loop: its read was the wait, the tick starts here
         engine = self.engine
         now = time.perf_counter_ns()
@@ -339,7 +351,7 @@ class Loop:
 
 
 def empty_loop_benchmark(seconds: float, period_s: float = 0.001, *, nice: int = -10, rt_priority: int = 80,
-                         spin_us: float = 250.0, spin_us_shared: float = 900.0) -> dict:
+                         spin_us: float = 250.0, spin_us_shared: float = 900.0) -> dict[str, Any]:
     """The same realtime clock with no work, at the loop thread's priority and spin: this machine's
     own pacing limit, for ``vilc bench``.
 

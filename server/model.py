@@ -57,7 +57,7 @@ class RobotModel:
         self.dq = np.zeros(n)
         self.M = np.zeros((n, n))
         self.Minv_Jt = np.zeros((n, 6))
-        self.M_llt = None
+        self.M_llt: eigenpy.LLT | None = None  # the reference path's factorisation of M (the kernels keep their own)
         self.J = np.zeros((6, n))
         self.Lambda = np.zeros((6, 6))
         self.Lambda_inv = np.zeros((6, 6))
@@ -156,8 +156,8 @@ class RobotModel:
                                 self._L_6, self.Lambda, self._col, self.dJ_dq)
             self._dyn_seq = self.seq
             return
-        self.M_llt = eigenpy.LLT(self.M)
-        self.Minv_Jt[:] = self.M_llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
+        self.M_llt = llt = eigenpy.LLT(self.M)
+        self.Minv_Jt[:] = llt.solve(self.J.T)  # M^-1 J^T, shape (7, 6)
         np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)
         self._Lambda_inv_diag += LAMBDA_EPS
         self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)
@@ -175,7 +175,8 @@ class RobotModel:
     def M_inv(self) -> np.ndarray:
         """M^-1 (7, 7) of this tick (a new array; the tick's own code uses ``Minv_Jt``)."""
         self.dynamics()
-        return eigenpy.LLT(self.M).solve(self._eye_n)
+        M_inv: np.ndarray = eigenpy.LLT(self.M).solve(self._eye_n)
+        return M_inv
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -197,8 +198,11 @@ class RobotModel:
         """End-effector pose for joints ``q``, 4x4, without touching the per-tick outputs."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
-        return data.oMf[self.ee_id].homogeneous.copy()
+        T: np.ndarray = data.oMf[self.ee_id].homogeneous.copy()
+        return T
 
     def gravity_at(self, q: np.ndarray) -> np.ndarray:
+        """The gravity torques g(q) [Nm], shape (7,), at joints ``q`` [rad] (7,) (fresh data: any thread)."""
         data = self.model.createData()
-        return pin.computeGeneralizedGravity(self.model, data, np.asarray(q, dtype=float)).copy()
+        g: np.ndarray = pin.computeGeneralizedGravity(self.model, data, np.asarray(q, dtype=float)).copy()
+        return g

@@ -20,6 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 
@@ -80,6 +81,7 @@ class TokenBucket:
         self.stamp: float | None = None  # the time of the last refill; the first take starts the clock
 
     def take(self, now: float, n: float = 1.0) -> bool:
+        """Take ``n`` tokens at time ``now`` [s] if there are that many (refilled at ``rate`` per s up to ``burst``)."""
         if self.stamp is None:
             self.stamp = now
         elif now > self.stamp:  # (an earlier ``now`` from another thread is not a refill backwards)
@@ -192,7 +194,7 @@ class QueryPump:
 
     def __init__(self, prioritise: Callable[[], object] = lambda: None) -> None:
         self.prioritise = prioritise  # called first on the pump's thread
-        self.rings: list[tuple[object, Callable[[zenoh.Query], None]]] = []
+        self.rings: list[tuple[Any, Callable[[zenoh.Query], None]]] = []  # (the queryable's ring, its handler)
         self.jobs: list[Iterator[None]] = []  # replies in progress (history), one part per round
         self.tick_done = threading.Event()
         self._stop = threading.Event()
@@ -205,9 +207,11 @@ class QueryPump:
         return q
 
     def start(self) -> None:
+        """Start the thread that answers the queries."""
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop that thread (within 2 s)."""
         self._stop.set()
         self.tick_done.set()
         if self._thread.is_alive():

@@ -3,7 +3,8 @@ table (one method per operation).
 
 Each method runs on a network thread: it validates (raising Refusal with the field under its
 message) and hands the work to the loop thread, where the :class:`SimulatorBackend` is touched only
-between ticks. Every query is answered, with the state, a pose, a picture or a refusal.
+between ticks. Every query is answered, with the state, a pose, a picture or a Refusal (which the
+transport sends as an error reply).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from vilc.server.backends.base import Backend, SimulatorBackend
 from vilc.server.config import ServerConfig
 from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
+from vilc.server.handlers import Reply
 from vilc.server.lease import Lease
 from vilc.server.loop import Loop
 from vilc.server.skills import validate as v
@@ -25,9 +27,6 @@ from vilc.server.skills.engine import Engine
 from vilc.server.telemetry import Telemetry
 
 log = logging.getLogger("vilc.server")
-
-Reply = Callable[[bytes], None]
-
 
 def refuse_if_full(queued: int, limit: int, what: str) -> None:
     """Refuse a request when ``queued`` of its kind wait already (a flood must not grow the queue)."""
@@ -44,10 +43,6 @@ def guarded(fn: Callable[[], Any], what: str) -> Callable[[], None]:
             log.exception("%s failed", what)
 
     return run
-
-
-def refusing(field: str, reason: str) -> bytes:
-    return codec.encode(sim_pb2.SimReply(ok=False, field=field, reason=reason))
 
 
 class SimOps:
@@ -70,6 +65,7 @@ class SimOps:
 
     @property
     def sim(self) -> SimulatorBackend:
+        """The backend as a :class:`SimulatorBackend` (the only kind that gets here)."""
         assert isinstance(self.backend, SimulatorBackend)  # handle() refuses sim/** on any other backend
         return self.backend
 
@@ -79,23 +75,23 @@ class SimOps:
             if op != "body_pose":  # a read (where the objects are): open to viewers, as state is
                 self.lease.check(client, f"sim/{op} request")
         except Refusal as r:
-            return reply(refusing(r.field, r.reason))
+            return reply(r)
         if not self.backend.simulated:
-            return reply(refusing("op", f"the server runs the {self.config.backend} backend, not a simulator; "
+            return reply(Refusal("op", f"the server runs the {self.config.backend} backend, not a simulator; "
                                         "vilc/<robot>/sim/** works only with --backend mujoco"))
         try:
             req = codec.decode(sim_pb2.SimRequest, payload, what=f"sim/{op} query")
         except codec.CodecError as exc:
-            return reply(refusing("payload", str(exc)))
+            return reply(Refusal("payload", str(exc)))
         which = req.WhichOneof("op")
         if which is None:
-            return reply(refusing("op", "is not set"))
+            return reply(Refusal("op", "is not set"))
         if which != op:
-            return reply(refusing("op", f"the message is a {which} request but was sent to sim/{op}"))
+            return reply(Refusal("op", f"the message is a {which} request but was sent to sim/{op}"))
         try:
             self.table[which](getattr(req, which), reply)
         except Refusal as r:
-            reply(refusing(f"{which}.{r.field}" if not r.field.startswith(which) else r.field, r.reason))
+            reply(Refusal(f"{which}.{r.field}" if not r.field.startswith(which) else r.field, r.reason))
 
     # ------------------------------------------------------------------ helpers
     def state_reply(self) -> bytes:
@@ -108,10 +104,10 @@ class SimOps:
             try:
                 fn()
             except Refusal as r:
-                reply(refusing(r.field, r.reason))
+                reply(r)
             except Exception as exc:
                 log.exception("sim/%s", op)
-                reply(refusing(op, f"failed on the server: {type(exc).__name__}: {exc}"))
+                reply(Refusal(op, f"failed on the server: {type(exc).__name__}: {exc}"))
 
         return run
 
@@ -122,10 +118,12 @@ class SimOps:
 
     @staticmethod
     def _ok(reply: Reply) -> None:
-        reply(codec.encode(sim_pb2.SimReply(ok=True)))
+        reply(codec.encode(sim_pb2.SimReply()))
 
     # ------------------------------------------------------------------ the operations
     def step(self, m: sim_pb2.Step, reply: Reply) -> None:
+        """sim/step: set the optional wrench, run ``m.ticks`` ticks once the named stream messages have
+        arrived, then reply with the state (lockstep clock only)."""
         if self.config.clock != "lockstep":
             raise Refusal("ticks", f"stepping needs the lockstep clock; this server runs {self.config.clock}")
         if not 1 <= m.ticks <= limits.MAX_STEP_TICKS:
@@ -147,10 +145,12 @@ class SimOps:
                                guarded(before, "sim/step wrench") if before is not None else None)
 
     def release(self, m: sim_pb2.Release, reply: Reply) -> None:
+        """sim/release: stop holding the lockstep clock."""
         self.loop.gate.release()
         self._ok(reply)
 
     def reset(self, m: sim_pb2.SimReset, reply: Reply) -> None:
+        """sim/reset: teleport to ``q`` [rad] (7,) (none: home) between ticks; reply with the first state after."""
         q = v.joints("q", m.q, self.desc) if len(m.q) else None
 
         def do_reset() -> None:
@@ -161,6 +161,7 @@ class SimOps:
         self._on_loop(do_reset, "reset", reply)
 
     def apply_wrench(self, m: sim_pb2.ApplyWrench, reply: Reply) -> None:
+        """sim/apply_wrench: push body ``frame`` with (f, m) [N, Nm] (6,) for ``duration`` [s] (0: until cleared)."""
         w = v.wrench("wrench", m.wrench)
         duration = v.duration("duration", m.duration)
         frame = v.name("frame", m.frame) or "ee"
@@ -172,6 +173,7 @@ class SimOps:
         self._on_loop(push, "apply_wrench", reply)
 
     def clear_wrench(self, m: sim_pb2.ClearWrench, reply: Reply) -> None:
+        """sim/clear_wrench: end the applied wrench."""
         def clear() -> None:
             self.sim.clear_wrench()
             self._ok(reply)
@@ -179,15 +181,17 @@ class SimOps:
         self._on_loop(clear, "clear_wrench", reply)
 
     def body_pose(self, m: sim_pb2.BodyPose, reply: Reply) -> None:
+        """sim/body_pose: the pose of body ``m.body`` (position [m] (3,), quaternion w-x-y-z), base frame."""
         self.sim.body_id(v.name("body", m.body), "body")
 
         def do_pose() -> None:
             p, quat = self.sim.body_pose(m.body)
-            reply(codec.encode(sim_pb2.SimReply(ok=True, pose=common_pb2.Pose(position=p, quaternion=quat))))
+            reply(codec.encode(sim_pb2.SimReply(pose=common_pb2.Pose(position=p, quaternion=quat))))
 
         self._on_loop(do_pose, "body_pose", reply)
 
     def set_body_pose(self, m: sim_pb2.SetBodyPose, reply: Reply) -> None:
+        """sim/set_body_pose: place a free body at ``m.pose``, at rest."""
         v.name("body", m.body)
         p, R = v.pose("pose", m.pose)
         quat = geometry.matrix_to_quat(R)
@@ -198,6 +202,8 @@ class SimOps:
         self._on_loop(place, "set_body_pose", reply)
 
     def render(self, m: sim_pb2.Render, reply: Reply) -> None:
+        """sim/render: a PNG of ``width`` x ``height`` pixels (default 960 x 720) from ``camera``, drawn in
+        the render worker from a snapshot taken between ticks."""
         width = int(m.width or 960)
         height = int(m.height or 720)
         lo, hi = limits.MIN_RENDER_PIXELS, limits.MAX_RENDER_PIXELS
@@ -218,7 +224,7 @@ class SimOps:
             if not ready.wait(5.0):
                 raise Refusal("render", "the loop took no snapshot within 5 s; is the server stopping?")
             png = self.sim.render(width, height, camera, taken[0])
-            reply(codec.encode(sim_pb2.SimReply(ok=True, png=png)))
+            reply(codec.encode(sim_pb2.SimReply(png=png)))
 
         def render() -> None:  # this thread only waits; the drawing runs in the render worker process
             try:

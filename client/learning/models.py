@@ -22,6 +22,8 @@ Variants (selectable by name):
 
 from __future__ import annotations
 
+import functools
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,6 +64,7 @@ VARIANTS = {
 
 
 def variant(name: str) -> Variant:
+    """The feature variant called ``name`` (a key of ``VARIANTS``); ValueError for another."""
     try:
         return VARIANTS[name]
     except KeyError:
@@ -69,6 +72,7 @@ def variant(name: str) -> Variant:
 
 
 def architecture(name: str) -> tuple[int, ...]:
+    """The hidden layer widths of architecture ``name`` (e.g. ``"32x16"`` → (32, 16)); ValueError for another."""
     try:
         return ARCHITECTURES[name]
     except KeyError:
@@ -77,6 +81,9 @@ def architecture(name: str) -> tuple[int, ...]:
 
 class StiffnessNet(nn.Module):
     """features (N, 18) → translational stiffness (N, 3) [N/m]."""
+
+    mean: torch.Tensor  # the features' normalisation, shape (n_in,) (buffers: saved with the weights)
+    std: torch.Tensor
 
     def __init__(self, hidden: tuple[int, ...], mean: np.ndarray | None = None, std: np.ndarray | None = None,
                  k_min: float = K_MIN, k_max: float = K_MAX, n_in: int = 18, z_clip: float = 0.0) -> None:
@@ -95,12 +102,14 @@ class StiffnessNet(nn.Module):
         self.hidden = tuple(hidden)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """Features (N, 18) → translational stiffness (N, 3) [N/m], within [k_min, k_max]."""
         z = (features - self.mean) / self.std
         if self.z_clip > 0:
             z = torch.clamp(z, -self.z_clip, self.z_clip)
         return self.k_min + (self.k_max - self.k_min) * torch.sigmoid(self.mlp(z))
 
     def linear_layers(self) -> list[nn.Linear]:
+        """The dense layers, input first."""
         return [m for m in self.mlp if isinstance(m, nn.Linear)]
 
 
@@ -110,4 +119,6 @@ def force_model(k: torch.Tensor, dp: torch.Tensor, dv: torch.Tensor) -> torch.Te
 
 
 def l1_penalty(net: StiffnessNet) -> torch.Tensor:
-    return sum(layer.weight.abs().sum() for layer in net.linear_layers())
+    """The sum of |w| over every dense layer's weights (a scalar tensor)."""
+    # in sum()'s order (the first + the second + ...), typed as a tensor: a net has at least one layer
+    return functools.reduce(operator.add, [layer.weight.abs().sum() for layer in net.linear_layers()])

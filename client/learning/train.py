@@ -56,6 +56,7 @@ def force_mse(net: StiffnessNet, ds: ImpedanceDataset, v: Variant, tensors: dict
 
 
 def predict(net: StiffnessNet, features: np.ndarray) -> np.ndarray:
+    """Stiffness [N/m], shape (N, 3), of ``net`` for features (N, 18), without gradients."""
     with torch.no_grad():
         return net(torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))).double().numpy()
 
@@ -124,7 +125,7 @@ def train(train_ds: ImpedanceDataset, val_ds: ImpedanceDataset | None, arch: str
             raise TrainingError(f"{arch}/{v.name}: a weight or the loss became NaN/inf in epoch {epoch + 1}; "
                                 "lower the learning rate or check the dataset for extreme values")
         entry = {"epoch": epoch + 1, "train_loss": total / n}
-        if val_t is not None:
+        if val_ds is not None and val_t is not None:
             te = time.perf_counter()
             entry["val_force_mse"] = force_mse(net, val_ds, v, val_t)
             eval_s += time.perf_counter() - te

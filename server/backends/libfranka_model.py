@@ -45,13 +45,17 @@ MAX_FD_STEP_S = 0.0055
 class FrankaDynamics(Protocol):
     """libfranka's Model on a robot state; each returns a flat column-major list."""
 
-    def mass(self, raw: Any) -> list[float]: ...  # 49
+    def mass(self, raw: Any) -> list[float]:
+        """The mass matrix M [kg m²], 49 values, column-major (7, 7)."""
 
-    def coriolis(self, raw: Any) -> list[float]: ...  # 7
+    def coriolis(self, raw: Any) -> list[float]:
+        """The Coriolis torques C(q, dq) dq [Nm], 7 values."""
 
-    def gravity(self, raw: Any) -> list[float]: ...  # 7
+    def gravity(self, raw: Any) -> list[float]:
+        """The gravity torques g(q) [Nm], 7 values."""
 
-    def zero_jacobian(self, raw: Any) -> list[float]: ...  # 42
+    def zero_jacobian(self, raw: Any) -> list[float]:
+        """The end effector's Jacobian in the base frame, 42 values, column-major (6, 7)."""
 
 
 class DynamicsSource(Protocol):
@@ -142,8 +146,8 @@ class LibfrankaModel(RobotModel):
                                         self.Lambda, self._col)
             self._dyn_seq = self.seq
             return
-        self.M_llt = eigenpy.LLT(self.M)
-        self.Minv_Jt[:] = self.M_llt.solve(self.J.T)
+        self.M_llt = llt = eigenpy.LLT(self.M)
+        self.Minv_Jt[:] = llt.solve(self.J.T)
         np.dot(self.J, self.Minv_Jt, out=self.Lambda_inv)
         self.Lambda_inv.flat[::7] += LAMBDA_EPS
         self.Lambda[:] = eigenpy.LLT(self.Lambda_inv).solve(self._eye6)
@@ -153,4 +157,5 @@ class LibfrankaModel(RobotModel):
         """End-effector pose for joints ``q``: the URDF's flange pose times the robot's F_T_EE, 4x4."""
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=float))
-        return data.oMf[self.flange_id].homogeneous @ self.F_T_EE
+        T: np.ndarray = data.oMf[self.flange_id].homogeneous @ self.F_T_EE
+        return T

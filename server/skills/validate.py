@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from vilc.protocol import geometry, limits
+from vilc.protocol import common_pb2, geometry, limits
 from vilc.server.description import RobotDescription
 from vilc.server.errors import Refusal
 
@@ -17,6 +17,7 @@ UNIT_QUATERNION_TOLERANCE = 1e-3
 
 
 def finite_number(field: str, value: float) -> float:
+    """``value`` as a float; Refusal(``field``) when it is NaN or infinite."""
     v = float(value)
     if not np.isfinite(v):
         raise Refusal(field, f"{v} is not a finite number")
@@ -24,6 +25,7 @@ def finite_number(field: str, value: float) -> float:
 
 
 def positive(field: str, value: float, what: str = "a positive number") -> float:
+    """``value`` as a float > 0; Refusal(``field``) naming ``what`` otherwise."""
     v = finite_number(field, value)
     if not v > 0:
         raise Refusal(field, f"{v} is not {what} (> 0)")
@@ -31,6 +33,7 @@ def positive(field: str, value: float, what: str = "a positive number") -> float
 
 
 def non_negative(field: str, value: float) -> float:
+    """``value`` as a float >= 0; Refusal(``field``) otherwise."""
     v = finite_number(field, value)
     if not v >= 0:
         raise Refusal(field, f"{v} is negative; it must be >= 0")
@@ -71,6 +74,7 @@ def name(field: str, text: str) -> str:
 
 
 def norm_at_most(field: str, values: np.ndarray, upper: float, unit: str) -> None:
+    """Refusal(``field``) when the Euclidean norm of ``values`` is above ``upper`` [``unit``]."""
     n = math.hypot(*values.tolist())  # scaled: no overflow for 1e308
     if not n <= upper:
         raise Refusal(field, f"its norm {n:g} {unit} is above the limit {upper:g} {unit}")
@@ -141,7 +145,7 @@ def quaternion(field: str, values: Sequence[float]) -> np.ndarray:
     return q / norm
 
 
-def pose(field: str, msg) -> tuple[np.ndarray, np.ndarray]:
+def pose(field: str, msg: common_pb2.Pose) -> tuple[np.ndarray, np.ndarray]:
     """Position (3,) and rotation matrix (3, 3) of a ``Pose`` message."""
     if not len(msg.position) and not len(msg.quaternion):
         raise Refusal(field, "is missing (a pose needs position (3) and quaternion (4))")
@@ -191,7 +195,8 @@ def per_joint(field: str, values: Sequence[float], desc: RobotDescription, defau
               *, lower: float = 0.0, upper: float | None = None) -> np.ndarray:
     """7 values, or 1 value for all joints, or none (the default)."""
     if len(values) == 0:
-        return np.broadcast_to(np.asarray(default, dtype=float), (desc.dof,)).copy()
+        out: np.ndarray = np.broadcast_to(np.asarray(default, dtype=float), (desc.dof,)).copy()
+        return out
     if len(values) == 1:
         v = vector(field, values, 1, lower=lower, upper=upper)
         return np.full(desc.dof, v[0])

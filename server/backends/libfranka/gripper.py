@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -42,7 +42,7 @@ class LibfrankaGripper(Gripper):
         self.timeout_s = timeout_s
         self._width = 0.0
         self._lock = threading.Lock()  # one command at a time (the hand does one thing at a time)
-        self._reply: dict | None = None
+        self._reply: dict[str, Any] | None = None
         self._replied = threading.Condition()
         self._next_id = 1
         self._ready = threading.Event()
@@ -50,6 +50,9 @@ class LibfrankaGripper(Gripper):
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "vilc.server.backends.libfranka", "gripper-worker", package, ip],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        assert self.proc.stdin is not None and self.proc.stdout is not None  # both are pipes (PIPE above)
+        self._to_worker: IO[str] = self.proc.stdin
+        self._from_worker: IO[str] = self.proc.stdout
         self._reader = threading.Thread(target=self._read, name="vilc-gripper", daemon=True)
         self._reader.start()
         if not self._ready.wait(WORKER_START_S) or self._fatal:
@@ -59,10 +62,11 @@ class LibfrankaGripper(Gripper):
 
     @property
     def alive(self) -> bool:
+        """Whether the gripper's worker process still runs."""
         return self.proc.poll() is None
 
     def _read(self) -> None:
-        for line in self.proc.stdout:
+        for line in self._from_worker:
             try:
                 msg = json.loads(line)
             except ValueError:
@@ -88,7 +92,7 @@ class LibfrankaGripper(Gripper):
         proc = self.proc
         if proc.poll() is None:
             try:
-                proc.stdin.close()
+                self._to_worker.close()
                 proc.wait(2.0)
             except (OSError, subprocess.TimeoutExpired):
                 proc.terminate()
@@ -108,8 +112,8 @@ class LibfrankaGripper(Gripper):
             with self._replied:
                 self._reply = None
                 try:
-                    self.proc.stdin.write(json.dumps({"id": req_id, "op": op, "args": list(args)}) + "\n")
-                    self.proc.stdin.flush()
+                    self._to_worker.write(json.dumps({"id": req_id, "op": op, "args": list(args)}) + "\n")
+                    self._to_worker.flush()
                 except OSError as exc:
                     return GripperReply(False, self._width, f"gripper {op}: the gripper worker is gone ({exc})")
                 deadline = time.monotonic() + self.timeout_s
@@ -189,7 +193,7 @@ def gripper_worker(package: str, ip: str) -> int:
               "move": "the fingers did not reach the width; something blocks them (use grasp to hold an object)",
               "grasp": "no object grasped: the fingers stopped outside [width - epsilon_inner, width + epsilon_outer]"}
     for line in sys.stdin:
-        req: dict = {}
+        req: dict[str, Any] = {}
         try:
             req = json.loads(line)
             ok = bool(ops[req["op"]](*req.get("args", [])))

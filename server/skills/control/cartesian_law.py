@@ -40,6 +40,7 @@ import numpy as np
 import pinocchio as pin
 
 from vilc.server import kernels
+from vilc.server.model import RobotModel
 from vilc.server.skills.base import Command, Desired, Impedance, TickContext
 
 
@@ -74,7 +75,8 @@ class CartesianLaw:
         self._max_eps2 = self._max_eps ** 2
         self._max_p2 = self.max_error[0] ** 2
         self._R_d = np.eye(3)  # the (clipped) desired rotation the geometric law uses
-        self.K_M_inv = None if K_M is None else np.linalg.inv(np.asarray(K_M, float))
+        # the desired inertia's inverse, shape (6, 6); without a K_M, shaping keeps the arm's own (identity)
+        self.K_M_inv = np.eye(6) if K_M is None else np.linalg.inv(np.asarray(K_M, float))
         self.geometric = geometric
         self.coriolis = coriolis
         self.acceleration_feedforward = acceleration_feedforward
@@ -96,7 +98,7 @@ class CartesianLaw:
                            | (klaw.ACCELERATION_FEEDFORWARD if acceleration_feedforward else 0)
                            | (klaw.CORIOLIS if coriolis else 0))
             self._limits = np.array([self.max_error[0], self._max_p2, self._max_eps, self._max_eps2])
-            self._K_M_inv = np.eye(6) if self.K_M_inv is None else np.ascontiguousarray(self.K_M_inv)
+            self._K_M_inv = np.ascontiguousarray(self.K_M_inv)
             self._R = np.zeros((3, 3))
             self._e6 = np.zeros(6)
             self._a = np.zeros(6)
@@ -105,7 +107,7 @@ class CartesianLaw:
         if self.q_null is None:
             self.q_null = ctx.state.q.copy()
 
-    def pose_error(self, model, desired: Desired) -> bool:
+    def pose_error(self, model: RobotModel, desired: Desired) -> bool:
         """``dx`` = [p_d - p; R_e eps], clipped to ``max_error``; True when it was clipped."""
         dp = self.dx[:3]
         np.subtract(desired.position, model.position, out=dp)
@@ -127,7 +129,7 @@ class CartesianLaw:
         np.dot(model.rotation, eps, out=self.dx[3:])
         return clipped
 
-    def _geometric_wrench(self, model, desired: Desired, K: np.ndarray, out: np.ndarray) -> None:
+    def _geometric_wrench(self, model: RobotModel, desired: Desired, K: np.ndarray, out: np.ndarray) -> None:
         """h_Delta of (2.17)–(2.18); K's 3x3 diagonal blocks are K_Pt and K_Po in the EE frame."""
         R_e, R_d = model.rotation, self._R_d
         dp = self.dx[:3]
@@ -171,6 +173,7 @@ class CartesianLaw:
         out.wrench[:] = h
         # null-space posture tau_n, projected: N tau_n = tau_n - J^T Lambda (J M^-1) tau_n
         tn = self._tn
+        assert self.q_null is not None  # start() set it
         np.subtract(self.q_null, state.q, out=tn)
         tn *= self.K_null
         tn -= self.D_null * state.dq

@@ -19,6 +19,7 @@ from vilc.server.skills.trajectory.profiles import min_jerk
 
 class PosePlayback(TrajectoryGenerator):
     space = Space.CARTESIAN
+    duration: float  # the samples' span and the extension [s]
 
     def __init__(self, positions: np.ndarray, rotations: np.ndarray, rate_hz: float, goal_offset: np.ndarray,
                  extend_s: float, stiffness: np.ndarray | None = None, velocity_feedforward: bool = False) -> None:
@@ -50,6 +51,7 @@ class PosePlayback(TrajectoryGenerator):
             self._E = np.zeros((3, 3))
 
     def outside(self, lower: np.ndarray, upper: np.ndarray) -> tuple[str, str] | None:
+        """The first sample outside the box [lower, upper] [m] (3,) each, as (field, reason); None when all are inside."""
         inside = np.all((self.positions >= lower) & (self.positions <= upper), axis=1)
         if not inside.all():
             return f"positions[{int(np.argmin(inside))}]", "is outside the skill's virtual walls"
