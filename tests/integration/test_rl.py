@@ -72,23 +72,29 @@ def test_reward_and_success_come_from_the_server_and_the_simulator(env):
     simulator's body poses: a soft policy is pushed out of the corridor and fails whatever it 'says'."""
     obs, _ = env.reset(seed=SEED)
     run = env.run
+    w, peaks, total = RewardWeights(), (0.0, 0.0), 0.0
     for _ in range(30):
         seq0 = env.arm.state.seq
         t0 = max(0.0, (run.tick - 1) * env.arm.info.tick_s)
         obs, r, term, _, info = env.step(np.array([-1.0, -1.0, -1.0]))
         cols = env.arm.history(since_seq=seq0 + 1, until_seq=env.arm.state.seq)
-        r_ref, dev, force = step_reward(cols, t0, env.arm.info.tick_s, env.task_cfg.transport_s, RewardWeights())
+        r_ref, dev, force = step_reward(cols, t0, env.arm.info.tick_s, env.task_cfg.transport_s, w, peaks)
+        peaks = (max(peaks[0], dev), max(peaks[1], force))
+        total += r
         assert r == pytest.approx(r_ref, abs=1e-12)
         assert info["deviation_m"] == dev and info["peak_force_n"] == force
         np.testing.assert_allclose(info["stiffness"], 800.0 / 3.0, rtol=1e-6)  # K = 800 * exp(-log 3)
+    # the steps pay for the running peaks: their sum is the cost of the peaks so far
+    assert total == pytest.approx(-w.cost(*peaks), abs=1e-9) and peaks[0] > 0.001
     while not term:
         obs, r, term, _, info = env.step(np.array([-1.0, -1.0, -1.0]))
     m = info["metrics"]
     seated, depth, lateral = T.seated_now(env.sim)
     assert m["seated"] == seated and m["depth_mm"] == pytest.approx(depth * 1e3)
     assert m["deviation_m"] > env.task_cfg.corridor_m and not m["success"]  # 267 N/m: pushed out
-    # the last reward carries no success bonus
-    assert r < 0
+    # the last reward carries no success bonus, and the missing depth's cost when the brick is not home
+    assert r < 0 and w.terminal(m) == pytest.approx(w.seated_bonus * m["seated"] - w.depth_mm * min(max(m["depth_mm"], 0), 5)
+                                                    - w.wall_penalty * m["wall"])
 
 
 @pytest.mark.slow

@@ -92,13 +92,8 @@ def test_residual_changed_after_export_fails_the_hash():
     assert exc.value.field == "model.content_hash"
 
 
-def test_exported_ppo_policy_equals_the_library_on_recorded_inputs():
-    """SB3's own deterministic policy and the exported ResidualPolicy evaluated as the tick does, on inputs
-    spread around the task's states (some beyond the standardisation's clip); the integration test
-    compares the server's in-loop stiffness with the reference on an episode's recorded states."""
+def _box_env():
     import gymnasium as gym
-    import torch
-    from vilc.tools.rl import policy as RLP
 
     class Box(gym.Env):
         observation_space = gym.spaces.Box(-np.inf, np.inf, (19,), np.float32)
@@ -110,7 +105,17 @@ def test_exported_ppo_policy_equals_the_library_on_recorded_inputs():
         def step(self, a):
             return np.zeros(19, np.float32), 0.0, True, False, {}
 
-    model = RLP.make_ppo(Box(), seed=1)
+    return Box()
+
+
+def test_exported_ppo_policy_equals_the_library_on_recorded_inputs():
+    """SB3's own deterministic policy and the exported ResidualPolicy evaluated as the tick does, on inputs
+    spread around the task's states (some beyond the standardisation's clip); the integration test
+    compares the server's in-loop stiffness with the reference on an episode's recorded states."""
+    import torch
+    from vilc.tools.rl import policy as RLP
+
+    model = RLP.make_ppo(_box_env(), seed=1)
     with torch.no_grad():  # away from the zero start, so the comparison sees every layer
         for p in model.policy.parameters():
             p.add_(torch.randn_like(p) * 0.3)
@@ -126,3 +131,30 @@ def test_exported_ppo_policy_equals_the_library_on_recorded_inputs():
     np.testing.assert_allclose(tick, lib, rtol=2e-5)  # float32 in torch, float64 in the tick
     np.testing.assert_allclose(models.stiffness(full, obs.astype(float)), tick, rtol=1e-12)
     assert np.mean(np.abs(np.log(lib / models.imitation_stiffness(imitation, obs[:, :18].astype(float))))) > 0.05
+
+
+def test_the_residuals_masked_inputs_reach_neither_the_library_nor_the_export():
+    """The residual reads only RESIDUAL_INPUTS: changing any other observation changes neither SB3's
+    action nor the exported policy's; changing one it reads changes both, equally."""
+    import torch
+    from vilc.tools.rl import policy as RLP
+
+    model = RLP.make_ppo(_box_env(), seed=2)
+    with torch.no_grad():
+        for p in model.policy.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    full = models.with_residual(_imitation(), RLP.to_residual(model, np.log(3.0), 6.5))
+    read = RLP.input_mask().astype(bool)
+    assert [models.OBS_NAMES[i] for i in np.flatnonzero(read)] == list(RLP.RESIDUAL_INPUTS)
+    obs = _obs(50)
+    obs[:, 18] = RNG.uniform(0, 1, 50)
+    other = obs + models.OBS_STD * RNG.normal(size=obs.shape) * ~read  # only the masked inputs moved
+    moved = obs + models.OBS_STD * RNG.normal(size=obs.shape) * read  # only the read ones moved
+    a = lambda o: model.predict(o.astype(np.float32), deterministic=True)[0]  # noqa: E731
+    np.testing.assert_array_equal(a(other), a(obs))
+    np.testing.assert_allclose(models.residual_action(full.residual, other), models.residual_action(full.residual, obs),
+                               rtol=0, atol=0)
+    assert np.max(np.abs(a(moved) - a(obs))) > 0.05
+    np.testing.assert_allclose(models.residual_action(full.residual, moved), a(moved), atol=2e-5)
+    with pytest.raises(ValueError, match="bogus"):
+        RLP.input_mask(("z", "bogus"))

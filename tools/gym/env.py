@@ -9,10 +9,12 @@ environment over the ordinary client.
   guard act on it as on any stream.
 * **Observation**: the thesis's 18 features (:func:`vilc.protocol.geometry.impedance_features`) and the
   phase (the skill's time over its duration), float32 (19,).
-* **Reward**, from the server's telemetry of the step's ticks and the simulator's body poses: minus the
-  peak deviation across the corridor during the transport, minus the peak contact force after it above
-  what seating takes, plus ``success_bonus`` when the episode ends in success (seated, inside the
-  corridor), minus ``wall_penalty`` when the walls ended it.
+* **Reward**, from the server's telemetry of the step's ticks and the simulator's body poses: minus
+  the episode's peak deviation across the corridor during the transport, minus its peak contact force
+  after it above what seating takes (each step pays for how much it raised the running peaks, see
+  :class:`RewardWeights`), plus ``seated_bonus`` when the brick ends seated and ``success_bonus`` when
+  the episode ends in success (seated, inside the corridor), minus the depth still missing at the end,
+  minus ``wall_penalty`` when the walls ended it.
 * ``reset(seed=s)`` repeats an episode bit for bit (the same start, goal error, push and sensor noise).
 
 Against a server whose backend is not the simulator (a libfranka arm) there is no reset and no
@@ -41,24 +43,52 @@ LOG_RANGE = math.log(3.0)  # the residual scales the imitation's stiffness by 1/
 
 @dataclass(frozen=True)
 class RewardWeights:
-    deviation_m: float = 0.01  # a deviation of this much (during the transport) costs 1 per step
-    force_free_n: float = 15.0  # the force seating takes (about 16 N, see the scene) is not penalised ...
-    force_n: float = 10.0  # ... each force_n above it costs `force` per step
-    force: float = 0.1
-    success_bonus: float = 20.0
+    """The reward's terms, charged on the figures the evaluation reports: the episode's peak deviation
+    across the corridor during the transport and its peak contact force after it. Each step pays for
+    how much it raised those running peaks, so an episode's step costs sum to ``cost(peaks)`` — dense,
+    yet exactly the episode's figures (a cost per step on each step's force had made a long moderate
+    press dearer than a short hard one, and the policy learned not to press at all). Seating takes
+    about 16-18 N here (the press fit slides at ~18 N, slowly): force up to ``force_free_n`` is free.
+    ``depth_mm`` turns the seating into a gradient: the depth missing at the end costs per mm (at most
+    5 mm, a jam), so an almost-seated brick is worth more than one on the stud tops. Seating earns
+    ``seated_bonus`` even outside the corridor: with the whole bonus tied to the success (which needs
+    the corridor too), a policy that had not yet learned to hold the corridor saw pressing only as a
+    cost and learned to press at 8 N (measured, 16 000 steps)."""
+
+    deviation_m: float = 0.001  # each mm of the peak deviation costs 1
+    force_free_n: float = 17.0  # the peak force seating takes is not penalised ...
+    force_n: float = 1.0  # ... each N of peak above it costs `force`
+    force: float = 2.0
+    seated_bonus: float = 20.0
+    success_bonus: float = 20.0  # on top: seated and inside the corridor
+    depth_mm: float = 10.0  # per mm of depth missing at the end (at most 5 mm counted)
     wall_penalty: float = 10.0
 
+    def cost(self, deviation_m: float, force_n: float) -> float:
+        """The cost of an episode's peak deviation [m] and peak force [N]."""
+        return deviation_m / self.deviation_m + self.force * max(0.0, force_n - self.force_free_n) / self.force_n
 
-def step_reward(cols: dict, t0: float, tick_s: float, transport_s: float, w: RewardWeights) -> tuple[float, float, float]:
+    def terminal(self, m: dict) -> float:
+        """The end-of-episode term from the episode's figures (:func:`vilc.gym.task.measure`)."""
+        missing = min(max(m["depth_mm"], 0.0), 5.0)
+        return (self.seated_bonus * m["seated"] + self.success_bonus * m["success"] - self.depth_mm * missing
+                - self.wall_penalty * m["wall"])
+
+
+def step_reward(cols: dict, t0: float, tick_s: float, transport_s: float, w: RewardWeights,
+                peaks: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float, float]:
     """(reward, peak deviation [m], peak force [N]) of one step's telemetry (server history columns);
-    ``t0``: the skill time of its first row [s]. Deviation counts during the transport, force after."""
+    ``t0``: the skill time of its first row [s]; ``peaks``: the episode's (deviation, force) peaks
+    before this step. Deviation counts during the transport, force after; the step pays for how much
+    it raised the peaks."""
     if cols["seq"].size == 0:
         return 0.0, 0.0, 0.0
     t = t0 + (cols["seq"] - cols["seq"][0]) * tick_s
     transport = t < transport_s
     dev = float(T.deviation(cols)[transport].max()) if transport.any() else 0.0
     force = float(T.contact_force(cols)[~transport].max()) if (~transport).any() else 0.0
-    return -dev / w.deviation_m - w.force * max(0.0, force - w.force_free_n) / w.force_n, dev, force
+    r = w.cost(*peaks) - w.cost(max(peaks[0], dev), max(peaks[1], force))
+    return r, dev, force
 
 
 class DuploInsertEnv(gym.Env):
@@ -109,6 +139,7 @@ class DuploInsertEnv(gym.Env):
         else:
             self._reset_real()
         self._return = 0.0
+        self._peaks = (0.0, 0.0)  # the episode's running (deviation, force) peaks: what the reward charges
         obs = self._obs()
         self._k = self._stiffness(obs, np.zeros(3))
         return obs, {"episode_seed": ep_seed}
@@ -121,13 +152,15 @@ class DuploInsertEnv(gym.Env):
         if self.simulated:
             t0 = max(0.0, (self.run.tick - 1) * self.arm.info.tick_s)
             cols = self.run.advance(k)
-            r, dev, force = step_reward(cols, t0, self.arm.info.tick_s, self.task_cfg.transport_s, self.weights)
+            r, dev, force = step_reward(cols, t0, self.arm.info.tick_s, self.task_cfg.transport_s, self.weights,
+                                        self._peaks)
+            self._peaks = (max(self._peaks[0], dev), max(self._peaks[1], force))
             terminated = self.run.done
             info = {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy()}
             if terminated:
                 m = self.run.finish()
                 info["metrics"] = m
-                r += self.weights.success_bonus * m["success"] - self.weights.wall_penalty * m["wall"]
+                r += self.weights.terminal(m)
                 self.run = None
         else:
             r, terminated, info = self._step_real(k)
@@ -202,8 +235,9 @@ class DuploInsertEnv(gym.Env):
             force = float(T.contact_force(cols).max())
         else:
             dev = force = 0.0
-        w = self.weights
-        r = -dev / w.deviation_m - w.force * max(0.0, force - w.force_free_n) / w.force_n
+        peaks = (max(self._peaks[0], dev), max(self._peaks[1], force))
+        r = self.weights.cost(*self._peaks) - self.weights.cost(*peaks)
+        self._peaks = peaks
         done = time.monotonic() - self._t_real >= self._real_s or self.arm.is_skill_done(self._real.skill_id)
         if done:
             self._real.close()

@@ -120,6 +120,29 @@ class Scene:
 
 
 StiffnessFn = Callable[[float, object], np.ndarray]
+
+
+@dataclass(frozen=True)
+class HandSchedule:
+    """A hand-written variable stiffness, the sanity check of what the stiffness alone can reach here
+    (not a learned controller): stiff on every axis during the transport; after it laterally
+    ``k_lateral`` and vertically the stiffness that presses with ``force_n`` at the current distance
+    below the desired pose, ``k_z = force_n / (z - z_d)`` within [``k_min``, ``k_max``] (``k_descent``
+    while the arm is not below its target). Sent at the control rate as a stream."""
+
+    k_transport: float = 2400.0  # [N/m]
+    k_lateral: float = 1200.0
+    force_n: float = 18.0  # [N] about what the press fit slides at
+    k_descent: float = 800.0
+    k_min: float = 200.0
+    k_max: float = 2400.0
+
+    def __call__(self, t: float, state, cfg: TaskConfig) -> np.ndarray:
+        if t < cfg.transport_s:
+            return np.full(3, self.k_transport)
+        d = float(state.O_T_EE[2, 3] - state.O_T_EE_d[2, 3])
+        kz = self.k_descent if not d > 0 else float(np.clip(self.force_n / d, self.k_min, self.k_max))
+        return np.array([self.k_lateral, self.k_lateral, kz])
 SETTLE_S = 0.2  # [s] after a move, before the next skill
 
 
@@ -141,7 +164,8 @@ class Run:
     """One episode being executed: start it, ``advance`` it one control period at a time, then ``finish``.
 
     ``controller``: ``("constant", k)`` k in N/m; ``("model", ImpedanceModel)`` evaluated by the server
-    every tick; ``("stream", k0)`` stiffness sent by the caller each period (``advance(k)``)."""
+    every tick; ``("stream", k0)`` stiffness sent by the caller each period (``advance(k)``);
+    ``("schedule", HandSchedule)`` a stream whose stiffness the schedule gives each period."""
 
     def __init__(self, scene: Scene, ep: Episode, controller: tuple, rate_hz: float = 20.0, name: str = "duplo_rl") -> None:
         self.scene, self.ep = scene, ep
@@ -153,6 +177,9 @@ class Run:
         kind, value = controller
         kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=cfg.extend_s, walls=ep.walls(cfg), block=False, name=name)
         self.stream: ImpedanceStream | None = None
+        self.schedule = value if kind == "schedule" else None
+        if kind == "schedule":
+            kind, value = "stream", value(0.0, arm.state, cfg)
         if kind == "constant":
             k = np.broadcast_to(np.asarray(value, float), (3,))
             self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[*k, *ROTATIONAL], **kw)
@@ -164,7 +191,7 @@ class Run:
             self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[*k, *ROTATIONAL], variable=True, **kw)
             self.stream = arm._followed(ImpedanceStream(arm, self.skill))
         else:
-            raise ValueError(f"controller {kind!r}: use 'constant', 'model' or 'stream'")
+            raise ValueError(f"controller {kind!r}: use 'constant', 'model', 'stream' or 'schedule'")
         self.ticks_per_step = max(1, int(round(1.0 / (rate_hz * arm.info.tick_s))))
         self.tick = 0  # ticks since the skill was submitted
         self.push_tick = int(round(ep.push_t / arm.info.tick_s))
@@ -202,7 +229,7 @@ class Run:
         """Run to the skill's end (if it still runs) and measure the episode; see :func:`measure`."""
         arm = self.scene.arm
         while not self.done:
-            self.advance(None)
+            self.advance(None if self.schedule is None else self.schedule(self.t, arm.state, self.scene.cfg))
         if self.stream is not None:
             self.stream.close(stop=False)
             if self.stream in getattr(self.scene.clock, "streams", []):
@@ -265,7 +292,7 @@ def trace(cols: dict, scene: Scene, every: int = 10) -> dict:
 
 
 def run_episode(scene: Scene, seed: int, controller: tuple, keep_trace: bool = False) -> dict:
-    """One whole episode of a server-side controller (constant or model); its figures."""
+    """One whole episode of a server-side controller (constant or model) or a hand schedule; its figures."""
     run = Run(scene, scene.episode(seed), controller)
     m = run.finish()
     if keep_trace:

@@ -10,6 +10,12 @@ affords.
 
 The policy's input standardisation is fixed (:data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``), so the
 exported ``ResidualPolicy`` is the policy: standardise, two tanh layers, the action head, clip.
+
+The residual reads the inputs that tell the task's phases apart (:data:`RESIDUAL_INPUTS`: the height,
+the vertical force and the phase); the others are masked, a mask the export folds into the first
+layer's weights (zero columns), so the server still evaluates the 19-input network. Measured: with all
+19 inputs, 12 000 steps of PPO fitted the start pose's lateral position (the stiffness along y at the
+start was 270 or 2400 N/m with the side the episode began on) and 3 of 8 episodes ended at the walls.
 """
 
 from __future__ import annotations
@@ -24,32 +30,48 @@ from vilc.gym import models
 from vilc.protocol import model_pb2
 
 
+#: the observations the residual reads (the rest are masked): where the brick is, what it presses, when
+RESIDUAL_INPUTS = ("z", "fz", "phase")
+
+
+def input_mask(names=RESIDUAL_INPUTS) -> np.ndarray:
+    """(19,) 1.0 for the observations in ``names``, 0.0 for the others."""
+    unknown = set(names) - set(models.OBS_NAMES)
+    if unknown:
+        raise ValueError(f"residual inputs {sorted(unknown)}: not among {models.OBS_NAMES}")
+    return np.array([1.0 if n in names else 0.0 for n in models.OBS_NAMES])
+
+
 class Standardize(BaseFeaturesExtractor):
-    """(obs - mean) / std, clipped: fixed, so that the export carries it as numbers."""
+    """(obs - mean) / std, clipped, masked: fixed, so that the export carries it as numbers."""
 
     def __init__(self, observation_space: spaces.Box, mean=models.OBS_MEAN, std=models.OBS_STD,
-                 clip: float = models.OBS_CLIP) -> None:
+                 clip: float = models.OBS_CLIP, inputs=RESIDUAL_INPUTS) -> None:
         super().__init__(observation_space, features_dim=int(np.prod(observation_space.shape)))
         self.register_buffer("mean", torch.as_tensor(np.asarray(mean), dtype=torch.float32))
         self.register_buffer("std", torch.as_tensor(np.asarray(std), dtype=torch.float32))
+        self.register_buffer("mask", torch.as_tensor(input_mask(inputs), dtype=torch.float32))
         self.clip = float(clip)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip)
+        return torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip) * self.mask
 
 
 def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learning_rate: float = 1e-3,
-             n_epochs: int = 10, log_std_init: float = -2.0, hidden: tuple[int, ...] = (64, 64), use_sde: bool = True,
-             **kw) -> PPO:
+             n_epochs: int = 10, log_std_init: float = -1.5, hidden: tuple[int, ...] = (64, 64), use_sde: bool = True,
+             inputs=RESIDUAL_INPUTS, gamma: float = 0.995, **kw) -> PPO:
     """PPO with the residual's architecture; the action head zeroed so that it starts at imitation.
 
     Exploration is state-dependent (gSDE, Raffin et al. 2022): the push acts over several steps, and
     noise drawn afresh every step averages out there; measured on this task, 1536 steps raised the
-    deterministic return on three seeds by 0.5 with independent noise and by 11.2 with gSDE."""
-    policy_kwargs = {"features_extractor_class": Standardize, "net_arch": {"pi": list(hidden), "vf": list(hidden)},
+    deterministic return on three seeds by 0.5 with independent noise and by 11.2 with gSDE. ``gamma``
+    0.995: the seating bonus comes at the end, 110 steps after the transport's decisions (0.99 would
+    discount it to a third there)."""
+    policy_kwargs = {"features_extractor_class": Standardize, "features_extractor_kwargs": {"inputs": tuple(inputs)},
+                     "net_arch": {"pi": list(hidden), "vf": list(hidden)},
                      "activation_fn": nn.Tanh, "log_std_init": log_std_init}
     model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, learning_rate=learning_rate,
-                n_epochs=n_epochs, gamma=0.99, gae_lambda=0.95, seed=seed, policy_kwargs=policy_kwargs,
+                n_epochs=n_epochs, gamma=gamma, gae_lambda=0.95, seed=seed, policy_kwargs=policy_kwargs,
                 use_sde=use_sde, device="cpu", verbose=0, **kw)
     with torch.no_grad():
         model.policy.action_net.weight.zero_()
@@ -57,9 +79,12 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     return model
 
 
-def _dense(linear: nn.Linear, activation: int) -> model_pb2.DenseLayer:
+def _dense(linear: nn.Linear, activation: int, mask: np.ndarray | None = None) -> model_pb2.DenseLayer:
+    W = linear.weight.detach().double().numpy()
+    if mask is not None:  # the input mask folded into the weights: W (z * mask) = (W * mask) z
+        W = W * mask[None, :]
     return model_pb2.DenseLayer(in_features=linear.in_features, out_features=linear.out_features,
-                                weight=linear.weight.detach().double().numpy().ravel().tolist(),
+                                weight=W.ravel().tolist(),
                                 bias=linear.bias.detach().double().numpy().tolist(), activation=activation)
 
 
@@ -74,7 +99,7 @@ def to_residual(model: PPO, log_range: float, phase_duration_s: float) -> model_
             nxt = mods[i + 1] if i + 1 < len(mods) else None
             act = model_pb2.ACTIVATION_TANH if isinstance(nxt, nn.Tanh) else (
                 model_pb2.ACTIVATION_RELU if isinstance(nxt, nn.ReLU) else model_pb2.ACTIVATION_IDENTITY)
-            layers.append(_dense(m, act))
+            layers.append(_dense(m, act, ext.mask.double().numpy() if not layers else None))
     layers.append(_dense(pol.action_net, model_pb2.ACTIVATION_IDENTITY))
     high = float(np.max(model.action_space.high))
     return model_pb2.ResidualPolicy(input_mean=ext.mean.double().numpy().tolist(),

@@ -60,7 +60,7 @@ def plot_pareto(sweep: list[dict], points: list[dict], path: Path) -> None:
 def plot_profile(traces: dict[str, dict], transport_s: float, path: Path) -> None:
     fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for name, tr in traces.items():
-        style = "-" if name == "rl" else "--"
+        style = {"rl": "-", "hand_schedule": "-."}.get(name, "--")
         for i, axis in enumerate("xyz"):
             ax[0].plot(tr["t"], tr["K"][:, i], style, label=f"{name} K_{axis}")
         ax[1].plot(tr["t"], tr["force"], style, label=name)

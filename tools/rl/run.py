@@ -188,8 +188,9 @@ def run(cfg: RLConfig) -> dict:
         (cfg.out / "rl_model.pb").write_bytes(rl_model.SerializeToString())
         _log(cfg, f"trained: {training['steps']} steps in {training['wall_s']:.0f} s; evaluating")
         t0 = time.monotonic()
-        learned = run_jobs(cfg, ev, [("imitation", ("model", imitation), seeds), ("rl", ("model", rl_model), seeds)],
-                           trace_seed=seeds[0])
+        # the hand schedule: what the stiffness alone reaches here, a sanity check beside RL (not learned)
+        learned = run_jobs(cfg, ev, [("imitation", ("model", imitation), seeds), ("rl", ("model", rl_model), seeds),
+                                     ("hand_schedule", ("schedule", T.HandSchedule()), seeds)], trace_seed=seeds[0])
         eval_s = time.monotonic() - t0
         trace_800 = ev.run(("constant", 800.0), [seeds[0]], trace_seed=seeds[0])[0]["trace"]
     finally:
@@ -204,14 +205,17 @@ def run(cfg: RLConfig) -> dict:
         row = dict(by_k[k])
         row.update(controller=name, k_label=f"{k:.0f}")
         rows[name] = row
-    for name in ("imitation", "rl"):
+    labels = {"imitation": "model", "rl": "model × exp(residual)", "hand_schedule": "hand schedule (not learned)"}
+    for name, label in labels.items():
         rows[name] = E.summarize(name, learned[name])
-        rows[name]["k_label"] = "model" if name == "imitation" else "model × exp(residual)"
-    evaluation = [rows[n] for n in ("constant_800", "best_constant", "soft_constant", "stiff_constant", "imitation", "rl")]
-    traces = {"rl": learned["rl"][0].pop("trace"), "constant_800": trace_800}
+        rows[name]["k_label"] = label
+    evaluation = [rows[n] for n in ("constant_800", "best_constant", "soft_constant", "stiff_constant", "imitation", "rl",
+                                    "hand_schedule")]
+    traces = {"rl": learned["rl"][0].pop("trace"), "hand_schedule": learned["hand_schedule"][0].pop("trace"),
+              "constant_800": trace_800}
     learned["imitation"][0].pop("trace", None)
     R.plot_sweep(sweep, cfg.task.corridor_m, cfg.out / "plots" / "sweep.png")
-    R.plot_pareto(sweep, [rows["imitation"], rows["rl"]], cfg.out / "plots" / "pareto.png")
+    R.plot_pareto(sweep, [rows["imitation"], rows["rl"], rows["hand_schedule"]], cfg.out / "plots" / "pareto.png")
     R.plot_profile(traces, cfg.task.transport_s, cfg.out / "plots" / "profile.png")
     baseline = float(np.mean([r for _, r in curve[:5]])) if curve else 0.0
     R.plot_training(curve, baseline, cfg.out / "plots" / "training.png")
@@ -220,7 +224,9 @@ def run(cfg: RLConfig) -> dict:
                "task": asdict(cfg.task), "imitation": {"model": imitation.name, **imit_info},
                "sweep": sweep, "best_constant_k": best["k"], "evaluation": evaluation,
                "training": {**training, "curve": curve}, "timing": {"sweep_s": sweep_s, "eval_s": eval_s},
-               "runs_detail": {"imitation": learned["imitation"], "rl": learned["rl"]}, "traces": traces}
+               "runs_detail": {"imitation": learned["imitation"], "rl": learned["rl"],
+                               "hand_schedule": learned["hand_schedule"]},
+               "hand_schedule": asdict(T.HandSchedule()), "traces": traces}
     results["targets"] = targets(rows, sweep, cfg, training)
     results["wall_time_s"] = time.monotonic() - t_start
     P.write_json(cfg.out / "results.json", results)
