@@ -170,7 +170,8 @@ def test_short_ppo_run_improves_on_imitation(env):
     try:
         base = ret(lambda o: np.zeros(3))
         # exploration noise drawn afresh every 8 steps (0.4 s, the push's length): with one draw per
-        # 256-step rollout, 2048 steps saw 8 draws (measured: -36.8 -> -35.4; with these, -24.7)
+        # 256-step rollout 2048 steps see 8 draws (measured from -36.8: -35.4 with that, log std -1.5
+        # and a learning rate of 3e-4; -24.7 with these)
         model = make_ppo(_Seeds(env, seeds), seed=0, n_steps=256, log_std_init=-2.0, sde_sample_freq=8)
         model.learn(2048)
         after = ret(lambda o: model.predict(o, deterministic=True)[0])

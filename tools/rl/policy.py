@@ -14,8 +14,8 @@ exported ``ResidualPolicy`` is the policy: standardise, two tanh layers, the act
 The residual reads the inputs that tell the task's phases apart (:data:`RESIDUAL_INPUTS`: the height,
 the vertical force and the phase); the others are masked, a mask the export folds into the first
 layer's weights (zero columns), so the server still evaluates the 19-input network. Measured: with all
-19 inputs, 12 000 steps of PPO fitted the start pose's lateral position (the stiffness along y at the
-start was 270 or 2400 N/m with the side the episode began on) and 3 of 8 episodes ended at the walls.
+19 inputs, 12 000 steps of PPO gave a deterministic policy that ended 3 of 8 episodes at the walls
+(the y stiffness at the start 270 N/m in the traced one).
 """
 
 from __future__ import annotations
