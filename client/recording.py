@@ -176,7 +176,7 @@ def load(path: str | os.PathLike, *, recover: bool = False) -> Recording:
     fixed = [s for s in states if len(s) == size]
     if fixed:
         records = np.frombuffer(b"".join(fixed), dtype=np.uint8).reshape(-1, size)
-        bad = np.flatnonzero(~codec.LAYOUT.matches(records))
+        bad = np.flatnonzero(~codec.LAYOUT.matches(records, codec.STORED_VERSIONS["vilc.State"]))
         if bad.size:
             raise RecordingError(f"{path}: state message {int(bad[0])} is damaged (its field layout is not vilc.State's)")
     else:
@@ -186,7 +186,7 @@ def load(path: str | os.PathLike, *, recover: bool = False) -> Recording:
         msgs = []
         for i, s in enumerate(foreign):
             try:
-                msgs.append(codec.decode(state_pb2.State, s, what=f"{path} state"))
+                msgs.append(codec.decode(state_pb2.State, s, what=f"{path} state", stored=True))
             except codec.CodecError as exc:
                 raise RecordingError(f"{path}: state message {i} cannot be decoded: {exc}") from None
         records = np.concatenate([records, codec.states_to_records(msgs)])
@@ -199,7 +199,7 @@ def load(path: str | os.PathLike, *, recover: bool = False) -> Recording:
     statuses, skills, notices = [], {}, []
     for i, (_, data) in enumerate(statuses_raw):
         try:
-            upd = codec.decode(skill_pb2.StatusUpdate, data, what=f"{path} status {i}")
+            upd = codec.decode(skill_pb2.StatusUpdate, data, what=f"{path} status {i}", stored=True)
         except codec.CodecError as exc:
             raise RecordingError(f"{path}: status message {i} cannot be decoded: {exc}") from None
         which = upd.WhichOneof("update")
@@ -212,7 +212,7 @@ def load(path: str | os.PathLike, *, recover: bool = False) -> Recording:
     stream_msgs = []
     for i, (t, data) in enumerate(stream_raw):
         try:
-            stream_msgs.append((t, codec.decode(stream_pb2.StreamTarget, data, what=f"{path} stream {i}")))
+            stream_msgs.append((t, codec.decode(stream_pb2.StreamTarget, data, what=f"{path} stream {i}", stored=True)))
         except codec.CodecError:
             continue  # a client published garbage on the stream key; the server refused it too
     summary = None
@@ -238,7 +238,7 @@ def iter_state(path: str | os.PathLike, batch: int = 10_000, *, recover: bool = 
             state_channels.add(record.id)
         elif isinstance(record, Message) and record.channel_id in state_channels:
             data = record.data if len(record.data) == size else codec.states_to_records(
-                [codec.decode(state_pb2.State, record.data, what=str(path))])[0].tobytes()
+                [codec.decode(state_pb2.State, record.data, what=str(path), stored=True)])[0].tobytes()
             pending.append(data)
             if len(pending) >= batch:
                 yield codec.state_columns(np.frombuffer(b"".join(pending), dtype=np.uint8).reshape(-1, size))

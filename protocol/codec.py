@@ -57,8 +57,17 @@ def encode(msg: Message) -> bytes:
     return msg.SerializeToString()
 
 
-def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = "") -> M:
-    """Parse ``data`` as ``cls``; raise :class:`CodecError` naming the message and the reason."""
+#: the protocol versions whose encoding of a message is this version's, by message: a stored message
+#: (a recording) of any of them is read as it is. On the wire only this side's own version is taken.
+STORED_VERSIONS: dict[str, tuple[int, ...]] = {
+    name: (1, PROTOCOL_VERSION) for name in ("vilc.State", "vilc.StatusUpdate", "vilc.StreamTarget", "vilc.ImpedanceModel")
+}
+
+
+def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = "", stored: bool = False) -> M:
+    """Parse ``data`` as ``cls``; raise :class:`CodecError` naming the message and the reason.
+    ``stored``: bytes from a file, which may come from an older version with the same encoding of
+    ``cls`` (:data:`STORED_VERSIONS`)."""
     name = cls.DESCRIPTOR.full_name
     where = f" ({what})" if what else ""
     limit = MAX_SIZE.get(cls, limits.MAX_BYTES_DEFAULT)
@@ -70,7 +79,7 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview, *, what: str = ""
     except (DecodeError, RecursionError, ValueError, TypeError) as exc:  # whatever bytes: one error type
         raise CodecError(f"{name}{where}: not a valid {name} ({exc}); is the sender a vilc {name} encoder?") from None
     version = getattr(msg, "protocol_version", None)
-    if version != PROTOCOL_VERSION:
+    if version != PROTOCOL_VERSION and not (stored and version in STORED_VERSIONS.get(name, ())):
         if version == 0:
             raise CodecError(
                 f"{name}{where}: protocol_version is missing (0); "
@@ -204,17 +213,18 @@ class StateLayout:
         # bytes that never change (tags, lengths) → a signature to recognise our layout
         fixed = np.ones(self.size, dtype=bool)
         for s in self.slots.values():
-            if s.name == "protocol_version":
-                continue
             fixed[s.offset : s.offset + np.dtype(s.dtype).itemsize * s.count] = False
+        self.version_offset = self.slots["protocol_version"].offset  # one byte; checked by matches()
         self.fixed_mask = fixed
         self.fixed_bytes = np.frombuffer(self.template, dtype=np.uint8)[fixed].copy()
         #: prefix of one State inside a StateBatch (field 2, length-delimited)
         self.batch_item_prefix = b"\x12" + _varint(self.size)
 
-    def matches(self, records: np.ndarray) -> np.ndarray:
-        """For an (N, size) uint8 array: which rows have exactly this layout. Shape (N,)."""
-        return np.all(records[:, self.fixed_mask] == self.fixed_bytes, axis=1)
+    def matches(self, records: np.ndarray, versions: tuple[int, ...] = (PROTOCOL_VERSION,)) -> np.ndarray:
+        """For an (N, size) uint8 array: which rows have exactly this layout, of one of ``versions``
+        (a recording's: :data:`STORED_VERSIONS`). Shape (N,)."""
+        same = np.all(records[:, self.fixed_mask] == self.fixed_bytes, axis=1)
+        return same & np.isin(records[:, self.version_offset], versions)
 
     def columns(self, records: np.ndarray) -> dict[str, np.ndarray]:
         """Decode an (N, size) uint8 array of encoded States into columns (copies, aligned)."""

@@ -82,7 +82,7 @@ def test_state_batch_of_foreign_states_is_reencoded():
 
 def test_decode_refuses_wrong_version_missing_version_garbage_and_size():
     cmd = skill_pb2.SkillCommand(protocol_version=99, stop=skill_pb2.StopSkill())
-    with pytest.raises(codec.CodecError, match="protocol_version 99 is not this side's version 1"):
+    with pytest.raises(codec.CodecError, match=f"protocol_version 99 is not this side's version {codec.PROTOCOL_VERSION}"):
         codec.decode(skill_pb2.SkillCommand, cmd.SerializeToString())
     with pytest.raises(codec.CodecError, match="protocol_version is missing"):
         codec.decode(skill_pb2.SkillCommand, skill_pb2.SkillCommand(stop=skill_pb2.StopSkill()).SerializeToString())
@@ -94,7 +94,7 @@ def test_decode_refuses_wrong_version_missing_version_garbage_and_size():
 
 def test_encode_stamps_version_and_refuses_non_top_level():
     msg = skill_pb2.SkillReply(skill_id=7)
-    assert codec.decode(skill_pb2.SkillReply, codec.encode(msg)) == skill_pb2.SkillReply(protocol_version=1, skill_id=7)
+    assert codec.decode(skill_pb2.SkillReply, codec.encode(msg)) == skill_pb2.SkillReply(protocol_version=codec.PROTOCOL_VERSION, skill_id=7)
     with pytest.raises(TypeError, match="not a top-level vilc message"):
         codec.encode(common_pb2.Pose())
 
@@ -131,3 +131,25 @@ def test_state_seq_is_read_without_decoding_and_only_from_our_layout():
     assert codec.state_seq(b"\x00" + data[1:]) is None  # another version byte
     foreign = state_pb2.State(seq=5, q=[0.0] * 7)
     assert codec.state_seq(codec.encode(foreign)) is None  # a State in another layout: the caller decodes it
+
+
+def test_a_recording_of_protocol_1_stays_readable_but_the_wire_takes_only_this_version():
+    """Version 2 changed only the replies: stored States, statuses and stream targets of version 1 are
+    read as they are; on the wire, and for the changed replies, only this side's version is taken."""
+    assert codec.PROTOCOL_VERSION == 2
+    v1 = state_pb2.State(protocol_version=1, seq=42, q=[0.1] * 7)
+    data = v1.SerializeToString()
+    with pytest.raises(codec.CodecError, match="protocol_version 1 is not this side's version 2"):
+        codec.decode(state_pb2.State, data)
+    assert codec.decode(state_pb2.State, data, stored=True).seq == 42
+    reply = skill_pb2.SkillReply(protocol_version=1, skill_id=3).SerializeToString()
+    with pytest.raises(codec.CodecError, match="protocol_version 1"):
+        codec.decode(skill_pb2.SkillReply, reply, stored=True)
+    # the fixed layout: a version-1 record matches only where stored versions are allowed
+    record = np.frombuffer(codec.StateEncoder().tobytes(), np.uint8).copy()
+    old = record.copy()
+    old[codec.LAYOUT.version_offset] = 1
+    rows = np.stack([record, old])
+    assert codec.LAYOUT.matches(rows).tolist() == [True, False]
+    assert codec.LAYOUT.matches(rows, codec.STORED_VERSIONS["vilc.State"]).tolist() == [True, True]
+    assert codec.LAYOUT.columns(rows)["protocol_version"].tolist() == [2, 1]
