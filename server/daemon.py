@@ -29,7 +29,7 @@ from vilc.server.backends.registry import make_backend
 from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
 from vilc.server.lease import Holder, Lease
-from vilc.server.loop import Loop, raise_priority
+from vilc.server.loop import FREE_RUN_PUBLISH_NS, Loop
 from vilc.server.provenance import git_revision, package_version
 from vilc.server.robot_ops import RobotOps
 from vilc.server.sim_ops import SimOps
@@ -44,10 +44,6 @@ from vilc.server.transport import Handlers, ServerTransport
 log = logging.getLogger("vilc.server")
 
 HISTORY_CHUNK = 256  # states per history reply
-
-
-#: a free-running lockstep clock's shortest interval between two published states [ns] (1 kHz of wall time)
-FREE_RUN_PUBLISH_NS = 1_000_000
 
 
 class Server:
@@ -93,21 +89,13 @@ class Server:
             skill=self.on_skill, stream=self.on_stream, history=self.on_history, info=self.on_info, sim=self.sim_ops.handle,
             lease=self.on_lease, token=self.lease.token, link_gone=self.lease.link_gone, robot=self.robot_ops.handle),
             network=config.network, slack=self.loop.slack if config.clock == "realtime" else None,
-            streams_on_loop=streams_on_loop, prioritise=self._prioritise_helper)
+            streams_on_loop=streams_on_loop, prioritise=self.loop.raise_helper)
         if streams_on_loop:
             self.loop.clock.idle = self.transport.poll_stream
         self.transport.reply_here = config.clock == "lockstep"
         self.info = common_pb2.ServerInfo(robot=config.robot, backend=config.backend, clock=config.clock,
                                           version=package_version(), git_revision=git_revision(),
                                           config_json=json.dumps(config.to_dict()), tick_s=config.tick_s)
-
-    def _prioritise_helper(self) -> None:
-        """On a network thread that takes the GIL between ticks (queries, outbox, streams), realtime clock:
-        SCHED_FIFO just below the loop's. Preempted by another process while holding the GIL, such a
-        thread would hold up the loop thread for a scheduler slice, whatever the loop's own priority."""
-        c = self.config
-        if c.clock == "realtime":
-            raise_priority(c.loop_nice, max(0, c.loop_rt_priority - 10))
 
     def _notify(self) -> None:
         if self.transport is not None:

@@ -36,6 +36,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("vilc.server.loop")
 
+#: a free-running lockstep clock's shortest interval between two published states [ns] (1 kHz of wall time)
+FREE_RUN_PUBLISH_NS = 1_000_000
 #: how long a step request waits for the stream messages it names [s]
 STEP_SYNC_TIMEOUT_S = 1.0
 
@@ -250,6 +252,13 @@ class Loop:
         # releases the GIL, and any waiting thread would take it there).
         self.slack = threading.Event()
         self.slack.set()
+
+    def raise_helper(self) -> None:
+        """On a thread that takes the GIL between ticks (the query pump, the outbox), realtime clock:
+        SCHED_FIFO just below the loop's. Preempted by another process while holding the GIL, such a
+        thread would hold up the loop thread for a scheduler slice, whatever the loop's own priority."""
+        if self.rt_priority or self.nice:
+            raise_priority(self.nice, max(0, self.rt_priority - 10))
 
     # ------------------------------------------------------------------ commands between ticks
     def call_soon(self, fn: Callable[[], None]) -> None:

@@ -64,26 +64,21 @@ class ServerTransport:
         self._outbox: deque[Callable[[], None]] = deque()
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self.published = 0
-        self.unpublished = 0  # states left in the history inside lockstep steps
+        self.published, self.unpublished = 0, 0  # states put; states left in the history (lockstep)
         # Deferred replies sent by the thread that makes them instead of the outbox thread: under the
         # lockstep clock the loop has nothing else to do while its client waits for a step's reply, and
         # the hand-over to the outbox costs a thread switch per step (milliseconds on a loaded machine).
         self.reply_here = False
-        self.publish_skipped = 0
-        self._next_seq = 0
-        self._last_put_ns = 0
+        self.publish_skipped, self._next_seq, self._last_put_ns = 0, 0, 0
         s = self.session
         self.pub_state = s.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP,
                                              priority=zenoh.Priority.REAL_TIME, express=True)
-        # Statuses are reliable but never block: a put that waits for a dead client's full queue stalls the
-        # router (and every other client's link) until that client's link is closed. They have a priority
-        # of their own, so no bulk reply (history) or state burst fills the queue they wait in: only a
-        # client that reads nothing at all misses one.
+        # Statuses are reliable but never block (a put that waits for a dead client's full queue stalls the
+        # router and every other client's link); their own priority keeps bulk replies (history) and state
+        # bursts out of their queue: only a client that reads nothing at all misses one.
         self.pub_status = s.declare_publisher(keys.status, congestion_control=zenoh.CongestionControl.DROP,
                                               priority=zenoh.Priority.DATA_HIGH, reliability=zenoh.Reliability.RELIABLE)
-        # indirect=False: callbacks run on Zenoh's own network thread — one hop less for stream
-        # messages, and no extra Python threads (they only decode and hand over, never block)
+        # indirect=False: callbacks run on Zenoh's own network thread (one hop less, no extra Python threads)
         direct = lambda fn: zenoh.handlers.Callback(fn, indirect=False)  # noqa: E731
         # realtime: queries wait in Zenoh-side rings, answered after each tick (lockstep: at once)
         self._pump = QueryPump(prioritise) if slack is not None else None
@@ -92,10 +87,9 @@ class ServerTransport:
             if self._pump is None:
                 return s.declare_queryable(key, direct(fn))
             return self._pump.add(s, key, fn)
-        # Stream messages go into a Rust-side ring (newest kept) and are taken by the loop (realtime on
-        # a simulator) or by one thread: no GIL
-        # per message, so a flood cannot hold up the tick; messages dropped in the ring are older
-        # than one the server does take (newest wins) and are counted by their sequence numbers.
+        # Stream messages go into a Rust-side ring (newest kept), taken by the loop (realtime on a simulator)
+        # or by one thread: no GIL per message, so a flood cannot hold up the tick; messages dropped in the
+        # ring are older than one the server takes (newest wins), counted by their sequence numbers.
         self._stream_sub = s.declare_subscriber(keys.stream, zenoh.handlers.RingChannel(STREAM_RING))
         self._stream_thread = threading.Thread(target=self._run_streams, name="vilc-streams", daemon=True)
         self._subs = [
