@@ -124,11 +124,10 @@ class ServerConfig:
     listen: str = keys_mod.DEFAULT_ENDPOINT
     tick_s: float = 0.001
     history_s: float = 30.0  # telemetry kept for history queries [s]
-    # The realtime clock sleeps until shortly before each slot, then spins (yielding) to it. Under
-    # SCHED_FIFO the thread wakes within ~120 us (p99, on a 2-core VM at load 8) and a short spin does;
-    # without it a wake-up may wait a CFS slice (p99 3 ms there), so the spin covers most of the period.
-    spin_us: float = 250.0  # spin before each slot with the loop thread under SCHED_FIFO [us]
-    spin_us_shared: float = 900.0  # spin before each slot without SCHED_FIFO [us]
+    # The realtime clock sleeps until shortly before each slot, then spins (yielding) to it. 900 us: on a VM
+    # whose vCPU idles, a wake-up takes hundreds of us even under SCHED_FIFO (a 250 us spin: the empty
+    # loop's period p99 1245 us, quiet), and the first tick after it runs slower (cold core).
+    spin_us: float = 900.0  # spin before each slot [us]
     loop_rt_priority: int = 80  # realtime clock: the loop thread's SCHED_FIFO priority, 0 = none (needs CAP_SYS_NICE; else loop_nice)
     loop_nice: int = -10  # scheduling priority of the loop thread without SCHED_FIFO (negative needs CAP_SYS_NICE; skipped if denied)
     gil_switch_us: float = 200.0  # Python's GIL switch interval: how long another thread may hold up the tick [us]
@@ -158,9 +157,8 @@ class ServerConfig:
         self._validate_network()
         if not (0 <= self.loop_rt_priority <= 99):
             raise ConfigError(f"loop_rt_priority: {self.loop_rt_priority} is outside [0, 99] (SCHED_FIFO's range; 0 = none)")
-        for key in ("spin_us", "spin_us_shared"):
-            if not (0.0 <= getattr(self, key) <= self.tick_s * 1e6):
-                raise ConfigError(f"{key}: {getattr(self, key)} us is outside [0, tick_s] = [0, {self.tick_s * 1e6:g}] us")
+        if not (0.0 <= self.spin_us <= self.tick_s * 1e6):
+            raise ConfigError(f"spin_us: {self.spin_us} us is outside [0, tick_s] = [0, {self.tick_s * 1e6:g}] us")
         if not (1e-4 <= self.tick_s <= 0.01):
             raise ConfigError(f"tick_s: {self.tick_s} is outside [0.0001, 0.01] s")
         steps = self.tick_s / self.mujoco.timestep

@@ -78,7 +78,7 @@ class Server:
         busy = (lambda: backend.wrench_active) if isinstance(backend, SimulatorBackend) else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice,
-                         rt_priority=config.loop_rt_priority, spin_us_shared=config.spin_us_shared)
+                         rt_priority=config.loop_rt_priority)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
         self.robot_ops = RobotOps(self.backend, self.engine, self.loop, self.lease, config, self.desc)
         self.sim_ops = SimOps(self.backend, self.engine, self.loop, self.telemetry, self.lease, config, self.desc)
@@ -364,8 +364,7 @@ def main(argv: list[str] | None = None) -> int:
 
         c = config_from_args(args)
         print(json.dumps(empty_loop_benchmark(args.benchmark_empty_loop, c.tick_s, nice=c.loop_nice,
-                                              rt_priority=c.loop_rt_priority, spin_us=c.spin_us,
-                                              spin_us_shared=c.spin_us_shared)))
+                                              rt_priority=c.loop_rt_priority, spin_us=c.spin_us)))
         return 0
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     logging.getLogger("OpenGL").setLevel(logging.WARNING)

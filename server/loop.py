@@ -47,12 +47,13 @@ def raise_priority(nice: int, rt_priority: int = 0) -> tuple[str, str]:
     (``"fifo"``, ``"nice"`` or ``""``) and a line for the log.
 
     ``rt_priority`` > 0: ``SCHED_FIFO`` at that priority (1–99; needs root, CAP_SYS_NICE or an
-    ``rtprio`` limit at least that high, and an RT budget in the process's cgroup), as libfranka's own control threads run. A FIFO thread that wakes
-    takes its core at once from any ordinary thread, so the clock can sleep close to its slot instead
-    of spinning for most of the period; the kernel's RT throttling (``sched_rt_runtime_us``) still
-    leaves the core to others for part of every second. Refused, it falls back to ``nice`` < 0 (a
-    larger CFS share); refused again, the thread stays as it is. Without either, a thread that wakes
-    on the loop's core may keep it for a whole scheduler slice (several ms on a 2-core machine).
+    ``rtprio`` limit at least that high, and an RT budget in the process's cgroup), as libfranka's own
+    control threads run. A FIFO thread that wakes takes its core at once from any ordinary thread (a
+    sleep's overshoot p99: 119 µs against 3.1 ms at nice -10, on this project's 2-core VM at load 8);
+    the kernel's RT throttling (``sched_rt_runtime_us``) still leaves the core to others for part of
+    every second. Refused, it falls back to ``nice`` < 0 (a larger CFS share); refused again, the
+    thread stays as it is. Without either, a thread that wakes on the loop's core may keep it for a
+    whole scheduler slice (several ms on a 2-core machine).
     """
     denied = []
     if rt_priority > 0:
@@ -222,16 +223,15 @@ class Loop:
 
     def __init__(self, backend: Backend, engine: Engine, clock: str, period_s: float, spin_us: float,
                  step_lease_s: float, notify: Callable[[], None], busy: Callable[[], bool] = lambda: False,
-                 nice: int = 0, rt_priority: int = 0, spin_us_shared: float | None = None) -> None:
-        """``spin_us`` [us]: the realtime clock's spin before each slot when the loop thread runs under
-        ``SCHED_FIFO`` (``rt_priority``); ``spin_us_shared`` [us] when it does not (it may then wait a
-        CFS slice to wake). The lockstep clock has no deadline: its thread keeps the ordinary priority."""
+                 nice: int = 0, rt_priority: int = 0) -> None:
+        """``spin_us`` [us]: the realtime clock's spin before each slot; ``rt_priority``, ``nice``: the
+        loop thread's (:func:`raise_priority`). The lockstep clock has no deadline: its thread keeps the
+        ordinary priority."""
         self.backend = backend
         self.engine = engine
         realtime = clock == "realtime"
         self.nice = nice if realtime else 0
         self.rt_priority = rt_priority if realtime else 0
-        self.spin_us = (spin_us, spin_us if spin_us_shared is None else spin_us_shared)
         self.priority = ""  # what raise_priority granted: "fifo", "nice" or ""
         self.clock_mode = clock
         self.clock = RealtimeClock(period_s, spin_us)
@@ -304,8 +304,6 @@ class Loop:
         reduce_timer_slack()
         self.priority, line = raise_priority(self.nice, self.rt_priority)
         log.info(line)
-        spin_us = self.spin_us[0] if self.priority == "fifo" else self.spin_us[1]
-        self.clock.spin_ns = int(spin_us * 1e3)
         self.state = self.backend.start()
         self.engine.start(self.state)
         # Everything built so far lives as long as the server: keep the collector from walking it.
@@ -360,7 +358,7 @@ class Loop:
 
 
 def empty_loop_benchmark(seconds: float, period_s: float = 0.001, *, nice: int = -10, rt_priority: int = 80,
-                         spin_us: float = 250.0, spin_us_shared: float = 900.0) -> dict[str, Any]:
+                         spin_us: float = 900.0) -> dict[str, Any]:
     """The same realtime clock with no work, at the loop thread's priority and spin: this machine's
     own pacing limit, for ``vilc bench``.
 
@@ -371,7 +369,7 @@ def empty_loop_benchmark(seconds: float, period_s: float = 0.001, *, nice: int =
 
     reduce_timer_slack()
     priority, _ = raise_priority(nice, rt_priority)
-    clock = RealtimeClock(period_s, spin_us if priority == "fifo" else spin_us_shared)
+    clock = RealtimeClock(period_s, spin_us)
     n = int(seconds / period_s)
     starts = np.zeros(n, dtype=np.int64)
     misses = 0
