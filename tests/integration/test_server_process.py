@@ -2,7 +2,7 @@
 
 The realtime loop thread, and the two threads that take the GIL between its ticks, run under
 SCHED_FIFO where the process may (root or CAP_SYS_NICE); the lockstep loop, which has no deadline,
-keeps the ordinary priority and leaves the CPU to the others."""
+takes only a nice below 0 and leaves the CPU to the others."""
 
 from __future__ import annotations
 
@@ -56,9 +56,9 @@ def test_the_realtime_loop_runs_under_sched_fifo_and_the_lockstep_loop_does_not(
         assert sorted(prio for _, _, prio, _ in fifo) == [70, 70, 80], rt_threads
     else:
         assert fifo == []
-    # everything else in both servers stays ordinary: no thread of the lockstep server is raised
+    # no thread of the lockstep server runs under SCHED_FIFO; its loop thread alone may take nice -10
     assert all(p == os.SCHED_OTHER for _, p, _, _ in ls_threads), ls_threads
-    assert all(n >= 0 for _, _, _, n in ls_threads), ls_threads
+    assert sum(n < 0 for _, _, _, n in ls_threads) <= 1, ls_threads
     assert all(p == os.SCHED_OTHER for t in rt_threads if t not in fifo for p in [t[1]]), rt_threads
 
 
