@@ -362,9 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.benchmark_empty_loop:
         from vilc.server.loop import empty_loop_benchmark
 
-        c = config_from_args(args)
-        print(json.dumps(empty_loop_benchmark(args.benchmark_empty_loop, c.tick_s, nice=c.loop_nice,
-                                              rt_priority=c.loop_rt_priority, spin_us=c.spin_us)))
+        print(json.dumps(empty_loop_benchmark(args.benchmark_empty_loop, config_from_args(args))))
         return 0
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     logging.getLogger("OpenGL").setLevel(logging.WARNING)

@@ -32,6 +32,7 @@ from vilc.server.backends.base import Backend, RobotState
 from vilc.server.skills.engine import IDLE_ID, Engine
 
 if TYPE_CHECKING:
+    from vilc.server.config import ServerConfig
     import numpy as np
 
 log = logging.getLogger("vilc.server.loop")
@@ -357,10 +358,9 @@ class Loop:
         return tau
 
 
-def empty_loop_benchmark(seconds: float, period_s: float = 0.001, *, nice: int = -10, rt_priority: int = 80,
-                         spin_us: float = 900.0) -> dict[str, Any]:
-    """The same realtime clock with no work, at the loop thread's priority and spin: this machine's
-    own pacing limit, for ``vilc bench``.
+def empty_loop_benchmark(seconds: float, config: ServerConfig) -> dict[str, Any]:
+    """The same realtime clock with no work, at the loop thread's priority and spin (``config``'s):
+    this machine's own pacing limit, for ``vilc bench``.
 
     Returns period statistics [us], deadline misses (a tick whose slot started late by more than a
     period, or that ended after its slot) over ``seconds``, and the priority granted.
@@ -368,8 +368,9 @@ def empty_loop_benchmark(seconds: float, period_s: float = 0.001, *, nice: int =
     import numpy as np
 
     reduce_timer_slack()
-    priority, _ = raise_priority(nice, rt_priority)
-    clock = RealtimeClock(period_s, spin_us)
+    priority, _ = raise_priority(config.loop_nice, config.loop_rt_priority)
+    period_s = config.tick_s
+    clock = RealtimeClock(period_s, config.spin_us)
     n = int(seconds / period_s)
     starts = np.zeros(n, dtype=np.int64)
     misses = 0

@@ -17,19 +17,12 @@ from vilc.tools.embedded import EmbeddedServer
 
 
 def _may_use_fifo() -> bool:
-    result: list[bool] = []
-
-    def probe() -> None:  # in a thread of its own, which ends with its priority
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            result.append(True)
-        except PermissionError:
-            result.append(False)
-
-    t = threading.Thread(target=probe)
+    """Whether this process may take SCHED_FIFO, asked as the server asks (in a thread that then ends)."""
+    result: list[str] = []
+    t = threading.Thread(target=lambda: result.append(loop_mod.raise_priority(0, 1)[0]))
     t.start()
     t.join()
-    return result[0]
+    return result[0] == "fifo"
 
 
 def _threads(pid: int) -> list[tuple[str, int, int, int]]:
