@@ -124,10 +124,16 @@ class ServerConfig:
     listen: str = keys_mod.DEFAULT_ENDPOINT
     tick_s: float = 0.001
     history_s: float = 30.0  # telemetry kept for history queries [s]
-    # The realtime clock sleeps until shortly before each slot, then spins (yielding) to it. 900 us: on a VM
-    # whose vCPU idles, a wake-up takes hundreds of us even under SCHED_FIFO (a 250 us spin: the empty
-    # loop's period p99 1245 us, quiet), and the first tick after it runs slower (cold core).
-    spin_us: float = 900.0  # spin before each slot [us]
+    # The realtime clock sleeps until shortly before each slot, then spins (yielding) to it. On a VM whose
+    # vCPU idles, a wake-up takes hundreds of us even under SCHED_FIFO (a 250 us spin: the empty loop's
+    # period p99 1245 us, quiet), and the first tick after it runs slower (cold core). But the loop must
+    # leave its core idle for part of each period: a SCHED_FIFO thread that holds a core for more than 95 %
+    # of a second is stopped by Linux (6.12+: its fair server) for up to 50 ms, to run the ordinary threads
+    # it starved. A 900 us spin with a 100 us tick: 380 slots lost in 8 s; 500 us: none. min_sleep_us keeps
+    # that idle time when the tick is long (a slower machine, a bigger model).
+    spin_us: float = 500.0  # the longest spin before each slot [us]
+    min_sleep_us: float = 150.0  # the shortest sleep in each period, however long the tick took [us]
+    max_catch_up_ms: float = 100.0  # realtime clock: held up this long or less, run the lost slots back to back [ms]
     loop_rt_priority: int = 80  # realtime clock: the loop thread's SCHED_FIFO priority, 0 = none (needs CAP_SYS_NICE; else loop_nice)
     loop_nice: int = -10  # scheduling priority of the loop thread without SCHED_FIFO (negative needs CAP_SYS_NICE; skipped if denied)
     gil_switch_us: float = 200.0  # Python's GIL switch interval: how long another thread may hold up the tick [us]
@@ -159,6 +165,10 @@ class ServerConfig:
             raise ConfigError(f"loop_rt_priority: {self.loop_rt_priority} is outside [0, 99] (SCHED_FIFO's range; 0 = none)")
         if not (0.0 <= self.spin_us <= self.tick_s * 1e6):
             raise ConfigError(f"spin_us: {self.spin_us} us is outside [0, tick_s] = [0, {self.tick_s * 1e6:g}] us")
+        if not (0.0 <= self.min_sleep_us <= self.tick_s * 1e6):
+            raise ConfigError(f"min_sleep_us: {self.min_sleep_us} us is outside [0, tick_s] = [0, {self.tick_s * 1e6:g}] us")
+        if not (0.0 <= self.max_catch_up_ms <= 10_000.0):
+            raise ConfigError(f"max_catch_up_ms: {self.max_catch_up_ms} is outside [0, 10000] ms (0: skip every lost slot)")
         if not (1e-4 <= self.tick_s <= 0.01):
             raise ConfigError(f"tick_s: {self.tick_s} is outside [0.0001, 0.01] s")
         steps = self.tick_s / self.mujoco.timestep

@@ -78,7 +78,8 @@ class Server:
         busy = (lambda: backend.wrench_active) if isinstance(backend, SimulatorBackend) else (lambda: False)
         self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
                          notify=self._notify, busy=busy, nice=config.loop_nice,
-                         rt_priority=config.loop_rt_priority)
+                         rt_priority=config.loop_rt_priority, max_catch_up_s=config.max_catch_up_ms * 1e-3,
+                         min_sleep_us=config.min_sleep_us)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
         self.robot_ops = RobotOps(self.backend, self.engine, self.loop, self.lease, config, self.desc)
         self.sim_ops = SimOps(self.backend, self.engine, self.loop, self.telemetry, self.lease, config, self.desc)

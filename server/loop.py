@@ -2,9 +2,12 @@
 
 ``realtime``: each tick starts on a 1 ms grid of the monotonic clock — sleep (releasing the GIL
 for the network threads) until shortly before the slot, then spin to it. A tick that ends after
-its slot is a deadline miss; when the loop falls more than a period behind it skips the lost slots
-instead of bursting to catch up. The only mode on a real robot, whose ``read`` blocks on its own
-cycle (the backend then paces itself).
+its slot is a deadline miss. A loop held up (the machine stalled it: a VM's vCPU descheduled, a
+thread preempted while it held the GIL) runs the slots it lost back to back, so that simulated
+time keeps to wall time and a 4 s trajectory takes 4 s; each of those ticks ends after its
+deadline and counts as a miss. Held up longer than ``max_catch_up_ms`` (a debugger, a suspended
+laptop) it skips the lost slots instead, counted apart. The only mode on a real robot, whose
+``read`` blocks on its own cycle (the backend then paces itself, and the robot's own clock runs on).
 
 ``lockstep`` (simulation): simulated time advances as fast as the machine allows while a skill
 runs or a simulated wrench acts; while the arm only idles it is paced like realtime (no CPU is
@@ -84,6 +87,10 @@ def reduce_timer_slack() -> None:
         pass
 
 
+#: the realtime clock's shortest margin between the end of a sleep and the slot (a FIFO sleep's overshoot)
+SLEEP_MARGIN_NS = 100_000
+
+
 class RealtimeClock:
     """Paces ticks on a fixed grid; counts deadline misses. ``idle``: short work (taking a stream
     message, tens of µs) done while spinning towards the slot, and once more at the slot: a message
@@ -91,32 +98,44 @@ class RealtimeClock:
     the slot would hold back every message that lands in it by a whole period — the stream latency's
     p99)."""
 
-    def __init__(self, period_s: float, spin_us: float) -> None:
+    def __init__(self, period_s: float, spin_us: float, max_catch_up_s: float = 0.0, min_sleep_us: float = 0.0) -> None:
         self.period_ns = int(round(period_s * 1e9))
         self.spin_ns = int(spin_us * 1e3)
+        self.min_sleep_ns = int(min_sleep_us * 1e3)
+        self.catch_up_ns = int(max_catch_up_s * 1e9)
         self.idle: Callable[..., None] | None = None  # idle(at_slot=False)
         self.slot_ns = 0  # start of the current tick's slot
-        self.skipped = 0  # slots skipped after falling behind
+        self.caught_up = 0  # ticks run late, back to back, for slots the loop was held up in
+        self.skipped = 0  # slots skipped after being held up longer than the catch-up allows
 
     def reset(self) -> None:
         """Start the slot grid again at the next wait (after a pause)."""
         self.slot_ns = 0
 
     def wait(self) -> None:
-        """Sleep, then spin, to the next slot of the period grid (skipping slots more than a period
-        late, counted in ``skipped``), calling ``idle`` on each turn of the spin."""
+        """Sleep, then spin, to the next slot of the period grid, calling ``idle`` on each turn of the
+        spin. A slot already past runs at once (``caught_up``) while the loop is no more than the
+        catch-up behind; further behind, the lost slots are skipped (``skipped``)."""
         now = time.perf_counter_ns()
         if self.slot_ns == 0:
             self.slot_ns = now
             return
         nxt = self.slot_ns + self.period_ns
-        if now > nxt + self.period_ns:  # more than a whole period late: skip the lost slots
+        if now > nxt + self.period_ns:  # a whole slot or more lost
+            if now - nxt <= self.catch_up_ns:
+                self.caught_up += 1
+                if self.idle is not None:
+                    self.idle(True)
+                self.slot_ns = nxt
+                return
             lost = (now - nxt) // self.period_ns
             self.skipped += lost
             nxt += lost * self.period_ns
         remaining = nxt - now
-        if remaining > self.spin_ns:
-            time.sleep((remaining - self.spin_ns) * 1e-9)
+        # sleep until the spin, and at least min_sleep whatever the tick took (up to the margin)
+        rest = max(remaining - self.spin_ns, min(self.min_sleep_ns, remaining - SLEEP_MARGIN_NS))
+        if rest > 0:
+            time.sleep(rest * 1e-9)
         # Spin to the slot: the core stays awake (a tick after a deep sleep runs up to 3x slower on a
         # VM); each turn yields the GIL to the network threads (measured best of spin styles here).
         idle = self.idle
@@ -224,9 +243,11 @@ class Loop:
 
     def __init__(self, backend: Backend, engine: Engine, clock: str, period_s: float, spin_us: float,
                  step_lease_s: float, notify: Callable[[], None], busy: Callable[[], bool] = lambda: False,
-                 nice: int = 0, rt_priority: int = 0) -> None:
-        """``spin_us`` [us]: the realtime clock's spin before each slot; ``rt_priority``, ``nice``: the
-        loop thread's (:func:`raise_priority`; the lockstep clock, which has no deadline, takes the nice only)."""
+                 nice: int = 0, rt_priority: int = 0, max_catch_up_s: float = 0.0, min_sleep_us: float = 0.0) -> None:
+        """``spin_us`` [us]: the realtime clock's longest spin before each slot, ``min_sleep_us`` [us] its
+        shortest sleep in each period, however long the tick took; ``max_catch_up_s``: how far behind
+        it runs lost slots back to back rather than skip them; ``rt_priority``, ``nice``: the loop
+        thread's (:func:`raise_priority`; the lockstep clock, which has no deadline, takes the nice only)."""
         self.backend = backend
         self.engine = engine
         # lockstep: nice only (about 12 % more simulated time per wall second against the client's
@@ -235,7 +256,7 @@ class Loop:
         self.rt_priority = rt_priority if clock == "realtime" else 0
         self.priority = ""  # what raise_priority granted: "fifo", "nice" or ""
         self.clock_mode = clock
-        self.clock = RealtimeClock(period_s, spin_us)
+        self.clock = RealtimeClock(period_s, spin_us, max_catch_up_s, min_sleep_us)
         # lockstep while idle: paced for the state stream, by sleeping (no spin: nothing is waiting on it)
         self.idle_clock = RealtimeClock(period_s, 0.0)
         self.gate = StepGate(step_lease_s, engine.inbox.seen)
@@ -370,7 +391,7 @@ def empty_loop_benchmark(seconds: float, config: ServerConfig) -> dict[str, Any]
     reduce_timer_slack()
     priority, _ = raise_priority(config.loop_nice, config.loop_rt_priority)
     period_s = config.tick_s
-    clock = RealtimeClock(period_s, config.spin_us)
+    clock = RealtimeClock(period_s, config.spin_us, config.max_catch_up_ms * 1e-3, config.min_sleep_us)
     n = int(seconds / period_s)
     starts = np.zeros(n, dtype=np.int64)
     misses = 0
@@ -387,6 +408,7 @@ def empty_loop_benchmark(seconds: float, config: ServerConfig) -> dict[str, Any]
                       "max": float(periods.max())},
         "period_jitter_p99_us": float(np.percentile(np.abs(periods - period_s * 1e6), 99)),
         "deadline_misses": misses + clock.skipped,
+        "caught_up_slots": clock.caught_up,
         "skipped_slots": clock.skipped,
         "priority": priority or "ordinary",
     }

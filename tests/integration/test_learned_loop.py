@@ -37,7 +37,11 @@ def test_the_loop_keeps_1_khz_with_the_model_in_it():
     assert abs(rate - 1000.0) < 20.0, f"{rate:.1f} Hz"
     assert wall >= 3.9  # realtime: the 4 s trajectory took 4 s
     misses = int(cols["deadline_misses"][-1] - cols["deadline_misses"][0])
-    assert misses < 0.02 * ticks  # a sanity bound; vilc bench model measures it beside the empty loop
+    # A sanity bound; `vilc bench model` measures the misses beside the empty loop's. The ticks that catch
+    # up after the machine held the loop up count (1-3 % of them with both cores busy here): a model that
+    # overran its slot would miss nearly every tick. The tick itself must fit its slot with room to spare.
+    assert misses < 0.05 * ticks, f"{misses} deadline misses in {ticks} ticks"
+    assert np.percentile(cols["compute_ns"], 99) < 500_000
     assert np.all(cols["model_ns"] > 0)
     assert np.percentile(cols["model_ns"], 50) < 200_000  # sanity only
     K = cols["K"][:, [0, 7, 14]]
