@@ -36,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--seed", type=int, default=0, help="fuzz: the seed of the message sequence (default 0)")
     b.add_argument("--workers", type=int, default=0, help="sim: the small vilc duplo run's workers (default: the number "
                    "of cores)")
+    b.add_argument("--set", dest="server_settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="loop, skills, model: a setting for every server the benchmark starts, as vilc-server --set "
+                   "(repeatable), e.g. --set spin_us=900 to compare a spin against the default")
     b.add_argument("--markdown-from", metavar="JSON", help="measure nothing: print the targets table of an earlier "
                    "run's --json file")
     c = sub.add_parser("certs", help="a lab's certificates for two machines: the CA, the Control PC's, and commander / "
@@ -107,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         from vilc.tools import bench
 
         return bench.run(args.what, args.seconds, args.json_path, args.markdown_from, fuzz_messages=args.messages,
-                         seed=args.seed, fuzz_rate=args.rate, workers=args.workers)
+                         seed=args.seed, fuzz_rate=args.rate, workers=args.workers,
+                         server_settings=args.server_settings)
     return 2
 
 

@@ -108,3 +108,11 @@ def test_the_sim_rows_and_the_calibration_follow_the_figures():
     assert _verdict(table, "lockstep, duplo scene, cartesian") == "met"  # 5.2x against >= 5x
     assert "≥ 5 × real time" in table
     assert "107 s: start 8 s, teach + execute 25 s, train 13 s, online 51 s" in table
+
+
+def test_the_server_settings_of_an_a_b_run_are_in_its_table():
+    results = _results(loop_p99=120.0, model_p99=19.0, lost=0)
+    assert "server settings" not in bench.markdown(results)
+    results["server_settings"] = ["spin_us=900", "min_sleep_us=0"]
+    table = bench.markdown(results)
+    assert "| server settings (vilc bench --set) | `spin_us=900`, `min_sleep_us=0` |" in table

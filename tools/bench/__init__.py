@@ -24,7 +24,8 @@ WHAT = ("loop", "skills", "record", "model", "router", "libfranka", "inertia", "
 
 
 def run(what: str, seconds: float, json_path: str | None, markdown_from: str | None = None,
-        fuzz_messages: int = 100_000, seed: int = 0, fuzz_rate: float = 1000.0, workers: int = 0) -> int:
+        fuzz_messages: int = 100_000, seed: int = 0, fuzz_rate: float = 1000.0, workers: int = 0,
+        server_settings: list[str] | None = None) -> int:
     if markdown_from:  # no measuring: the table of an earlier run's JSON
         results = json.loads(Path(markdown_from).read_text())
         print(markdown(results))
@@ -33,7 +34,12 @@ def run(what: str, seconds: float, json_path: str | None, markdown_from: str | N
 
             print("\n" + inertia_study.markdown(results["inertia"]))
         return 0
+    from vilc.tools.bench import common
+
+    common.SERVER_SETTINGS[:] = server_settings or []
     results: dict = {"calibration": calibrate()}
+    if common.SERVER_SETTINGS:
+        results["server_settings"] = list(common.SERVER_SETTINGS)
     if what in ("loop", "all"):
         results["loop"] = bench_loop(seconds)
     if what in ("skills", "all"):

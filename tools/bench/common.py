@@ -20,6 +20,15 @@ POSTURES = (
 )
 
 
+#: settings for every server a benchmark starts (``vilc bench --set KEY=VALUE``, as ``vilc-server --set``)
+SERVER_SETTINGS: list[str] = []
+
+
+def server_args() -> list[str]:
+    """The extra command line of every server a benchmark starts: its ``--set`` settings."""
+    return [a for kv in SERVER_SETTINGS for a in ("--set", kv)]
+
+
 def _pct(x: np.ndarray) -> dict:
     if x.size == 0:
         return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
@@ -28,7 +37,8 @@ def _pct(x: np.ndarray) -> dict:
 
 def empty_loop(seconds: float) -> dict:
     """The realtime clock with no work, in its own process (the same clock code as the server's)."""
-    out = subprocess.run([sys.executable, "-m", "vilc.server.daemon", "--benchmark-empty-loop", str(seconds)],
+    out = subprocess.run([sys.executable, "-m", "vilc.server.daemon", "--benchmark-empty-loop", str(seconds),
+                          *server_args()],
                          capture_output=True, text=True, timeout=seconds + 60)
     if out.returncode != 0:
         raise RuntimeError(f"empty-loop benchmark failed: {out.stderr[-2000:]}")

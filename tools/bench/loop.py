@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vilc.client import Arm
-from vilc.tools.bench.common import POSTURES, _pct, collect, empty_loop, tick_stats
+from vilc.tools.bench.common import POSTURES, _pct, collect, empty_loop, server_args, tick_stats
 from vilc.tools.embedded import EmbeddedServer
 
 
@@ -25,7 +25,7 @@ def _moves(arm: Arm, stop: threading.Event) -> None:
 def bench_loop(seconds: float = 20.0) -> dict:
     """Tick compute, period jitter and deadline misses in realtime with joint impedance moves,
     beside the empty loop's figures measured right after, in the same run."""
-    with EmbeddedServer(clock="realtime") as server:
+    with EmbeddedServer(clock="realtime", extra=server_args()) as server:
         arm = Arm(connect=server.endpoint)
         time.sleep(1.0)
         loop = tick_stats(collect(arm, seconds, _moves))
@@ -81,7 +81,7 @@ def stream_latency(cols: dict[str, np.ndarray], sent: list) -> dict:
 def bench_skills(seconds: float = 10.0) -> dict:
     """Cartesian and variable impedance ticks, stream latency, skill replacement, a stream flood."""
     out: dict = {}
-    with EmbeddedServer(clock="realtime") as server:
+    with EmbeddedServer(clock="realtime", extra=server_args()) as server:
         arm = Arm(connect=server.endpoint)
         time.sleep(0.5)
         out["cartesian_impedance"] = tick_stats(collect(arm, seconds, _cartesian_moves))
@@ -133,7 +133,7 @@ def bench_record(seconds: float = 60.0, baseline_s: float = 20.0, out_dir: str |
 
     folder = Path(out_dir or tempfile.mkdtemp(prefix="vilc-bench-"))
     path = folder / "bench.mcap"
-    with EmbeddedServer(clock="realtime") as server:
+    with EmbeddedServer(clock="realtime", extra=server_args()) as server:
         arm = Arm(connect=server.endpoint)
         time.sleep(1.0)
         without = collect(arm, baseline_s, _hold)
@@ -186,7 +186,7 @@ def bench_model(seconds: float = 20.0) -> dict:
 
     torch.manual_seed(0)
     out: dict = {}
-    with EmbeddedServer(clock="realtime") as server:
+    with EmbeddedServer(clock="realtime", extra=server_args()) as server:
         arm = Arm(connect=server.endpoint)
         time.sleep(1.0)
         T = arm.get_pose()

@@ -170,6 +170,8 @@ def markdown(results: dict) -> str:
         c = results["calibration"]
         rows.append(row("machine calibration (fixed pure-Python / numpy workload, min of runs)",
                         f"{c['python_us']:.0f} / {c['numpy_us']:.0f} µs; load {c['load']}"))
+    if results.get("server_settings"):
+        rows.append(row("server settings (vilc bench --set)", ", ".join(f"`{kv}`" for kv in results["server_settings"])))
     for key, section in SECTIONS[:5]:
         if key in results:
             rows += section(results[key])
