@@ -126,13 +126,13 @@ class ServerConfig:
     history_s: float = 30.0  # telemetry kept for history queries [s]
     # The realtime clock sleeps until shortly before each slot, then spins (yielding) to it. On a VM whose
     # vCPU idles, a wake-up takes hundreds of us even under SCHED_FIFO (a 250 us spin: the empty loop's
-    # period p99 1245 us, quiet), and the first tick after it runs slower (cold core). But the loop must
-    # leave its core idle for part of each period: a SCHED_FIFO thread that holds a core for more than 95 %
-    # of a second is stopped by Linux (6.12+: its fair server) for up to 50 ms, to run the ordinary threads
-    # it starved. A 900 us spin with a 100 us tick: 380 slots lost in 8 s; 500 us: none. min_sleep_us keeps
-    # that idle time when the tick is long (a slower machine, a bigger model).
-    spin_us: float = 500.0  # the longest spin before each slot [us]
-    min_sleep_us: float = 150.0  # the shortest sleep in each period, however long the tick took [us]
+    # period p99 1245 us, quiet), and the first tick after it runs slower (cold core): a long spin. But the
+    # loop must leave its core idle for part of each period: a SCHED_FIFO thread that holds a core for more
+    # than 95 % of a second is stopped by Linux (6.12+: its fair server) for up to 50 ms (once 530 ms), to
+    # run the ordinary threads it starved. Bare clock, 100 us tick, 900 us spin, 8 s: 380 slots lost with
+    # no sleep, none with a 50 us sleep each period; with both cores busy 879, 60 and, with 100 us, 20.
+    spin_us: float = 900.0  # the longest spin before each slot [us]
+    min_sleep_us: float = 100.0  # the shortest sleep in each period, however long the tick took [us]
     max_catch_up_ms: float = 100.0  # realtime clock: held up this long or less, run the lost slots back to back [ms]
     loop_rt_priority: int = 80  # realtime clock: the loop thread's SCHED_FIFO priority, 0 = none (needs CAP_SYS_NICE; else loop_nice)
     loop_nice: int = -10  # scheduling priority of the loop thread without SCHED_FIFO (negative needs CAP_SYS_NICE; skipped if denied)
