@@ -38,9 +38,10 @@ def test_the_loop_keeps_1_khz_with_the_model_in_it():
     assert wall >= 3.9  # realtime: the 4 s trajectory took 4 s
     misses = int(cols["deadline_misses"][-1] - cols["deadline_misses"][0])
     # A sanity bound; `vilc bench model` measures the misses beside the empty loop's. The ticks that catch
-    # up after the machine held the loop up count (1-3 % of them with both cores busy here): a model that
-    # overran its slot would miss nearly every tick. The tick itself must fit its slot with room to spare.
-    assert misses < 0.05 * ticks, f"{misses} deadline misses in {ticks} ticks"
+    # up after the machine held the loop up count: 1-3 % of them with both cores busy here, 4-12 % with
+    # server, client and pytest in one CPU's worth of quota (vilc.tools.throttle --cpus 1.0). A model that
+    # overran its slot would miss nearly every tick; the tick itself must fit its slot with room to spare.
+    assert misses < 0.2 * ticks, f"{misses} deadline misses in {ticks} ticks"
     assert np.percentile(cols["compute_ns"], 99) < 500_000
     assert np.all(cols["model_ns"] > 0)
     assert np.percentile(cols["model_ns"], 50) < 200_000  # sanity only
