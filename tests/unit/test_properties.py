@@ -306,7 +306,9 @@ def test_the_descriptor_strategy_reaches_every_field(cls):
     """A guard on the strategy itself: each field of the request types gets set in some example."""
     seen: set[str] = set()
 
-    @settings(max_examples=80, deadline=None)
+    # derandomized: a fixed sequence of examples (80 random ones once missed one of SimRequest's 8 fields,
+    # body_pose, in a fresh clone's CI), and enough of them to reach every field
+    @settings(max_examples=400, deadline=None, derandomize=True, database=None)
     @given(messages(cls.DESCRIPTOR))
     def collect(msg):
         seen.update(f.name for f, _ in msg.ListFields())
