@@ -21,9 +21,7 @@ them: a simulator stepped at 10x real time would otherwise send 10 000 states a 
 
 from __future__ import annotations
 
-import ctypes
 import gc
-import os
 import logging
 import threading
 import time
@@ -32,6 +30,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from vilc.server.backends.base import Backend, RobotState
+from vilc.server.clock import RealtimeClock, raise_priority, reduce_timer_slack
 from vilc.server.skills.engine import IDLE_ID, Engine
 
 if TYPE_CHECKING:
@@ -44,113 +43,6 @@ log = logging.getLogger("vilc.server.loop")
 FREE_RUN_PUBLISH_NS = 1_000_000
 #: how long a step request waits for the stream messages it names [s]
 STEP_SYNC_TIMEOUT_S = 1.0
-
-
-def raise_priority(nice: int, rt_priority: int = 0) -> tuple[str, str]:
-    """Give the calling (loop) thread precedence over the other threads; returns what was granted
-    (``"fifo"``, ``"nice"`` or ``""``) and a line for the log.
-
-    ``rt_priority`` > 0: ``SCHED_FIFO`` at that priority (1–99; needs root, CAP_SYS_NICE or an
-    ``rtprio`` limit at least that high, and an RT budget in the process's cgroup), as libfranka's own
-    control threads run. A FIFO thread that wakes takes its core at once from any ordinary thread (a
-    sleep's overshoot p99: 119 µs against 3.1 ms at nice -10, on this project's 2-core VM at load 8);
-    the kernel's RT throttling (``sched_rt_runtime_us``) still leaves the core to others for part of
-    every second. Refused, it falls back to ``nice`` < 0 (a larger CFS share); refused again, the
-    thread stays as it is. Without either, a thread that wakes on the loop's core may keep it for a
-    whole scheduler slice (several ms on a 2-core machine).
-    """
-    denied = []
-    if rt_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))  # 0: the calling thread
-            return "fifo", f"loop thread at SCHED_FIFO priority {rt_priority}"
-        except (PermissionError, OSError, AttributeError) as exc:
-            denied.append(f"SCHED_FIFO {rt_priority} ({exc})")
-    if nice < 0:
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-            return "nice", f"loop thread at nice {nice}" + (f" (denied {denied[0]})" if denied else "")
-        except (PermissionError, OSError, AttributeError) as exc:
-            denied.append(f"nice {nice} ({exc})")
-    if not denied:
-        return "", "priority left as is"
-    return "", (f"could not raise the loop's priority: denied {', '.join(denied)}; deadline misses may rise under "
-                "load (run as root, or give the user an rtprio limit of 80: '@realtime - rtprio 99' in /etc/security/limits.conf)")
-
-
-def reduce_timer_slack() -> None:
-    """Ask Linux for 1 ns timer slack (default 50 µs), so sleeps end closer to their deadline."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
-    except (OSError, AttributeError):  # not Linux
-        pass
-
-
-#: the realtime clock's shortest margin between the end of a sleep and the slot (a FIFO sleep's overshoot)
-SLEEP_MARGIN_NS = 100_000
-
-
-class RealtimeClock:
-    """Paces ticks on a fixed grid; counts deadline misses. ``idle``: short work (taking a stream
-    message, tens of µs) done while spinning towards the slot, and once more at the slot: a message
-    that arrived in the last turn of the spin is used by this tick, not the next one (a margin before
-    the slot would hold back every message that lands in it by a whole period — the stream latency's
-    p99)."""
-
-    def __init__(self, period_s: float, spin_us: float, max_catch_up_s: float = 0.0, min_sleep_us: float = 0.0) -> None:
-        self.period_ns = int(round(period_s * 1e9))
-        self.spin_ns = int(spin_us * 1e3)
-        self.min_sleep_ns = int(min_sleep_us * 1e3)
-        self.catch_up_ns = int(max_catch_up_s * 1e9)
-        self.idle: Callable[..., None] | None = None  # idle(at_slot=False)
-        self.slot_ns = 0  # start of the current tick's slot
-        self.caught_up = 0  # ticks run late, back to back, for slots the loop was held up in
-        self.skipped = 0  # slots skipped after being held up longer than the catch-up allows
-
-    def reset(self) -> None:
-        """Start the slot grid again at the next wait (after a pause)."""
-        self.slot_ns = 0
-
-    def wait(self) -> None:
-        """Sleep, then spin, to the next slot of the period grid, calling ``idle`` on each turn of the
-        spin. A slot already past runs at once (``caught_up``) while the loop is no more than the
-        catch-up behind; further behind, the lost slots are skipped (``skipped``)."""
-        now = time.perf_counter_ns()
-        if self.slot_ns == 0:
-            self.slot_ns = now
-            return
-        nxt = self.slot_ns + self.period_ns
-        if now > nxt + self.period_ns:  # a whole slot or more lost
-            if now - nxt <= self.catch_up_ns:
-                self.caught_up += 1
-                if self.idle is not None:
-                    self.idle(True)
-                self.slot_ns = nxt
-                return
-            lost = (now - nxt) // self.period_ns
-            self.skipped += lost
-            nxt += lost * self.period_ns
-        remaining = nxt - now
-        # sleep until the spin, and at least min_sleep whatever the tick took (up to the margin)
-        rest = max(remaining - self.spin_ns, min(self.min_sleep_ns, remaining - SLEEP_MARGIN_NS))
-        if rest > 0:
-            time.sleep(rest * 1e-9)
-        # Spin to the slot: the core stays awake (a tick after a deep sleep runs up to 3x slower on a
-        # VM); each turn yields the GIL to the network threads (measured best of spin styles here).
-        idle = self.idle
-        while time.perf_counter_ns() < nxt:
-            if idle is not None:
-                idle()
-            os.sched_yield()
-        if idle is not None:
-            idle(True)
-        self.slot_ns = nxt
-
-    @property
-    def deadline_ns(self) -> int:
-        """The end of the current slot [ns, perf_counter], 0 before the first."""
-        return self.slot_ns + self.period_ns if self.slot_ns else 0
 
 
 class StepGate:

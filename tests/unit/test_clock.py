@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from vilc.server import loop as loop_mod
-from vilc.server.loop import RealtimeClock
+from vilc.server import clock as clock_mod
+from vilc.server.clock import RealtimeClock
 
 PERIOD_S = 0.001
 
@@ -35,8 +35,8 @@ class FakeTime:
 @pytest.fixture
 def fake(monkeypatch) -> FakeTime:
     t = FakeTime()
-    monkeypatch.setattr(loop_mod, "time", t)
-    monkeypatch.setattr(loop_mod.os, "sched_yield", lambda: None)
+    monkeypatch.setattr(clock_mod, "time", t)
+    monkeypatch.setattr(clock_mod.os, "sched_yield", lambda: None)
     return t
 
 
