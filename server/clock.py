@@ -14,6 +14,10 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from vilc.server.config import ServerConfig
 
 
 def raise_priority(nice: int, rt_priority: int = 0) -> tuple[str, str]:
@@ -78,6 +82,11 @@ class RealtimeClock:
         self.caught_up = 0  # ticks run late, back to back, for slots the loop was held up in
         self.skipped = 0  # slots skipped after being held up longer than the catch-up allows
 
+    @classmethod
+    def from_config(cls, config: ServerConfig) -> RealtimeClock:
+        """The clock of ``config``'s tick, spin, shortest sleep and catch-up."""
+        return cls(config.tick_s, config.spin_us, config.max_catch_up_ms * 1e-3, config.min_sleep_us)
+
     def reset(self) -> None:
         """Start the slot grid again at the next wait (after a pause)."""
         self.slot_ns = 0
@@ -121,3 +130,38 @@ class RealtimeClock:
     def deadline_ns(self) -> int:
         """The end of the current slot [ns, perf_counter], 0 before the first."""
         return self.slot_ns + self.period_ns if self.slot_ns else 0
+
+
+def empty_loop_benchmark(seconds: float, config: ServerConfig) -> dict[str, Any]:
+    """The same realtime clock with no work, at the loop thread's priority and spin (``config``'s):
+    this machine's own pacing limit, for ``vilc bench``.
+
+    Returns period statistics [us], deadline misses (a tick whose slot started late by more than a
+    period, or that ended after its slot) over ``seconds``, and the priority granted.
+    """
+    import numpy as np
+
+    reduce_timer_slack()
+    priority, _ = raise_priority(config.loop_nice, config.loop_rt_priority)
+    period_s = config.tick_s
+    clock = RealtimeClock.from_config(config)
+    n = int(seconds / period_s)
+    starts = np.zeros(n, dtype=np.int64)
+    misses = 0
+    for i in range(n):
+        clock.wait()
+        starts[i] = time.perf_counter_ns()
+        if starts[i] > clock.deadline_ns:
+            misses += 1
+    periods = np.diff(starts) / 1e3
+    return {
+        "ticks": n,
+        "seconds": seconds,
+        "period_us": {"p50": float(np.percentile(periods, 50)), "p99": float(np.percentile(periods, 99)),
+                      "max": float(periods.max())},
+        "period_jitter_p99_us": float(np.percentile(np.abs(periods - period_s * 1e6), 99)),
+        "deadline_misses": misses + clock.skipped,
+        "caught_up_slots": clock.caught_up,
+        "skipped_slots": clock.skipped,
+        "priority": priority or "ordinary",
+    }

@@ -29,6 +29,7 @@ from vilc.server.backends.registry import make_backend
 from vilc.server.config import ServerConfig
 from vilc.server.errors import ConfigError, Refusal
 from vilc.server.lease import Holder, Lease
+from vilc.server.clock import RealtimeClock
 from vilc.server.loop import FREE_RUN_PUBLISH_NS, Loop
 from vilc.server.provenance import git_revision, package_version
 from vilc.server.robot_ops import RobotOps
@@ -76,10 +77,9 @@ class Server:
         self.engine = Engine(self.desc, self.model, config, self.telemetry, self._publish_status)
         backend = self.backend
         busy = (lambda: backend.wrench_active) if isinstance(backend, SimulatorBackend) else (lambda: False)
-        self.loop = Loop(self.backend, self.engine, config.clock, config.tick_s, config.spin_us, config.step_lease_s,
-                         notify=self._notify, busy=busy, nice=config.loop_nice,
-                         rt_priority=config.loop_rt_priority, max_catch_up_s=config.max_catch_up_ms * 1e-3,
-                         min_sleep_us=config.min_sleep_us)
+        self.loop = Loop(self.backend, self.engine, config.clock, RealtimeClock.from_config(config),
+                         config.step_lease_s, notify=self._notify, busy=busy, nice=config.loop_nice,
+                         rt_priority=config.loop_rt_priority)
         self.lease = Lease(config.robot, self._on_lease_change, config.lease.token_grace_s)
         self.robot_ops = RobotOps(self.backend, self.engine, self.loop, self.lease, config, self.desc)
         self.sim_ops = SimOps(self.backend, self.engine, self.loop, self.telemetry, self.lease, config, self.desc)
@@ -361,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display
     args = parse_args(argv)
     if args.benchmark_empty_loop:
-        from vilc.server.loop import empty_loop_benchmark
+        from vilc.server.clock import empty_loop_benchmark
 
         print(json.dumps(empty_loop_benchmark(args.benchmark_empty_loop, config_from_args(args))))
         return 0

@@ -1,13 +1,8 @@
 """The 1 kHz run loop and its clocks.
 
-``realtime``: each tick starts on a 1 ms grid of the monotonic clock — sleep (releasing the GIL
-for the network threads) until shortly before the slot, then spin to it. A tick that ends after
-its slot is a deadline miss. A loop held up (the machine stalled it: a VM's vCPU descheduled, a
-thread preempted while it held the GIL) runs the slots it lost back to back, so that simulated
-time keeps to wall time and a 4 s trajectory takes 4 s; each of those ticks ends after its
-deadline and counts as a miss. Held up longer than ``max_catch_up_ms`` (a debugger, a suspended
-laptop) it skips the lost slots instead, counted apart. The only mode on a real robot, whose
-``read`` blocks on its own cycle (the backend then paces itself, and the robot's own clock runs on).
+``realtime``: each tick starts on a 1 ms grid of the monotonic clock (:mod:`vilc.server.clock`:
+its sleep, spin and catch-up). The only mode on a real robot, whose ``read`` blocks on its own cycle
+(the backend then paces itself, and the robot's own clock runs on).
 
 ``lockstep`` (simulation): simulated time advances as fast as the machine allows while a skill
 runs or a simulated wrench acts; while the arm only idles it is paced like realtime (no CPU is
@@ -27,14 +22,13 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from vilc.server.backends.base import Backend, RobotState
 from vilc.server.clock import RealtimeClock, raise_priority, reduce_timer_slack
 from vilc.server.skills.engine import IDLE_ID, Engine
 
 if TYPE_CHECKING:
-    from vilc.server.config import ServerConfig
     import numpy as np
 
 log = logging.getLogger("vilc.server.loop")
@@ -133,13 +127,12 @@ class StepGate:
 class Loop:
     """Drives a backend and the engine at the configured clock."""
 
-    def __init__(self, backend: Backend, engine: Engine, clock: str, period_s: float, spin_us: float,
+    def __init__(self, backend: Backend, engine: Engine, clock: str, realtime: RealtimeClock,
                  step_lease_s: float, notify: Callable[[], None], busy: Callable[[], bool] = lambda: False,
-                 nice: int = 0, rt_priority: int = 0, max_catch_up_s: float = 0.0, min_sleep_us: float = 0.0) -> None:
-        """``spin_us`` [us]: the realtime clock's longest spin before each slot, ``min_sleep_us`` [us] its
-        shortest sleep in each period, however long the tick took; ``max_catch_up_s``: how far behind
-        it runs lost slots back to back rather than skip them; ``rt_priority``, ``nice``: the loop
-        thread's (:func:`raise_priority`; the lockstep clock, which has no deadline, takes the nice only)."""
+                 nice: int = 0, rt_priority: int = 0) -> None:
+        """``realtime``: the clock of the realtime mode (:meth:`RealtimeClock.from_config`); ``rt_priority``,
+        ``nice``: the loop thread's (:func:`raise_priority`; the lockstep clock, which has no deadline,
+        takes the nice only)."""
         self.backend = backend
         self.engine = engine
         # lockstep: nice only (about 12 % more simulated time per wall second against the client's
@@ -148,9 +141,9 @@ class Loop:
         self.rt_priority = rt_priority if clock == "realtime" else 0
         self.priority = ""  # what raise_priority granted: "fifo", "nice" or ""
         self.clock_mode = clock
-        self.clock = RealtimeClock(period_s, spin_us, max_catch_up_s, min_sleep_us)
+        self.clock = realtime
         # lockstep while idle: paced for the state stream, by sleeping (no spin: nothing is waiting on it)
-        self.idle_clock = RealtimeClock(period_s, 0.0)
+        self.idle_clock = RealtimeClock(realtime.period_ns * 1e-9, 0.0)
         self.gate = StepGate(step_lease_s, engine.inbox.seen)
         self.notify = notify
         self.busy = busy
@@ -263,44 +256,9 @@ class Loop:
         engine = self.engine
         now = time.perf_counter_ns()
         engine.record.backend_ns = now - self._wait_end if self._wait_end else 0
-        deadline = self.clock.deadline_ns if self.clock.slot_ns else 0
+        deadline = self.clock.deadline_ns
         tau = engine.tick(state)
         if deadline and time.perf_counter_ns() > deadline:
             engine.record.deadline_misses += 1
         self.state = state
         return tau
-
-
-def empty_loop_benchmark(seconds: float, config: ServerConfig) -> dict[str, Any]:
-    """The same realtime clock with no work, at the loop thread's priority and spin (``config``'s):
-    this machine's own pacing limit, for ``vilc bench``.
-
-    Returns period statistics [us], deadline misses (a tick whose slot started late by more than a
-    period, or that ended after its slot) over ``seconds``, and the priority granted.
-    """
-    import numpy as np
-
-    reduce_timer_slack()
-    priority, _ = raise_priority(config.loop_nice, config.loop_rt_priority)
-    period_s = config.tick_s
-    clock = RealtimeClock(period_s, config.spin_us, config.max_catch_up_ms * 1e-3, config.min_sleep_us)
-    n = int(seconds / period_s)
-    starts = np.zeros(n, dtype=np.int64)
-    misses = 0
-    for i in range(n):
-        clock.wait()
-        starts[i] = time.perf_counter_ns()
-        if starts[i] > clock.deadline_ns:
-            misses += 1
-    periods = np.diff(starts) / 1e3
-    return {
-        "ticks": n,
-        "seconds": seconds,
-        "period_us": {"p50": float(np.percentile(periods, 50)), "p99": float(np.percentile(periods, 99)),
-                      "max": float(periods.max())},
-        "period_jitter_p99_us": float(np.percentile(np.abs(periods - period_s * 1e6), 99)),
-        "deadline_misses": misses + clock.skipped,
-        "caught_up_slots": clock.caught_up,
-        "skipped_slots": clock.skipped,
-        "priority": priority or "ordinary",
-    }
