@@ -73,10 +73,14 @@ class ImpedanceStream(_Stream):
     """Targets for a pose-stream skill under variable Cartesian impedance."""
 
     def send(self, pose: poses.PoseLike | None = None, *, stiffness: npt.ArrayLike | None = None,
-             damping: npt.ArrayLike | None = None, twist: npt.ArrayLike | None = None) -> int:
+             damping: npt.ArrayLike | None = None, twist: npt.ArrayLike | None = None,
+             pose_offset: npt.ArrayLike | None = None) -> int:
         """Send a desired pose (4x4 or (position, quaternion)), and/or stiffness (6 or 6x6), damping,
-        twist (6). Returns the message's sequence number. Non-blocking."""
-        msg = stream_pb2.StreamTarget(stiffness=_flat(stiffness), damping=_flat(damping), twist=_flat(twist))
+        twist (6), and a ``pose_offset`` [m] (3,) on the running skill's desired position (a variable
+        playback: VICES's offset, kept until the next one, at most ``limits.MAX_POSE_OFFSET_M`` per axis).
+        Returns the message's sequence number. Non-blocking."""
+        msg = stream_pb2.StreamTarget(stiffness=_flat(stiffness), damping=_flat(damping), twist=_flat(twist),
+                                      pose_offset=_flat(pose_offset))
         if pose is not None:
             msg.pose.CopyFrom(poses.to_proto(pose))
         return self._send(msg)

@@ -76,6 +76,9 @@ MAX_GRIPPER_FORCE = 140.0
 #: any stiffness, damping or inertia value [N/m, Nm/rad, Ns/m, Nms/rad, kg]: far above every safety bound
 #: (which clips what passes), so that only absurd numbers are refused
 MAX_IMPEDANCE = 1e6
+#: a pose offset on a running playback's desired position, per axis [m] (VICES's offset: a press of a
+#: few cm of stiffness travel, never a new trajectory)
+MAX_POSE_OFFSET_M = 0.05
 #: a recorded trajectory's sample rate [Hz]
 MAX_RATE_HZ = 10_000.0
 #: a rendered picture's side [pixels]

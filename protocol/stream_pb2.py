@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from vilc.protocol import common_pb2 as vilc_dot_protocol_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1avilc/protocol/stream.proto\x12\x04vilc\x1a\x1avilc/protocol/common.proto\"\xdb\x01\n\x0cStreamTarget\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\x10\n\x08skill_id\x18\x02 \x01(\r\x12\x0e\n\x06sender\x18\x03 \x01(\x06\x12\x0b\n\x03seq\x18\x04 \x01(\x06\x12\x11\n\tsent_time\x18\x05 \x01(\x01\x12\x18\n\x04pose\x18\x06 \x01(\x0b\x32\n.vilc.Pose\x12\r\n\x05twist\x18\x07 \x03(\x01\x12\t\n\x01q\x18\x08 \x03(\x01\x12\n\n\x02\x64q\x18\t \x03(\x01\x12\x11\n\tstiffness\x18\n \x03(\x01\x12\x0f\n\x07\x64\x61mping\x18\x0b \x03(\x01\x12\x0b\n\x03tau\x18\x0c \x03(\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1avilc/protocol/stream.proto\x12\x04vilc\x1a\x1avilc/protocol/common.proto\"\xf0\x01\n\x0cStreamTarget\x12\x18\n\x10protocol_version\x18\x01 \x01(\r\x12\x10\n\x08skill_id\x18\x02 \x01(\r\x12\x0e\n\x06sender\x18\x03 \x01(\x06\x12\x0b\n\x03seq\x18\x04 \x01(\x06\x12\x11\n\tsent_time\x18\x05 \x01(\x01\x12\x18\n\x04pose\x18\x06 \x01(\x0b\x32\n.vilc.Pose\x12\r\n\x05twist\x18\x07 \x03(\x01\x12\t\n\x01q\x18\x08 \x03(\x01\x12\n\n\x02\x64q\x18\t \x03(\x01\x12\x11\n\tstiffness\x18\n \x03(\x01\x12\x0f\n\x07\x64\x61mping\x18\x0b \x03(\x01\x12\x0b\n\x03tau\x18\x0c \x03(\x01\x12\x13\n\x0bpose_offset\x18\r \x03(\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,5 +33,5 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'vilc.protocol.stream_pb2', 
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_STREAMTARGET']._serialized_start=65
-  _globals['_STREAMTARGET']._serialized_end=284
+  _globals['_STREAMTARGET']._serialized_end=305
 # @@protoc_insertion_point(module_scope)

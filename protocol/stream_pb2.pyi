@@ -8,7 +8,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class StreamTarget(_message.Message):
-    __slots__ = ("protocol_version", "skill_id", "sender", "seq", "sent_time", "pose", "twist", "q", "dq", "stiffness", "damping", "tau")
+    __slots__ = ("protocol_version", "skill_id", "sender", "seq", "sent_time", "pose", "twist", "q", "dq", "stiffness", "damping", "tau", "pose_offset")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     SKILL_ID_FIELD_NUMBER: _ClassVar[int]
     SENDER_FIELD_NUMBER: _ClassVar[int]
@@ -21,6 +21,7 @@ class StreamTarget(_message.Message):
     STIFFNESS_FIELD_NUMBER: _ClassVar[int]
     DAMPING_FIELD_NUMBER: _ClassVar[int]
     TAU_FIELD_NUMBER: _ClassVar[int]
+    POSE_OFFSET_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     skill_id: int
     sender: int
@@ -33,4 +34,5 @@ class StreamTarget(_message.Message):
     stiffness: _containers.RepeatedScalarFieldContainer[float]
     damping: _containers.RepeatedScalarFieldContainer[float]
     tau: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, protocol_version: _Optional[int] = ..., skill_id: _Optional[int] = ..., sender: _Optional[int] = ..., seq: _Optional[int] = ..., sent_time: _Optional[float] = ..., pose: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., twist: _Optional[_Iterable[float]] = ..., q: _Optional[_Iterable[float]] = ..., dq: _Optional[_Iterable[float]] = ..., stiffness: _Optional[_Iterable[float]] = ..., damping: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ...) -> None: ...
+    pose_offset: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, protocol_version: _Optional[int] = ..., skill_id: _Optional[int] = ..., sender: _Optional[int] = ..., seq: _Optional[int] = ..., sent_time: _Optional[float] = ..., pose: _Optional[_Union[_common_pb2.Pose, _Mapping]] = ..., twist: _Optional[_Iterable[float]] = ..., q: _Optional[_Iterable[float]] = ..., dq: _Optional[_Iterable[float]] = ..., stiffness: _Optional[_Iterable[float]] = ..., damping: _Optional[_Iterable[float]] = ..., tau: _Optional[_Iterable[float]] = ..., pose_offset: _Optional[_Iterable[float]] = ...) -> None: ...

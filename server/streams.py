@@ -30,15 +30,15 @@ from vilc.server.skills import validate as v
 from vilc.server.skills.base import StreamSample
 from vilc.server.skills.engine import IDLE_ID, Inbox, Skill
 
-FIELDS = ("pose", "twist", "q", "dq", "stiffness", "damping", "tau")
+FIELDS = ("pose", "twist", "q", "dq", "stiffness", "damping", "tau", "pose_offset")
 
 
 def present_fields(msg: stream_pb2.StreamTarget) -> list[str]:
-    """The StreamTarget fields a message sets (``pose``, ``twist``, ``q``, ``dq``, ``stiffness``, ``damping``, ``tau``)."""
+    """The StreamTarget fields a message sets (of :data:`FIELDS`)."""
     out = []
     if msg.HasField("pose"):
         out.append("pose")
-    for name in ("twist", "q", "dq", "stiffness", "damping", "tau"):
+    for name in FIELDS[1:]:
         if len(getattr(msg, name)):
             out.append(name)
     return out
@@ -124,7 +124,7 @@ def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, desc: RobotDescription
         raise Refusal("skill_id", f"skill {msg.skill_id} is not running (skill {skill.id} '{skill.name}' is)")
     fields = present_fields(msg)
     if not fields:
-        raise Refusal("", "the message carries no target (pose, twist, q, dq, stiffness, damping or tau)")
+        raise Refusal("", "the message carries no target (pose, twist, q, dq, stiffness, damping, tau or pose_offset)")
     accepted = skill.spec.stream_fields
     for f in fields:
         if f not in accepted:
@@ -162,6 +162,9 @@ def to_sample(msg: stream_pb2.StreamTarget, skill: Skill, desc: RobotDescription
         s.stiffness_diagonal = s.stiffness_diagonal and diag
     if "tau" in fields:
         s.tau = v.joint_torques("tau", msg.tau, desc)
+    if "pose_offset" in fields:
+        s.pose_offset = v.vector("pose_offset", msg.pose_offset, 3, lower=-limits.MAX_POSE_OFFSET_M,
+                                 upper=limits.MAX_POSE_OFFSET_M)
     if gate is not None and s.position is not None and s.rotation is not None:  # a pose: both or neither
         gate.accepted(skill.id, s.position, s.rotation)
     return s

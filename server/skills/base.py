@@ -43,6 +43,7 @@ class StreamSample:
     damping: np.ndarray | None = None  # (6, 6)
     stiffness_diagonal: bool = True
     tau: np.ndarray | None = None
+    pose_offset: np.ndarray | None = None  # [m] (3,), on the desired position
     used: bool = False  # set by the first tick that reads it
 
 

@@ -54,6 +54,8 @@ def samples() -> dict[str, object]:
             detail="|fz| = 15.2", start_seq=100, end_seq=2100, time=2.1)),
         "stream": stream_pb2.StreamTarget(skill_id=3, sender=0x1234ABCD, seq=42, sent_time=1.5e9, pose=pose,
                                           stiffness=[500, 500, 500, 30, 30, 30]),
+        "stream_offset": stream_pb2.StreamTarget(skill_id=3, sender=0x1234ABCD, seq=43, sent_time=1.5e9,
+                                                 stiffness=[2400, 2400, 600, 30, 30, 30], pose_offset=[0.0, 0.0, -0.03]),
         "history_request": state_pb2.HistoryRequest(seconds=10.0),
         "sim_step": sim_pb2.SimRequest(step=sim_pb2.Step(ticks=10, sync=[sim_pb2.StreamSync(sender=5, seq=9)])),
         "sim_wrench": sim_pb2.SimRequest(apply_wrench=sim_pb2.ApplyWrench(wrench=[0, 0, -10, 0, 0, 0], frame="ee",
@@ -71,6 +73,14 @@ def samples() -> dict[str, object]:
             layers=[model_pb2.DenseLayer(in_features=1, out_features=2, weight=[0.5, -0.5], bias=[0.0, 0.1],
                                          activation=model_pb2.ACTIVATION_SIGMOID)], k_min=0.1, k_max=1500.0,
             content_hash="00"),
+        "model_residual": model_pb2.ImpedanceModel(
+            name="tiny+rl", k_min=0.0, k_max=1500.0, content_hash="00",
+            residual=model_pb2.ResidualPolicy(
+                input_mean=[0.5] * 19, input_std=[0.1] * 19, input_clip=5.0, action_clip=1.0, log_range=1.0986,
+                phase_duration_s=6.49, offset_range=[0.0, 0.0, 0.05],
+                layers=[model_pb2.DenseLayer(in_features=19, out_features=6, weight=[0.0] * 114,
+                                             bias=[0.1, 0.0, -0.1, 0.0, 0.0, -0.5],
+                                             activation=model_pb2.ACTIVATION_IDENTITY)])),
     }
 
 

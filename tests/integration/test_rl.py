@@ -78,7 +78,7 @@ def test_reward_and_success_come_from_the_server_and_the_simulator(env):
         t0 = max(0.0, (run.tick - 1) * env.arm.info.tick_s)
         obs, r, term, _, info = env.step(np.array([-1.0, -1.0, -1.0]))
         cols = env.arm.history(since_seq=seq0 + 1, until_seq=env.arm.state.seq)
-        r_ref, dev, force = step_reward(cols, t0, env.arm.info.tick_s, env.task_cfg.transport_s, w, peaks)
+        r_ref, dev, force = step_reward(cols, run, t0, w, peaks)
         peaks = (max(peaks[0], dev), max(peaks[1], force))
         total += r
         assert r == pytest.approx(r_ref, abs=1e-12)
@@ -135,6 +135,56 @@ def test_policy_in_the_server_loop_equals_the_reference(env):
     np.testing.assert_allclose(k[use], k_ref[use], rtol=1e-6)
     assert np.ptp(k[use][:, 0]) > 100  # it varies along the episode
     assert m["model_p99_us"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_pose_offset_presses_gently_but_cannot_hide_a_deviation(env):
+    """The pose offset (VICES's other half): a hand-written press with it seats the brick at about the
+    press fit's 18 N, where no constant stiffness that seats it presses under 40 N; and the corridor
+    is measured from the planned path, so an offset that moves the target out of it is a deviation,
+    although the arm follows its target closely."""
+    with pytest.raises(ValueError, match="offset_m"):
+        DuploInsertEnv(offset_m=(0.0, 0.0, 0.06))  # refused before any server starts
+    env._end_run()
+    m = T.run_episode(env.scene, SEED, ("schedule", T.HandSchedule(press_offset=True)))
+    assert m["success"] and m["peak_force_n"] < 19.5 and m["deviation_m"] < env.task_cfg.corridor_m
+    run = T.Run(env.scene, env.scene.episode(SEED), ("stream", 2000.0))
+    while not run.done:
+        run.advance([2000.0] * 3, [0.02, 0.0, 0.0])
+    m = run.finish()
+    r = env.arm.skill_result(run.skill)
+    cols = env.arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)
+    followed = np.abs(cols["O_T_EE"][:, 12] - cols["O_T_EE_d"][:, 12])  # against the moved target
+    assert m["deviation_m"] > 0.015 and not m["success"]
+    assert np.median(followed[: len(followed) // 3]) < m["deviation_m"] - 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_an_environment_on_a_server_reached_through_its_router_repeats_the_local_episode(env, tmp_path):
+    """Scale-out across hosts: the simulator server is a network service, so an environment can use one
+    behind its router (mutual TLS, the lab's certificates, a commander's lease) — and a seeded episode
+    there is the one this host's environment runs, bit for bit."""
+    from vilc.tools import certs
+    from vilc.tools.embedded import EmbeddedServer, free_port
+
+    certs.make_server(tmp_path, ["127.0.0.1"])
+    certs.make_client(tmp_path, "commander", "alice")
+    tls = f"tls/127.0.0.1:{free_port()}"
+    acts = np.random.default_rng(2).uniform(-1, 1, (30, 3))
+    with EmbeddedServer(scene="duplo", extra=["--router", "--tls-dir", str(tmp_path / "server"), "--listen", tls,
+                                              "--set", "step_lease_s=3600"]):
+        remote = DuploInsertEnv(connect=tls, tls=str(tmp_path / "commander-alice"))
+        try:
+            it = iter(acts)
+            far = _episode(remote, SEED, lambda o: next(it), max_steps=30)
+        finally:
+            remote.close()
+    it = iter(acts)
+    near = _episode(env, SEED, lambda o: next(it), max_steps=30)
+    np.testing.assert_array_equal(far["obs"], near["obs"])
+    np.testing.assert_array_equal(far["r"], near["r"])
 
 
 class _Seeds(gym.Wrapper):

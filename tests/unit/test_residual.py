@@ -92,12 +92,13 @@ def test_residual_changed_after_export_fails_the_hash():
     assert exc.value.field == "model.content_hash"
 
 
-def _box_env():
+def box_env(actions: int = 3):
+    """A one-step environment with the task's observation and an action of ``actions`` (for PPO's shapes)."""
     import gymnasium as gym
 
     class Box(gym.Env):
         observation_space = gym.spaces.Box(-np.inf, np.inf, (19,), np.float32)
-        action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (actions,), np.float32)
 
         def reset(self, *, seed=None, options=None):
             return np.zeros(19, np.float32), {}
@@ -115,7 +116,7 @@ def test_exported_ppo_policy_equals_the_library_on_recorded_inputs():
     import torch
     from vilc.tools.rl import policy as RLP
 
-    model = RLP.make_ppo(_box_env(), seed=1)
+    model = RLP.make_ppo(box_env(), seed=1)
     with torch.no_grad():  # away from the zero start, so the comparison sees every layer
         for p in model.policy.parameters():
             p.add_(torch.randn_like(p) * 0.3)
@@ -139,7 +140,7 @@ def test_the_residuals_masked_inputs_reach_neither_the_library_nor_the_export():
     import torch
     from vilc.tools.rl import policy as RLP
 
-    model = RLP.make_ppo(_box_env(), seed=2)
+    model = RLP.make_ppo(box_env(), seed=2)
     with torch.no_grad():
         for p in model.policy.parameters():
             p.add_(torch.randn_like(p) * 0.3)

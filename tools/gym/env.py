@@ -4,9 +4,10 @@ environment over the ordinary client.
 * **Server.** It starts a lockstep simulator (``vilc-server --scene duplo``) or connects to one
   (``connect=``), and holds its clock: each ``step`` advances exactly ``1000 / rate_hz`` ticks.
 * **Action** (after VICES, Martín-Martín et al. 2019): the translational stiffness, as a residual on
-  the imitation model, ``K = K_imitation(x) * exp(log_range * a)``, ``a`` in [-1, 1]^3, at ``rate_hz``
-  (20–100 Hz), streamed into a running pose-playback skill — the server's safety layer and Theorem 1's
-  guard act on it as on any stream.
+  the imitation model, ``K = K_imitation(x) * exp(log_range * a[:3])``, and, on the axes where
+  ``offset_m`` is not zero, a pose offset ``offset_m * a[3:]`` [m] on the playback's desired position;
+  ``a`` in [-1, 1]^(3 + offset axes), at ``rate_hz`` (20–100 Hz), streamed into a running
+  pose-playback skill — the server's safety layer and Theorem 1's guard act on it as on any stream.
 * **Observation**: the thesis's 18 features (:func:`vilc.protocol.geometry.impedance_features`) and the
   phase (the skill's time over its duration), float32 (19,).
 * **Reward**, from the server's telemetry of the step's ticks and the simulator's body poses: minus
@@ -37,6 +38,7 @@ from vilc.client.stream import ImpedanceStream
 from vilc.gym import models
 from vilc.gym import task as T
 from vilc.protocol import geometry, model_pb2
+from vilc.protocol.limits import MAX_POSE_OFFSET_M
 
 LOG_RANGE = math.log(3.0)  # the residual scales the imitation's stiffness by 1/3 .. 3
 
@@ -77,17 +79,17 @@ class RewardWeights:
                 - self.wall_penalty * m["wall"])
 
 
-def step_reward(cols: dict, t0: float, tick_s: float, transport_s: float, w: RewardWeights,
+def step_reward(cols: dict, run: T.Run, t0: float, w: RewardWeights,
                 peaks: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float, float]:
-    """(reward, peak deviation [m], peak force [N]) of one step's telemetry (server history columns);
-    ``t0``: the skill time of its first row [s]; ``peaks``: the episode's (deviation, force) peaks
-    before this step. Deviation counts during the transport, force after; the step pays for how much
-    it raised the peaks."""
+    """(reward, peak deviation [m], peak force [N]) of one step of ``run``, from its telemetry (server
+    history columns); ``t0``: the skill time of its first row [s]; ``peaks``: the episode's
+    (deviation, force) peaks before this step. Deviation (from the planned path) counts during the
+    transport, force after; the step pays for how much it raised the peaks."""
     if cols["seq"].size == 0:
         return 0.0, 0.0, 0.0
-    t = t0 + (cols["seq"] - cols["seq"][0]) * tick_s
-    transport = t < transport_s
-    dev = float(T.deviation(cols)[transport].max()) if transport.any() else 0.0
+    t = t0 + (cols["seq"] - cols["seq"][0]) * run.scene.arm.info.tick_s
+    transport = t < run.scene.cfg.transport_s
+    dev = float(run.deviation(cols, t)[transport].max()) if transport.any() else 0.0
     force = float(T.contact_force(cols)[~transport].max()) if (~transport).any() else 0.0
     r = w.cost(*peaks) - w.cost(max(peaks[0], dev), max(peaks[1], force))
     return r, dev, force
@@ -99,14 +101,19 @@ class DuploInsertEnv(gym.Env):
     def __init__(self, connect: str | None = None, *, task: T.TaskConfig = T.TaskConfig(), rate_hz: float = 20.0,
                  imitation: model_pb2.ImpedanceModel | None = None, log_range: float = LOG_RANGE,
                  weights: RewardWeights = RewardWeights(), server_log: str | None = None,
-                 episode_seconds: float | None = None, robot: str = "panda", tls: str | None = None) -> None:
+                 episode_seconds: float | None = None, robot: str = "panda", tls: str | None = None,
+                 offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         if not 20.0 <= rate_hz <= 100.0:
             raise ValueError(f"rate_hz {rate_hz}: the policy runs at 20..100 Hz")
+        self.offset_m = np.asarray(offset_m, float)
+        if self.offset_m.shape != (3,) or not np.all((self.offset_m >= 0) & (self.offset_m <= MAX_POSE_OFFSET_M)):
+            raise ValueError(f"offset_m {offset_m}: three ranges [m] in [0, {MAX_POSE_OFFSET_M}] (0: no offset on that axis)")
+        self.offset_axes = np.flatnonzero(self.offset_m > 0)
         self.task_cfg, self.rate_hz, self.log_range, self.weights = task, rate_hz, log_range, weights
         self.imitation = imitation if imitation is not None else models.constant_model()
         self.episode_seconds = episode_seconds  # a real arm: how long one episode streams
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (19,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (3 + self.offset_axes.size,), np.float32)
         self._server = None
         if connect is None:
             from vilc.tools.embedded import EmbeddedServer
@@ -147,25 +154,28 @@ class DuploInsertEnv(gym.Env):
         return obs, {"episode_seed": ep_seed}
 
     def step(self, action):
-        a = np.clip(np.asarray(action, float).reshape(3), -1.0, 1.0)
+        a = np.clip(np.asarray(action, float).reshape(self.action_space.shape), -1.0, 1.0)
         obs = self._obs()
-        k = self._stiffness(obs, a)
+        k = self._stiffness(obs, a[:3])
         self._k = k
+        offset = None
+        if self.offset_axes.size:
+            offset = np.zeros(3)
+            offset[self.offset_axes] = self.offset_m[self.offset_axes] * a[3:]
         if self.simulated:
             t0 = max(0.0, (self.run.tick - 1) * self.arm.info.tick_s)
-            cols = self.run.advance(k)
-            r, dev, force = step_reward(cols, t0, self.arm.info.tick_s, self.task_cfg.transport_s, self.weights,
-                                        self._peaks)
+            cols = self.run.advance(k, offset)
+            r, dev, force = step_reward(cols, self.run, t0, self.weights, self._peaks)
             self._peaks = (max(self._peaks[0], dev), max(self._peaks[1], force))
             terminated = self.run.done
-            info = {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy()}
+            info = {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy(), "pose_offset": offset}
             if terminated:
                 m = self.run.finish()
                 info["metrics"] = m
                 r += self.weights.terminal(m)
                 self.run = None
         else:
-            r, terminated, info = self._step_real(k)
+            r, terminated, info = self._step_real(k, offset)
         self._return += r
         return self._obs() if not terminated else obs, float(r), bool(terminated), False, info
 
@@ -223,10 +233,10 @@ class DuploInsertEnv(gym.Env):
         self._next = self._t_real
         self._seq = self.arm.state.seq
 
-    def _step_real(self, k: np.ndarray):
+    def _step_real(self, k: np.ndarray, offset: np.ndarray | None):
         from vilc.gym.task import ROTATIONAL
 
-        self._real.send(self.home, stiffness=[*k, *ROTATIONAL])
+        self._real.send(self.home, stiffness=[*k, *ROTATIONAL], pose_offset=offset)
         self._next += 1.0 / self.rate_hz
         time.sleep(max(0.0, self._next - time.monotonic()))
         seq = self.arm.state.seq
@@ -244,7 +254,7 @@ class DuploInsertEnv(gym.Env):
         if done:
             self._real.close()
             self._real = None
-        return r, done, {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy()}
+        return r, done, {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy(), "pose_offset": offset}
 
 
 def make_vector(n: int, **kw) -> gym.vector.AsyncVectorEnv:

@@ -45,7 +45,7 @@ def imitation_stiffness(model: model_pb2.ImpedanceModel, features: np.ndarray) -
 
 
 def residual_action(res: model_pb2.ResidualPolicy, obs: np.ndarray) -> np.ndarray:
-    """The residual's clipped action (..., 3) for observations (..., 19)."""
+    """The residual's clipped action (..., 3), or (..., 6) with a pose offset, for observations (..., 19)."""
     z = (np.asarray(obs, float) - np.asarray(res.input_mean)) / np.asarray(res.input_std)
     if res.input_clip > 0:
         z = np.clip(z, -res.input_clip, res.input_clip)
@@ -58,8 +58,17 @@ def stiffness(model: model_pb2.ImpedanceModel, obs: np.ndarray) -> np.ndarray:
     obs = np.asarray(obs, float)
     k = imitation_stiffness(model, obs[..., :18])
     if model.HasField("residual"):
-        k = k * np.exp(model.residual.log_range * residual_action(model.residual, obs))
+        k = k * np.exp(model.residual.log_range * residual_action(model.residual, obs)[..., :3])
     return k
+
+
+def pose_offset(model: model_pb2.ImpedanceModel, obs: np.ndarray) -> np.ndarray:
+    """The pose offset (..., 3) [m] the server's tick adds to the desired position for observations
+    (..., 19): zero without a residual or without its ``offset_range``."""
+    obs = np.asarray(obs, float)
+    if not (model.HasField("residual") and len(model.residual.offset_range)):
+        return np.zeros((*obs.shape[:-1], 3))
+    return np.asarray(model.residual.offset_range) * residual_action(model.residual, obs)[..., 3:]
 
 
 def constant_model(k: float = THESIS_K, k_max: float = 1500.0, name: str = "constant") -> model_pb2.ImpedanceModel:

@@ -10,7 +10,8 @@ push during transport and a corridor of virtual walls — seeded, so one seed is
 * **Push.** A lateral push of random size, sign and time during the transport (``push_n`` for
   ``push_s``), across the corridor.
 * **Corridor.** The transport runs along y at the planned x, and the brick must stay within
-  ``corridor_m`` of it (judged from the telemetry: the measured against the desired position). A soft
+  ``corridor_m`` of it (judged from the telemetry's measured position against the planned path, not
+  against the desired one, which a pose offset moves). A soft
   arm is pushed out of it, a stiff one stays inside. Virtual walls (the server's termination) stand at
   ``walls_m``, further out: a very soft arm that reaches them ends the skill (the arm holds) — a
   failure whose deviation counts only up to the wall. The walls are not the corridor itself because a
@@ -23,7 +24,6 @@ from what a controller reports.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -31,6 +31,7 @@ import pinocchio as pin
 from vilc.client import Arm, Sim
 from vilc.client.stream import ImpedanceStream
 from vilc.client.terminations import VirtualWalls
+from vilc.protocol.limits import MAX_POSE_OFFSET_M as MAX_OFFSET
 from vilc.tools.duplo import online
 from vilc.tools.duplo import pipeline as P
 
@@ -119,16 +120,24 @@ class Scene:
         return self.task.goal
 
 
-StiffnessFn = Callable[[float, object], np.ndarray]
-
-
 @dataclass(frozen=True)
 class HandSchedule:
-    """A hand-written variable stiffness, the sanity check of what the stiffness alone can reach here
-    (not a learned controller): stiff on every axis during the transport; after it laterally
-    ``k_lateral`` and vertically the stiffness that presses with ``force_n`` at the current distance
-    below the desired pose, ``k_z = force_n / (z - z_d)`` within [``k_min``, ``k_max``] (``k_descent``
-    while the arm is not below its target). Sent at the control rate as a stream."""
+    """A hand-written variable impedance, the sanity check of what a schedule can reach here (not a
+    learned controller): stiff on every axis during the transport; after it ``k_lateral`` laterally
+    and, vertically, a press of about ``force_n``:
+
+    * without ``press_offset``, the stiffness alone: ``k_z = force_n / (z - z_d)`` at the current
+      distance below the desired pose, within [``k_min``, ``k_max``] (``k_descent`` while the arm is
+      not below its target);
+    * with ``press_offset`` (VICES's pose offset): the playback's own descent at ``k_descent`` until
+      the brick touches (a force above ``CONTACT_N``), then ``k_z = k_press`` and the desired position
+      moved toward ``force_n / k_press`` below where the brick is, at most ``offset_speed`` per second
+      (within the offset's bounds): a force press, whatever the goal's error or the playback's
+      extension below the seat. (An offset set at once, before the contact, threw the brick onto the
+      studs: peaks of 100-160 N.)
+
+    Called once per control period with the run; gives the stiffness (3,) [N/m] and the pose offset
+    (3,) [m] (None without ``press_offset``), streamed."""
 
     k_transport: float = 2400.0  # [N/m]
     k_lateral: float = 1200.0
@@ -136,13 +145,47 @@ class HandSchedule:
     k_descent: float = 800.0
     k_min: float = 200.0
     k_max: float = 2400.0
+    press_offset: bool = False
+    k_press: float = 600.0  # [N/m] the vertical stiffness of the force press
+    offset_speed: float = 0.05  # [m/s] how fast the press's offset moves
+    #: within ``ease_m`` of full depth the press eases to ``ease_n``: a brick driven home at the press's
+    #: force hits the base brick with a 3-4 N spike (measured); the last ``ease_m`` are inside "seated"
+    ease_m: float = 0.0008
+    ease_n: float = 12.0
 
-    def __call__(self, t: float, state, cfg: TaskConfig) -> np.ndarray:
-        if t < cfg.transport_s:
-            return np.full(3, self.k_transport)
+    def __call__(self, run: Run) -> tuple[np.ndarray, np.ndarray | None]:
+        state, cfg = run.scene.arm.state, run.scene.cfg
+        if run.t < cfg.transport_s:
+            return np.full(3, self.k_transport), (np.zeros(3) if self.press_offset else None)
+        if self.press_offset:
+            last = run.sent_offset[2]
+            if last == 0.0 and not np.linalg.norm(state.O_F_ext_hat_K[:3]) > CONTACT_N:  # not touched yet
+                return np.array([self.k_lateral, self.k_lateral, self.k_descent]), np.zeros(3)
+            z_plan = state.O_T_EE_d[2, 3] - last  # the playback's own target
+            depth = state.O_T_EE[2, 3] - run.scene.true_goal()[2, 3]  # the goal's error is lateral only
+            force = self.ease_n if depth < self.ease_m else self.force_n
+            want = state.O_T_EE[2, 3] - force / self.k_press - z_plan
+            step = self.offset_speed / run.rate_hz
+            dz = float(np.clip(np.clip(want, last - step, last + step), -MAX_OFFSET, MAX_OFFSET))
+            return np.array([self.k_lateral, self.k_lateral, self.k_press]), np.array([0.0, 0.0, dz])
         d = float(state.O_T_EE[2, 3] - state.O_T_EE_d[2, 3])
         kz = self.k_descent if not d > 0 else float(np.clip(self.force_n / d, self.k_min, self.k_max))
-        return np.array([self.k_lateral, self.k_lateral, kz])
+        return np.array([self.k_lateral, self.k_lateral, kz]), None
+
+
+@dataclass(frozen=True)
+class ProfileSchedule:
+    """A stiffness profile along the planned path, streamed each control period: ``K`` (N, 3, 3) [N/m]
+    sampled evenly over ``path_s`` (then its last value). The variability baseline
+    (:func:`vilc.client.learning.variability.stiffness_from_variability`) runs as one."""
+
+    K: np.ndarray
+
+    def __call__(self, run: Run) -> tuple[np.ndarray, None]:
+        u = min(run.t / run.scene.cfg.path_s, 1.0)
+        return self.K[int(round(u * (len(self.K) - 1)))], None
+
+
 SETTLE_S = 0.2  # [s] after a move, before the next skill
 
 
@@ -160,12 +203,23 @@ def move(arm: Arm, clock, pose: np.ndarray, seconds: float) -> None:
         raise RuntimeError(f"the move to the episode's start ended {result.state}: {result.reason} {result.detail}")
 
 
+def stiffness6(k) -> list[float]:
+    """The Cartesian stiffness a stream or skill takes, from a translational one: (3,) [N/m] on the
+    diagonal (or a scalar on each axis), or (3, 3) whole; the rotational part :data:`ROTATIONAL`."""
+    k = np.asarray(k, float)
+    if k.shape == (3, 3):
+        K = np.diag([0.0, 0.0, 0.0, *ROTATIONAL])
+        K[:3, :3] = 0.5 * (k + k.T)
+        return K.ravel().tolist()
+    return [*np.broadcast_to(k, (3,)), *ROTATIONAL]
+
+
 class Run:
     """One episode being executed: start it, ``advance`` it one control period at a time, then ``finish``.
 
     ``controller``: ``("constant", k)`` k in N/m; ``("model", ImpedanceModel)`` evaluated by the server
-    every tick; ``("stream", k0)`` stiffness sent by the caller each period (``advance(k)``);
-    ``("schedule", HandSchedule)`` a stream whose stiffness the schedule gives each period."""
+    every tick; ``("stream", k0)`` stiffness (and a pose offset) sent by the caller each period
+    (``advance(k, offset)``); ``("schedule", HandSchedule)`` a stream the schedule gives each period."""
 
     def __init__(self, scene: Scene, ep: Episode, controller: tuple, rate_hz: float = 20.0, name: str = "duplo_rl") -> None:
         self.scene, self.ep = scene, ep
@@ -174,12 +228,15 @@ class Run:
         move(arm, scene.clock, ep.start, 1.0)
         self.clips0 = arm.state.safety["stiffness_rate"]
         path = online.planned_path(arm.get_pose(), ep.plan_goal, cfg.path_s, cfg.rate_hz)
+        self.plan_x = path[:, 0, 3].copy()  # [m] the corridor's centre along the path, at cfg.rate_hz
         kind, value = controller
         kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=cfg.extend_s, walls=ep.walls(cfg), block=False, name=name)
         self.stream: ImpedanceStream | None = None
         self.schedule = value if kind == "schedule" else None
+        self.sent_offset = np.zeros(3)  # [m] the last pose offset streamed
+        self.tick = 0  # ticks since the skill was submitted
         if kind == "schedule":
-            kind, value = "stream", value(0.0, arm.state, cfg)
+            kind, value = "stream", value(self)[0]
         if kind == "constant":
             k = np.broadcast_to(np.asarray(value, float), (3,))
             self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[*k, *ROTATIONAL], **kw)
@@ -187,13 +244,12 @@ class Run:
             self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[800.0] * 3 + list(ROTATIONAL),
                                                      learned_model=value, **kw)
         elif kind == "stream":
-            k = np.broadcast_to(np.asarray(value, float), (3,))
-            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[*k, *ROTATIONAL], variable=True, **kw)
+            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=stiffness6(value), variable=True, **kw)
             self.stream = arm._followed(ImpedanceStream(arm, self.skill))
         else:
             raise ValueError(f"controller {kind!r}: use 'constant', 'model', 'stream' or 'schedule'")
+        self.rate_hz = rate_hz
         self.ticks_per_step = max(1, int(round(1.0 / (rate_hz * arm.info.tick_s))))
-        self.tick = 0  # ticks since the skill was submitted
         self.push_tick = int(round(ep.push_t / arm.info.tick_s))
         self.last_seq = arm.state.seq
         self.done = False
@@ -203,12 +259,22 @@ class Run:
         """Time since the skill was submitted [s]."""
         return self.tick * self.scene.arm.info.tick_s
 
-    def advance(self, stiffness: np.ndarray | None = None) -> dict:
-        """Send ``stiffness`` (3,) [N/m] (stream controllers), step one control period (applying the push
-        at its tick), and return the period's telemetry columns (server history, one row per tick)."""
+    def deviation(self, cols: dict, t: np.ndarray) -> np.ndarray:
+        """(N,) [m] the end effector's distance across the corridor (x) from the planned path, for rows
+        ``cols`` at skill times ``t`` [s]."""
+        path_t = np.arange(self.plan_x.size) / self.scene.cfg.rate_hz
+        return np.abs(cols["O_T_EE"][:, 12] - np.interp(t, path_t, self.plan_x))
+
+    def advance(self, stiffness: np.ndarray | None = None, pose_offset: np.ndarray | None = None) -> dict:
+        """Send ``stiffness`` (3,) [N/m] and ``pose_offset`` (3,) [m] (stream controllers; None: not
+        sent), step one control period (applying the push at its tick), and return the period's
+        telemetry columns (server history, one row per tick)."""
         arm, sim, clock = self.scene.arm, self.scene.sim, self.scene.clock
-        if self.stream is not None and stiffness is not None:
-            self.stream.send(stiffness=[*np.asarray(stiffness, float), *ROTATIONAL])
+        if self.stream is not None and (stiffness is not None or pose_offset is not None):
+            k = None if stiffness is None else stiffness6(stiffness)
+            self.stream.send(stiffness=k, pose_offset=pose_offset)
+            if pose_offset is not None:
+                self.sent_offset = np.asarray(pose_offset, float)
         n = self.ticks_per_step
         if self.tick <= self.push_tick < self.tick + n:
             k1 = self.push_tick - self.tick
@@ -229,7 +295,7 @@ class Run:
         """Run to the skill's end (if it still runs) and measure the episode; see :func:`measure`."""
         arm = self.scene.arm
         while not self.done:
-            self.advance(None if self.schedule is None else self.schedule(self.t, arm.state, self.scene.cfg))
+            self.advance(*(() if self.schedule is None else self.schedule(self)))
         if self.stream is not None:
             self.stream.close(stop=False)
             if self.stream in getattr(self.scene.clock, "streams", []):
@@ -237,7 +303,7 @@ class Run:
         result = arm.wait_for_skill(10.0, self.skill)
         arm.wait_for_state(result.end_seq + 5)
         cols = arm.history(since_seq=result.start_seq, until_seq=result.end_seq - 1)
-        return measure(cols, self.scene, self.ep, self.clips0, result.reason)
+        return measure(cols, self, result.reason)
 
 
 def seated_now(sim: Sim) -> tuple[bool, float, float]:
@@ -251,14 +317,11 @@ def contact_force(cols: dict) -> np.ndarray:
     return np.linalg.norm(cols["O_F_ext_hat_K"][:, :3], axis=1)
 
 
-def deviation(cols: dict) -> np.ndarray:
-    """(N,) [m] the end effector's distance from its desired position across the corridor (x)."""
-    return np.abs(cols["O_T_EE"][:, 12] - cols["O_T_EE_d"][:, 12])
-
-
-def measure(cols: dict, scene: Scene, ep: Episode, clips0: int, ended: str) -> dict:
-    """An episode's figures from the server's telemetry and the simulator's body poses; ``ended``: the
-    skill's termination reason. Success: seated, inside the corridor, not stopped by the walls."""
+def measure(cols: dict, run: Run, ended: str) -> dict:
+    """An episode's figures from the server's telemetry of ``run``'s skill and the simulator's body
+    poses; ``ended``: the skill's termination reason. Success: seated, inside the corridor, not
+    stopped by the walls."""
+    scene, ep = run.scene, run.ep
     cfg = scene.cfg
     seated, depth, lateral = seated_now(scene.sim)
     t = (cols["seq"] - cols["seq"][0]) * scene.arm.info.tick_s
@@ -269,7 +332,7 @@ def measure(cols: dict, scene: Scene, ep: Episode, clips0: int, ended: str) -> d
     seat = scene.true_goal()[:3, 3]
     at = (np.abs(p[:, 2] - seat[2]) <= P.SEATED_DEPTH_M) & (np.linalg.norm(p[:, :2] - seat[:2], axis=1) < P.LATERAL_M)
     first = int(np.argmax(at)) if at.any() else None
-    dev = float(deviation(cols)[transport].max()) if transport.any() else 0.0
+    dev = float(run.deviation(cols, t)[transport].max()) if transport.any() else 0.0
     wall = ended == "virtual_wall"
     ok = seated and dev <= cfg.corridor_m and not wall
     return {"seed": ep.seed, "success": bool(ok), "seated": bool(seated), "in_corridor": dev <= cfg.corridor_m,
@@ -278,17 +341,20 @@ def measure(cols: dict, scene: Scene, ep: Episode, clips0: int, ended: str) -> d
             "mean_force_n": float(force[contact].mean()) if contact.any() else 0.0,
             "deviation_m": dev,
             "insertion_time_s": float(t[first]) if first is not None else float("nan"),
-            "guard_clips": int(cols["safety.stiffness_rate"][-1] - clips0),
+            "guard_clips": int(cols["safety.stiffness_rate"][-1] - run.clips0),
             "tick_p99_us": float(np.percentile(cols["compute_ns"], 99) / 1e3),
             "model_p99_us": float(np.percentile(cols["model_ns"], 99) / 1e3),
             "goal_error": ep.goal_error.tolist(), "push_n": float(ep.push[0])}
 
 
-def trace(cols: dict, scene: Scene, every: int = 10) -> dict:
-    """A 100 Hz excerpt for the stiffness-profile plot: time, force, stiffness (3), depth to the seat."""
+def trace(cols: dict, run: Run, every: int = 10) -> dict:
+    """A 100 Hz excerpt for the stiffness-profile plot: time, force, stiffness (3), depth to the seat
+    and the deviation across the corridor."""
+    scene = run.scene
     t = (cols["seq"] - cols["seq"][0]) * scene.arm.info.tick_s
     return {"t": t[::every], "force": contact_force(cols)[::every], "K": cols["K"][::every][:, [0, 7, 14]],
-            "depth": cols["O_T_EE"][::every, 14] - scene.true_goal()[2, 3], "deviation": deviation(cols)[::every]}
+            "depth": cols["O_T_EE"][::every, 14] - scene.true_goal()[2, 3],
+            "deviation": run.deviation(cols, t)[::every]}
 
 
 def run_episode(scene: Scene, seed: int, controller: tuple, keep_trace: bool = False) -> dict:
@@ -298,7 +364,7 @@ def run_episode(scene: Scene, seed: int, controller: tuple, keep_trace: bool = F
     if keep_trace:
         arm = scene.arm
         r = arm.skill_result(run.skill)
-        m["trace"] = trace(arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1), scene)
+        m["trace"] = trace(arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1), run)
     return m
 
 

@@ -88,8 +88,11 @@ def _dense(linear: nn.Linear, activation: int, mask: np.ndarray | None = None) -
                                 bias=linear.bias.detach().double().numpy().tolist(), activation=activation)
 
 
-def to_residual(model: PPO, log_range: float, phase_duration_s: float) -> model_pb2.ResidualPolicy:
-    """The deterministic policy (the Gaussian's mean, clipped to the action space) as a ResidualPolicy."""
+def to_residual(model: PPO, log_range: float, phase_duration_s: float,
+                offset_m=(0.0, 0.0, 0.0)) -> model_pb2.ResidualPolicy:
+    """The deterministic policy (the Gaussian's mean, clipped to the action space) as a ResidualPolicy;
+    ``offset_m``: the environment's pose-offset ranges [m] (3,), its action's entries after the first
+    three going to the axes where it is not zero (the export's offset head has rows for all three)."""
     pol = model.policy
     ext = pol.features_extractor
     layers = []
@@ -100,15 +103,40 @@ def to_residual(model: PPO, log_range: float, phase_duration_s: float) -> model_
             act = model_pb2.ACTIVATION_TANH if isinstance(nxt, nn.Tanh) else (
                 model_pb2.ACTIVATION_RELU if isinstance(nxt, nn.ReLU) else model_pb2.ACTIVATION_IDENTITY)
             layers.append(_dense(m, act, ext.mask.double().numpy() if not layers else None))
-    layers.append(_dense(pol.action_net, model_pb2.ACTIVATION_IDENTITY))
+    head = _dense(pol.action_net, model_pb2.ACTIVATION_IDENTITY)
+    offset_m = np.asarray(offset_m, float)
+    axes = np.flatnonzero(offset_m > 0)
+    if pol.action_net.out_features != 3 + axes.size:
+        raise ValueError(f"the policy gives {pol.action_net.out_features} actions; offset_m {offset_m.tolist()} "
+                         f"means {3 + axes.size}")
+    if axes.size:  # rows for every axis: zero (an offset of nothing) where the environment has none
+        W = np.zeros((6, head.in_features))
+        b = np.zeros(6)
+        rows = np.r_[0, 1, 2, 3 + axes]
+        W[rows] = np.asarray(head.weight).reshape(-1, head.in_features)
+        b[rows] = head.bias
+        head = model_pb2.DenseLayer(in_features=head.in_features, out_features=6, weight=W.ravel().tolist(),
+                                    bias=b.tolist(), activation=model_pb2.ACTIVATION_IDENTITY)
+    layers.append(head)
     high = float(np.max(model.action_space.high))
     return model_pb2.ResidualPolicy(input_mean=ext.mean.double().numpy().tolist(),
                                     input_std=ext.std.double().numpy().tolist(), input_clip=ext.clip,
                                     layers=layers, action_clip=high, log_range=log_range,
-                                    phase_duration_s=phase_duration_s)
+                                    phase_duration_s=phase_duration_s,
+                                    offset_range=offset_m.tolist() if axes.size else [])
 
 
 def library_stiffness(model: PPO, imitation: model_pb2.ImpedanceModel, obs: np.ndarray, log_range: float) -> np.ndarray:
     """The stiffness (N, 3) the library's own deterministic policy gives for observations (N, 19)."""
     a, _ = model.predict(np.asarray(obs, np.float32), deterministic=True)
-    return models.imitation_stiffness(imitation, np.asarray(obs, float)[:, :18]) * np.exp(log_range * np.asarray(a, float))
+    return models.imitation_stiffness(imitation, np.asarray(obs, float)[:, :18]) * np.exp(log_range * np.asarray(a, float)[:, :3])
+
+
+def library_offset(model: PPO, obs: np.ndarray, offset_m) -> np.ndarray:
+    """The pose offset (N, 3) [m] the library's own deterministic policy gives for observations (N, 19)."""
+    a, _ = model.predict(np.asarray(obs, np.float32), deterministic=True)
+    offset_m = np.asarray(offset_m, float)
+    axes = np.flatnonzero(offset_m > 0)
+    out = np.zeros((len(obs), 3))
+    out[:, axes] = offset_m[axes] * np.asarray(a, float)[:, 3:]
+    return out

@@ -44,7 +44,7 @@ def plot_pareto(sweep: list[dict], points: list[dict], path: Path) -> None:
     for r in sweep:
         ax.annotate(f"{r['k']:.0f}", (r["deviation_m"] * 1e3, r["peak_force_n"]), textcoords="offset points",
                     xytext=(4, 4), fontsize=8)
-    for p, marker in zip(points, ("s", "*", "D", "^")):
+    for p, marker in zip(points, ("s", "*", "P", "D", "^", "v")):
         ax.plot(p["deviation_m"] * 1e3, p["peak_force_n"], marker, ms=12, label=f"{p['controller']} "
                 f"({p['success_rate'] * 100:.0f} % success)")
     ax.set_xlabel("free-space deviation under the push [mm] (mean of the runs' peaks)")
@@ -60,7 +60,7 @@ def plot_pareto(sweep: list[dict], points: list[dict], path: Path) -> None:
 def plot_profile(traces: dict[str, dict], transport_s: float, path: Path) -> None:
     fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for name, tr in traces.items():
-        style = {"rl": "-", "hand_schedule": "-."}.get(name, "--")
+        style = {"rl": "-", "hand_schedule": "-.", "hand_press": ":"}.get(name, "--")
         for i, axis in enumerate("xyz"):
             ax[0].plot(tr["t"], tr["K"][:, i], style, label=f"{name} K_{axis}")
         ax[1].plot(tr["t"], tr["force"], style, label=name)

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from vilc.client.learning.variability import stiffness_from_variability
 from vilc.gym import models
 from vilc.gym import task as T
 from vilc.tools.duplo import pipeline as P
@@ -25,6 +26,9 @@ from vilc.tools.rl import evaluate as E
 
 SWEEP = (100.0, 300.0, 500.0, 800.0, 1200.0, 1600.0, 2000.0)
 SOFT, STIFF = 300.0, 2000.0
+HAND_PRESS = T.HandSchedule(press_offset=True)
+#: the variability baseline's stiffness range [N/m]: the range the RL residual reaches (800 / 3 .. 800 * 3)
+VARIABILITY_RANGE = (800.0 / 3.0, 2400.0)
 
 
 @dataclass
@@ -41,6 +45,7 @@ class RLConfig:
     imitation: str = "demos"  # "demos": taught and trained here (the Duplo pipeline); "constant": 800 N/m
     demos: int = 3
     rate_hz: float = 20.0
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # the action's pose-offset ranges [m]; 0: none
     quiet: bool = False
     task: T.TaskConfig = field(default_factory=T.TaskConfig)
 
@@ -51,9 +56,10 @@ def _log(cfg: RLConfig, msg: str) -> None:
 
 
 def imitation_model(cfg: RLConfig, ev: E.Evaluator):
-    """The thesis's answer: demonstrations taught and executed at 800 N/m, the 32x16 network trained on them."""
+    """The thesis's answer: demonstrations taught and executed at 800 N/m, the 32x16 network trained on
+    them; and the demonstrations' positions (D, N, 3) (None without demonstrations)."""
     if cfg.imitation == "constant":
-        return models.constant_model(name="constant 800 (imitation of the thesis's demonstrations)"), {}
+        return models.constant_model(name="constant 800 (imitation of the thesis's demonstrations)"), {}, None
     from vilc.client.learning import dataset as D
     from vilc.client.learning import export, train
     from vilc.client.learning import models as M
@@ -62,16 +68,18 @@ def imitation_model(cfg: RLConfig, ev: E.Evaluator):
     rec = cfg.out / "recordings"
     rec.mkdir(parents=True, exist_ok=True)
     arm, sim, clock, task = ev.arm, ev.sim, ev.scene.clock, ev.scene.task
-    paths, ok = [], []
+    paths, ok, demos = [], [], []
     for i in range(cfg.demos):
         d = P.teach(arm, sim, clock, task, i, seed=cfg.seed * 1000 + i)
+        demos.append(d)
         e = P.execute(arm, sim, d, rec / f"execution_{i:02d}.mcap")
         paths.append(e.recording)
         ok.append(bool(e.success))
     ds = D.from_recordings([load(p) for p in paths])
     res = train.train(ds, None, "32x16", M.variant("improved"), epochs=100, seed=cfg.seed, threads=2)
     proto = export.to_proto(res.net, name=f"32x16/improved/{cfg.demos}demos")
-    return proto, {"demos": cfg.demos, "executions_seated": ok, "samples": len(ds), "train_time_s": res.train_time_s}
+    return proto, {"demos": cfg.demos, "executions_seated": ok, "samples": len(ds), "train_time_s": res.train_time_s}, \
+        np.stack([d.poses[:, :3, 3] for d in demos])
 
 
 def run_jobs(cfg: RLConfig, ev: E.Evaluator | None, jobs, trace_seed=None) -> dict:
@@ -111,7 +119,7 @@ def train_policy(cfg: RLConfig, imitation) -> tuple:
                     curve.append((self.num_timesteps, float(info["episode"]["r"])))
             return True
 
-    kw = dict(imitation=imitation, task=cfg.task, rate_hz=cfg.rate_hz)
+    kw = dict(imitation=imitation, task=cfg.task, rate_hz=cfg.rate_hz, offset_m=cfg.offset_m)
     vec_cls = SubprocVecEnv if cfg.envs > 1 else DummyVecEnv
     vec_kw = {"start_method": "spawn"} if cfg.envs > 1 else None  # not forked: no copied Zenoh sessions
     env = make_vec_env(DuploInsertEnv, n_envs=cfg.envs, seed=cfg.seed, env_kwargs=kw, vec_env_cls=vec_cls,
@@ -173,7 +181,7 @@ def run(cfg: RLConfig) -> dict:
     ev = E.Evaluator(cfg.task, log_path=cfg.out / "server.log")
     try:
         _log(cfg, f"imitation model ({cfg.imitation})")
-        imitation, imit_info = imitation_model(cfg, ev)
+        imitation, imit_info, demo_positions = imitation_model(cfg, ev)
         (cfg.out / "imitation_model.pb").write_bytes(imitation.SerializeToString())
         _log(cfg, f"sweep of {len(cfg.sweep)} constant stiffnesses × {cfg.runs} episodes")
         t0 = time.monotonic()
@@ -183,14 +191,19 @@ def run(cfg: RLConfig) -> dict:
         _log(cfg, f"sweep done in {sweep_s:.0f} s; training PPO for {cfg.steps} steps on {cfg.envs} environment(s)")
         model, training, curve = train_policy(cfg, imitation)
         model.save(cfg.out / "ppo_policy.zip")
-        residual = RLP.to_residual(model, LOG_RANGE, cfg.task.duration_s)
+        residual = RLP.to_residual(model, LOG_RANGE, cfg.task.duration_s, cfg.offset_m)
         rl_model = models.with_residual(imitation, residual)
         (cfg.out / "rl_model.pb").write_bytes(rl_model.SerializeToString())
         _log(cfg, f"trained: {training['steps']} steps in {training['wall_s']:.0f} s; evaluating")
         t0 = time.monotonic()
-        # the hand schedule: what the stiffness alone reaches here, a sanity check beside RL (not learned)
-        learned = run_jobs(cfg, ev, [("imitation", ("model", imitation), seeds), ("rl", ("model", rl_model), seeds),
-                                     ("hand_schedule", ("schedule", T.HandSchedule()), seeds)], trace_seed=seeds[0])
+        # the hand schedules: what the stiffness alone, and with a pose offset, reach here; sanity
+        # checks beside RL (not learned)
+        jobs = [("imitation", ("model", imitation), seeds), ("rl", ("model", rl_model), seeds),
+                ("hand_schedule", ("schedule", T.HandSchedule()), seeds), ("hand_press", ("schedule", HAND_PRESS), seeds)]
+        if demo_positions is not None:  # Calinon et al. 2010: the stiffness from the demonstrations' spread
+            K = stiffness_from_variability(demo_positions, *VARIABILITY_RANGE)
+            jobs.append(("variability", ("schedule", T.ProfileSchedule(K)), seeds))
+        learned = run_jobs(cfg, ev, jobs, trace_seed=seeds[0])
         eval_s = time.monotonic() - t0
         trace_800 = ev.run(("constant", 800.0), [seeds[0]], trace_seed=seeds[0])[0]["trace"]
     finally:
@@ -205,28 +218,34 @@ def run(cfg: RLConfig) -> dict:
         row = dict(by_k[k])
         row.update(controller=name, k_label=f"{k:.0f}")
         rows[name] = row
-    labels = {"imitation": "model", "rl": "model × exp(residual)", "hand_schedule": "hand schedule (not learned)"}
+    labels = {"imitation": "model", "rl": "model × exp(residual)", "hand_schedule": "hand schedule (not learned)",
+              "hand_press": "hand schedule with a pose offset (not learned)",
+              "variability": "from the demonstrations' spread (Calinon et al. 2010)"}
     for name, label in labels.items():
+        if name not in learned:
+            continue
         rows[name] = E.summarize(name, learned[name])
         rows[name]["k_label"] = label
     evaluation = [rows[n] for n in ("constant_800", "best_constant", "soft_constant", "stiff_constant", "imitation", "rl",
-                                    "hand_schedule")]
+                                    "variability", "hand_schedule", "hand_press") if n in rows]
     traces = {"rl": learned["rl"][0].pop("trace"), "hand_schedule": learned["hand_schedule"][0].pop("trace"),
-              "constant_800": trace_800}
-    learned["imitation"][0].pop("trace", None)
+              "hand_press": learned["hand_press"][0].pop("trace"), "constant_800": trace_800}
+    for name in ("imitation", "variability"):
+        if name in learned:
+            learned[name][0].pop("trace", None)
     R.plot_sweep(sweep, cfg.task.corridor_m, cfg.out / "plots" / "sweep.png")
-    R.plot_pareto(sweep, [rows["imitation"], rows["rl"], rows["hand_schedule"]], cfg.out / "plots" / "pareto.png")
+    R.plot_pareto(sweep, [rows[n] for n in ("imitation", "rl", "variability", "hand_schedule", "hand_press") if n in rows],
+                  cfg.out / "plots" / "pareto.png")
     R.plot_profile(traces, cfg.task.transport_s, cfg.out / "plots" / "profile.png")
     baseline = float(np.mean([r for _, r in curve[:5]])) if curve else 0.0
     R.plot_training(curve, baseline, cfg.out / "plots" / "training.png")
     results = {"config": {"seed": cfg.seed, "steps": cfg.steps, "runs": cfg.runs, "envs": cfg.envs, "ray": cfg.ray,
-                          "imitation": cfg.imitation, "rate_hz": cfg.rate_hz},
+                          "imitation": cfg.imitation, "rate_hz": cfg.rate_hz, "offset_m": list(cfg.offset_m)},
                "task": asdict(cfg.task), "imitation": {"model": imitation.name, **imit_info},
                "sweep": sweep, "best_constant_k": best["k"], "evaluation": evaluation,
                "training": {**training, "curve": curve}, "timing": {"sweep_s": sweep_s, "eval_s": eval_s},
-               "runs_detail": {"imitation": learned["imitation"], "rl": learned["rl"],
-                               "hand_schedule": learned["hand_schedule"]},
-               "hand_schedule": asdict(T.HandSchedule()), "traces": traces}
+               "runs_detail": learned,
+               "hand_schedule": asdict(T.HandSchedule()), "hand_press": asdict(HAND_PRESS), "traces": traces}
     results["targets"] = targets(rows, sweep, cfg, training)
     results["wall_time_s"] = time.monotonic() - t_start
     P.write_json(cfg.out / "results.json", results)
@@ -249,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--imitation", choices=("demos", "constant"), default="demos")
     ap.add_argument("--demos", type=int, default=3)
     ap.add_argument("--rate-hz", type=float, default=20.0)
+    ap.add_argument("--offset-z", type=float, default=RLConfig.offset_m[2],
+                    help="the action's vertical pose-offset range [m] (0: the stiffness alone)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
     sweep = tuple(float(x) for x in a.sweep.split(","))
@@ -256,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--sweep must include 800 (the thesis's constant, a row of the evaluation)")
     cfg = RLConfig(seed=a.seed, out=a.out, steps=a.steps, runs=a.runs, sweep=sweep, envs=a.envs, ray=a.ray,
                    ray_address=a.ray_address, eval_workers=a.eval_workers, imitation=a.imitation, demos=a.demos,
-                   rate_hz=a.rate_hz, quiet=a.quiet)
+                   rate_hz=a.rate_hz, offset_m=(0.0, 0.0, a.offset_z), quiet=a.quiet)
     res = run(cfg)
     for t in res["targets"]:
         print(f"{'met   ' if t['met'] else 'MISSED'} {t['target']}: {t['measured']}")

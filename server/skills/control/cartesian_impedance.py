@@ -2,7 +2,9 @@
 
 The law is :mod:`.cartesian_law`. With ``variable``, each tick takes the newest streamed
 stiffness (and damping, else the damping rule) — the thesis's variable impedance control; a
-playback trajectory's own per-sample stiffness profile is used the same way.
+playback trajectory's own per-sample stiffness profile is used the same way. A variable controller
+also takes a streamed ``pose_offset`` (VICES's other half: a shift of the generator's desired
+position, kept until the next one), so that a policy can press with a set force through a playback.
 """
 
 from __future__ import annotations
@@ -42,11 +44,12 @@ class CartesianImpedance(CartesianLawController):
         self.rule = rule
         self.law = law
         self.variable = variable
-        self.stream_fields = frozenset({"stiffness", "damping"}) if variable else frozenset()
+        self.stream_fields = frozenset({"stiffness", "damping", "pose_offset"}) if variable else frozenset()
         self.caps = Capabilities(cartesian=True, varying=variable)
         self.K = self.K0.copy()
         self.diagonal = diagonal
         self.D_stream: np.ndarray | None = None
+        self.offset: np.ndarray | None = None  # [m] (3,) the newest streamed pose offset
         self._fast = kernels.compiled()
         if self._fast:
             from vilc.server.kernels.impedance import target_stiffness
@@ -66,6 +69,10 @@ class CartesianImpedance(CartesianLawController):
             self.K = sample.stiffness
             self.diagonal = sample.stiffness_diagonal
             self.D_stream = sample.damping
+        if self.variable and sample is not None and sample.pose_offset is not None:
+            self.offset = sample.pose_offset
+        if self.offset is not None:
+            desired.position += self.offset
         out.diagonal = self.diagonal
         if self._fast:
             self._target(self.K, desired.stiffness, out.K, out.K_q, out.D_q)

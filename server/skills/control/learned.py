@@ -210,19 +210,26 @@ class LearnedImpedance(CartesianLawController):
         self.k = np.full(3, 0.5 * (mlp.k_min + mlp.k_max))
         self.model_ns = 0
         self.non_finite = 0
+        has_offset = mlp.residual is not None and mlp.residual.offset is not None
+        self.offset = np.zeros(3) if has_offset else None  # [m] the residual's last finite pose offset
 
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         t0 = time.perf_counter_ns()
         s = ctx.state
         features = self.mlp.features_of(s.O_T_EE, ctx.model.twist, s.O_F_ext_hat_K)
         k = self.mlp(features)
-        if self.mlp.residual is not None:
-            self.mlp.residual.scale(k, features, ctx.t)
+        residual = self.mlp.residual
+        if residual is not None:
+            residual.scale(k, features, ctx.t)
         out.model_fault = not math.isfinite(k[0] + k[1] + k[2])  # NaN or inf anywhere makes the sum so
-        if out.model_fault:  # keep the previous stiffness; the engine counts it (model_output)
+        if out.model_fault:  # keep the previous stiffness (and offset); the engine counts it (model_output)
             self.non_finite += 1
         else:
             self.k[:] = k
+            if self.offset is not None and residual is not None and residual.offset is not None:  # one action
+                self.offset[:] = residual.offset
+        if self.offset is not None:  # a policy's pose offset (VICES) on the generator's target
+            desired.position += self.offset
         self.model_ns = time.perf_counter_ns() - t0
         out.K[:] = 0.0
         out.K[0, 0], out.K[1, 1], out.K[2, 2] = self.k

@@ -1,9 +1,11 @@
 """A learned residual on the learned stiffness (``ResidualPolicy`` in model.proto): the policy that RL
 trained on top of the imitation model, evaluated in the tick after it.
 
-``k = k_model * exp(log_range * clip(a, -action_clip, action_clip))``, ``a`` the network's output for
-the 18 features and the phase (the skill's time over ``phase_duration_s``, at most 1). Checked once,
-when the skill is built; evaluated in numpy, float64, on preallocated buffers.
+``a = clip(layers(z), -action_clip, action_clip)`` for the 18 features and the phase (the skill's time
+over ``phase_duration_s``, at most 1), ``k = k_model * exp(log_range * a[:3])``; with ``offset_range``
+(VICES's pose offset) the network gives three more outputs, and ``offset_range * a[3:]`` [m] is added
+to the desired position. Checked once, when the skill is built; evaluated in numpy, float64, on
+preallocated buffers.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ _ACT = {model_pb2.ACTIVATION_IDENTITY: "identity", model_pb2.ACTIVATION_RELU: "r
 
 
 class Residual:
-    """A checked dense network 19 → 3 and its scaling; ``scale(k, features, t)`` rescales k in place."""
+    """A checked dense network 19 → 3 (or 6, with a pose offset) and its scaling; ``scale(k, features,
+    t)`` rescales k in place and leaves the pose offset in ``offset`` (None without one)."""
 
     def __init__(self, m: model_pb2.ResidualPolicy) -> None:
         f = "model.residual"
@@ -42,10 +45,15 @@ class Residual:
         if not 1 <= len(m.layers) <= limits.MAX_MODEL_LAYERS:
             raise Refusal(f"{f}.layers", f"has {len(m.layers)} layers; allowed 1..{limits.MAX_MODEL_LAYERS}")
         self.W, self.b, self.act = check_layers(f"{f}.layers", m.layers, N_INPUTS, _ACT)
+        self.offset_range = None
+        if len(m.offset_range):
+            self.offset_range = v.vector(f"{f}.offset_range", m.offset_range, 3, lower=0.0,
+                                         upper=limits.MAX_POSE_OFFSET_M / m.action_clip)
         width = self.W[-1].shape[0]
-        if width != 3:
-            raise Refusal(f"{f}.layers[{len(m.layers) - 1}].out_features", f"is {width}; the residual gives 3 "
-                                                                          "log-factors (x, y, z)")
+        want = 3 if self.offset_range is None else 6
+        if width != want:
+            what = "3 log-factors (x, y, z)" if want == 3 else "3 log-factors and, with offset_range, 3 offsets"
+            raise Refusal(f"{f}.layers[{len(m.layers) - 1}].out_features", f"is {width}; the residual gives {what}")
         if self.act[-1] != "identity":
             raise Refusal(f"{f}.layers[{len(m.layers) - 1}].activation", "the last layer must be the identity "
                                                                         "(its output is clipped and scaled)")
@@ -53,9 +61,11 @@ class Residual:
         self._h = [np.zeros(W.shape[0]) for W in self.W]
         self._shift = -self.mean * self.inv_std
         self.a = self._h[-1]
+        self._log_factors = self.a[:3]
+        self.offset = None if self.offset_range is None else np.zeros(3)
 
     def action(self, features: np.ndarray, t: float) -> np.ndarray:
-        """The clipped action (3,) for features (18,) at skill time ``t`` [s] (a reused buffer)."""
+        """The clipped action (3,) or (6,) for features (18,) at skill time ``t`` [s] (a reused buffer)."""
         x = self._x
         x[:18] = features
         x[18] = min(t / self.phase_s, 1.0)
@@ -75,8 +85,11 @@ class Residual:
         return x
 
     def scale(self, k: np.ndarray, features: np.ndarray, t: float) -> np.ndarray:
-        """k (3,) [N/m] times exp(log_range * a), in place."""
+        """k (3,) [N/m] times exp(log_range * a[:3]), in place; the pose offset [m] into ``offset``."""
         a = self.action(features, t)
+        if self.offset is not None and self.offset_range is not None:
+            np.multiply(self.offset_range, a[3:], out=self.offset)
+        a = self._log_factors
         a *= self.log_range
         np.exp(a, out=a)
         k *= a

@@ -1,0 +1,166 @@
+"""The pose offset (VICES's other half, issue 14): streamed into a variable-impedance skill, or given
+by an RL residual inside the tick, it shifts the generator's desired position, bounded per axis;
+the task measures the corridor from the planned path, so an offset cannot hide a deviation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.unit.harness import Harness
+from vilc.gym import models
+from vilc.protocol import common_pb2, geometry, limits, model_pb2, skill_pb2, stream_pb2
+from vilc.server.errors import Refusal
+from vilc.server.skills.control.learned import MLP
+from vilc.server.streams import to_sample
+
+RNG = np.random.default_rng(11)
+OFFSET = np.array([0.004, -0.003, -0.02])
+
+
+def _hold_here(h: Harness, variable: bool) -> skill_pb2.SkillRequest:
+    """A pose stream at the arm's pose under Cartesian impedance (variable: it takes streamed values)."""
+    return skill_pb2.SkillRequest(name="here", pose_stream=skill_pb2.PoseStream(),
+                                  cartesian_impedance=skill_pb2.CartesianImpedance(
+                                      stiffness=[800] * 3 + [40] * 3, variable=variable))
+
+
+def _msg(h: Harness, sid: int, seq: int, position=None, **kw) -> stream_pb2.StreamTarget:
+    """A target at ``position`` (default: where the arm is), in the arm's orientation."""
+    pose = common_pb2.Pose(position=(h.model.position if position is None else position).tolist(),
+                           quaternion=geometry.matrix_to_quat(h.model.rotation).tolist())
+    return stream_pb2.StreamTarget(skill_id=sid, sender=9, seq=seq, sent_time=1.0, pose=pose, **kw)
+
+
+def _offer(h: Harness, msg: stream_pb2.StreamTarget) -> None:
+    inbox = h.engine.inbox
+    inbox.offer(to_sample(msg, h.engine.stream_target(msg.skill_id), h.desc, inbox))
+    inbox.arrived(msg.sender, msg.seq)
+
+
+def test_a_streamed_offset_shifts_the_desired_position_until_the_next_one():
+    h = Harness()
+    sid = h.submit(_hold_here(h, variable=True))
+    h.run(3)
+    p0 = h.model.position.copy()
+    _offer(h, _msg(h, sid, 1, p0, pose_offset=OFFSET.tolist()))
+    h.run(2)
+    np.testing.assert_allclose(h.engine.desired.position, p0 + OFFSET, atol=1e-9)
+    cols = h.columns()  # the telemetry's desired pose is the one the arm was pulled to
+    np.testing.assert_allclose(cols["O_T_EE_d"][-1, 12:15], p0 + OFFSET, atol=1e-9)
+    h.run(200)  # kept while no new message comes: the arm follows it
+    assert h.model.position[2] < p0[2] - 0.005
+    _offer(h, _msg(h, sid, 2, p0, pose_offset=[0.0, 0.0, 0.0]))
+    h.run(1)
+    np.testing.assert_allclose(h.engine.desired.position, p0, atol=1e-9)
+
+
+@pytest.mark.parametrize("offset, field, reason", [
+    ([0.0, 0.0, -0.051], "pose_offset[2]", "below the minimum -0.05"),
+    ([0.06, 0.0, 0.0], "pose_offset[0]", "above the maximum 0.05"),
+    ([0.0, float("nan"), 0.0], "pose_offset[1]", "not a finite number"),
+    ([0.0, 0.01], "pose_offset", "has 2 values; expected 3"),
+])
+def test_a_bad_offset_is_refused_naming_the_axis(offset, field, reason):
+    h = Harness()
+    sid = h.submit(_hold_here(h, variable=True))
+    h.run(2)
+    with pytest.raises(Refusal) as exc:
+        to_sample(_msg(h, sid, 1, pose_offset=offset), h.engine.stream_target(sid), h.desc)
+    assert exc.value.field == field and reason in exc.value.reason
+
+
+def test_a_skill_with_constant_impedance_does_not_take_an_offset():
+    h = Harness()
+    sid = h.submit(_hold_here(h, variable=False))
+    h.run(2)
+    with pytest.raises(Refusal) as exc:
+        to_sample(_msg(h, sid, 1, pose_offset=OFFSET.tolist()), h.engine.stream_target(sid), h.desc)
+    assert exc.value.field == "pose_offset" and "does not take pose_offset" in exc.value.reason
+
+
+# ------------------------------------------------------------------------------ the residual's offset
+def _residual(width: int = 6, offset_range=(0.01, 0.02, 0.03)) -> model_pb2.ResidualPolicy:
+    layers, n = [], 19
+    for i, out in enumerate((8, width)):
+        act = model_pb2.ACTIVATION_TANH if i == 0 else model_pb2.ACTIVATION_IDENTITY
+        layers.append(model_pb2.DenseLayer(in_features=n, out_features=out, weight=(RNG.normal(size=out * n) * 0.5).tolist(),
+                                           bias=(RNG.normal(size=out) * 0.5).tolist(), activation=act))
+        n = out
+    return model_pb2.ResidualPolicy(input_mean=models.OBS_MEAN.tolist(), input_std=models.OBS_STD.tolist(),
+                                    input_clip=models.OBS_CLIP, layers=layers, action_clip=1.0,
+                                    log_range=np.log(3.0), phase_duration_s=6.5, offset_range=list(offset_range))
+
+
+def test_the_tick_evaluates_the_residuals_offset_as_the_reference_does():
+    full = models.with_residual(models.constant_model(), _residual())
+    mlp = MLP(full, (0.0, 5000.0))
+    obs = models.OBS_MEAN + models.OBS_STD * RNG.normal(size=(100, 19))
+    obs[:, 18] = RNG.uniform(0, 1, 100)
+    got_k, got_off = [], []
+    for o in obs:
+        got_k.append(mlp.residual.scale(mlp(o[:18]), o[:18], o[18] * 6.5).copy())
+        got_off.append(mlp.residual.offset.copy())
+    np.testing.assert_allclose(got_k, models.stiffness(full, obs), rtol=1e-12)
+    np.testing.assert_allclose(got_off, models.pose_offset(full, obs), rtol=1e-12, atol=1e-15)
+    off = np.array(got_off)
+    assert np.all(np.abs(off) <= np.array([0.01, 0.02, 0.03]) + 1e-15) and np.ptp(off[:, 2]) > 0.01
+    # without offset_range, the same network's first three outputs alone, and no offset
+    assert np.all(models.pose_offset(models.constant_model(), obs) == 0.0)
+
+
+@pytest.mark.parametrize("width, offset_range, field", [
+    (6, (0.0, 0.0, 0.06), "model.residual.offset_range[2]"),
+    (6, (-0.01, 0.0, 0.0), "model.residual.offset_range[0]"),
+    (6, (0.01, 0.01), "model.residual.offset_range"),
+    (3, (0.0, 0.0, 0.03), "model.residual.layers[1].out_features"),
+    (6, (), "model.residual.layers[1].out_features"),
+])
+def test_a_bad_offset_head_is_refused_naming_the_field(width, offset_range, field):
+    with pytest.raises(Refusal) as exc:
+        MLP(models.with_residual(models.constant_model(), _residual(width, offset_range)), (0.0, 5000.0))
+    assert exc.value.field == field
+
+
+def test_the_learned_controller_moves_the_target_by_the_offset_and_holds_it_on_a_bad_tick():
+    """In a running skill: the desired position is the playback's plus the residual's offset."""
+    h = Harness()
+    res = _residual(offset_range=(0.0, 0.0, 0.03))
+    res.layers[-1].weight[:] = [0.0] * len(res.layers[-1].weight)  # a constant action: the bias
+    res.layers[-1].bias[:] = [0.0, 0.0, 0.0, 0.0, 0.0, -0.5]
+    model = models.with_residual(models.constant_model(), res)
+    req = skill_pb2.SkillRequest(name="learned", pose_stream=skill_pb2.PoseStream(),
+                                 learned_impedance=skill_pb2.LearnedImpedance(model=model))
+    h.run(2)
+    p0 = h.model.position.copy()
+    h.submit(req)
+    h.run(3)
+    np.testing.assert_allclose(h.engine.desired.position, p0 + [0.0, 0.0, -0.015], atol=1e-9)
+    ctrl = h.engine.current.controller
+    assert ctrl.offset is not None and ctrl.non_finite == 0
+    assert limits.MAX_POSE_OFFSET_M == 0.05
+
+
+def test_an_exported_ppo_policy_with_an_offset_equals_the_library():
+    """A PPO policy over stiffness and a vertical offset (a 4-wide action): the export's 6-wide head
+    gives the library's stiffness and offset, with zero offset on the axes the environment has none."""
+    import torch
+    from tests.unit.test_residual import box_env
+    from vilc.tools.rl import policy as RLP
+
+    model = RLP.make_ppo(box_env(4), seed=3)
+    with torch.no_grad():
+        for p in model.policy.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    offset_m = (0.0, 0.0, 0.04)
+    imitation = models.constant_model()
+    full = models.with_residual(imitation, RLP.to_residual(model, np.log(3.0), 6.5, offset_m))
+    obs = (models.OBS_MEAN + models.OBS_STD * RNG.normal(size=(200, 19))).astype(np.float32)
+    obs[:, 18] = RNG.uniform(0, 1, 200)
+    lib_off = RLP.library_offset(model, obs, offset_m)
+    np.testing.assert_allclose(models.pose_offset(full, obs.astype(float)), lib_off, atol=2e-6)  # float32 in torch
+    np.testing.assert_allclose(models.stiffness(full, obs.astype(float)), RLP.library_stiffness(model, imitation, obs, np.log(3.0)),
+                               rtol=2e-5)
+    assert np.all(lib_off[:, :2] == 0.0) and np.ptp(lib_off[:, 2]) > 0.01
+    with pytest.raises(ValueError, match="offset_m"):
+        RLP.to_residual(model, np.log(3.0), 6.5)  # a 4-wide policy exported as if it had no offset
