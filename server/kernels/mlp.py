@@ -1,5 +1,6 @@
 """Kernels of the learned impedance (:class:`vilc.server.skills.control.learned.MLP`): the 18 features
-of the state and the dense network's forward pass, every layer in one call.
+of the state and the dense network's forward pass, every layer in one call; and the RL residual on
+its stiffness (:class:`vilc.server.skills.control.residual.Residual`), also in one call.
 
 The network is packed once, when the skill is built: every layer's weights, with the bias as an extra
 column, transposed, one after the other in one flat array; per layer (rows, columns + 1, offset,
@@ -44,12 +45,45 @@ def forward(features, inv_std, shift, clip, Wt, layers, work, k_min, scale, k):
     n0 = features.shape[0]
     x = work[0]
     for i in range(n0):
-        z = features[i] * inv_std[i]
-        z += shift[i]
-        if clip > 0:
-            z = nmax(nmin(z, clip), -clip)
-        x[i] = z
-    width = n0
+        x[i] = standardise(features[i], inv_std[i], shift[i], clip)
+    h = work[chain(Wt, layers, work, n0)]  # the last layer's sigmoid, scaled: k = k_min + scale / (1 + exp(-h))
+    for i in range(3):
+        k[i] = scale / (math.exp(-h[i]) + 1.0) + k_min
+
+
+@kernel
+def residual(features, phase, inv_std, shift, clip, Wt, layers, work, action_clip, log_range, k, offset_range, offset):
+    """The RL residual (model.proto's ResidualPolicy) in place: a = clip(network(standardised [features
+    (18,), phase]), ±action_clip) with the identity last; k (3,) [N/m] *= exp(log_range a[:3]); and with
+    a 6-wide network, offset (3,) [m] = offset_range * a[3:]. ``Wt``, ``layers``, ``work``: as
+    :func:`forward`'s."""
+    n0 = features.shape[0]
+    x = work[0]
+    for i in range(n0):
+        x[i] = standardise(features[i], inv_std[i], shift[i], clip)
+    x[n0] = standardise(phase, inv_std[n0], shift[n0], clip)
+    a = work[chain(Wt, layers, work, n0 + 1)]
+    for i in range(3):
+        k[i] *= math.exp(log_range * nmax(nmin(a[i], action_clip), -action_clip))
+    if layers[layers.shape[0] - 1, 0] == 6:
+        for i in range(3):
+            offset[i] = offset_range[i] * nmax(nmin(a[3 + i], action_clip), -action_clip)
+
+
+@inline
+def standardise(f, inv_std, shift, clip):
+    """One input as the reference computes it: f * (1 / std) + (-mean / std), clipped when clip > 0."""
+    z = f * inv_std
+    z += shift
+    if clip > 0:
+        z = nmax(nmin(z, clip), -clip)
+    return z
+
+
+@inline
+def chain(Wt, layers, work, width):
+    """Every layer on work[0][:width]: the hidden ones' activations applied, the last one's not; the index
+    of the work row that holds the output."""
     src = 0
     L = layers.shape[0]
     for layer in range(L):
@@ -63,9 +97,7 @@ def forward(features, inv_std, shift, clip, Wt, layers, work, k_min, scale, k):
                 y[r] = activation(y[r], act)
         width = rows
         src = 1 - src
-    h = work[src]  # the last layer's sigmoid, scaled: k = k_min + scale / (1 + exp(-h))
-    for i in range(3):
-        k[i] = scale / (math.exp(-h[i]) + 1.0) + k_min
+    return src
 
 
 @inline
@@ -133,3 +165,6 @@ def _warm() -> None:
     forward(z, z + 1, z, 4.0, flat, table, work, 0.0, 1.0, np.zeros(3))
     O_T_EE = np.eye(4)
     features(O_T_EE, np.eye(3), np.zeros(6), np.zeros(6), np.zeros((3, 3)), np.zeros(4), np.zeros(18))
+    flat, table, work = pack([np.ones((4, 20)), np.ones((6, 5))], ["tanh", "identity"])
+    z19 = np.zeros(19)
+    residual(z, 0.5, z19 + 1, z19, 5.0, flat, table, work, 1.0, 1.0, np.ones(3), np.ones(3), np.zeros(3))

@@ -100,14 +100,15 @@ def test_reward_and_success_come_from_the_server_and_the_simulator(env):
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_policy_in_the_server_loop_equals_the_reference(env):
-    """The RL model (imitation × exp(residual)) run inside the 1 kHz loop: the stiffness in every tick's
-    state equals the client's reference evaluated on that tick's recorded state."""
+    """The RL model (imitation × exp(residual), and a pose offset) run inside the 1 kHz loop: the
+    stiffness in every tick's state, and its desired position's offset from the plan, equal the
+    client's reference evaluated on that tick's recorded state."""
     from vilc.client.learning.dataset import R_REF
     from vilc.protocol import geometry
 
     rng = np.random.default_rng(5)
     layers, width = [], 19
-    for i, h in enumerate((16, 3)):
+    for i, h in enumerate((16, 6)):
         layers.append(models.model_pb2.DenseLayer(
             in_features=width, out_features=h, weight=(rng.normal(size=h * width) * 0.4).tolist(),
             bias=(rng.normal(size=h) * 0.4).tolist(),
@@ -115,11 +116,13 @@ def test_policy_in_the_server_loop_equals_the_reference(env):
         width = h
     res = models.model_pb2.ResidualPolicy(input_mean=models.OBS_MEAN.tolist(), input_std=models.OBS_STD.tolist(),
                                           input_clip=models.OBS_CLIP, layers=layers, action_clip=1.0,
-                                          log_range=np.log(2.0), phase_duration_s=env.task_cfg.duration_s)
+                                          log_range=np.log(2.0), phase_duration_s=env.task_cfg.duration_s,
+                                          offset_range=[0.0, 0.004, 0.01])
     proto = models.with_residual(models.constant_model(), res)
     env._end_run()
-    m = T.run_episode(env.scene, SEED, ("model", proto))
-    r = env.arm.skill_result()
+    run = T.Run(env.scene, env.scene.episode(SEED), ("model", proto))
+    m = run.finish()
+    r = env.arm.skill_result(run.skill)
     cols = env.arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)
     T_ee = cols["O_T_EE"].reshape(-1, 4, 4).transpose(0, 2, 1)
     f = geometry.impedance_features(T_ee, cols["O_dP_EE"], cols["O_F_ext_hat_K"], R_REF)
@@ -135,6 +138,13 @@ def test_policy_in_the_server_loop_equals_the_reference(env):
     np.testing.assert_allclose(k[use], k_ref[use], rtol=1e-6)
     assert np.ptp(k[use][:, 0]) > 100  # it varies along the episode
     assert m["model_p99_us"] > 0
+    # the offset: the desired position is the plan's plus the policy's offset (before the extension)
+    off_ref = models.pose_offset(proto, obs)
+    on_path = t < (len(run.plan) - 1) / env.task_cfg.rate_hz
+    for axis in range(3):
+        off = cols["O_T_EE_d"][:, 12 + axis] - run.planned(t, axis)
+        np.testing.assert_allclose(off[on_path], off_ref[on_path, axis], atol=1e-9)
+    assert np.all(off_ref[:, 0] == 0.0) and np.ptp(off_ref[on_path, 2]) > 0.002
 
 
 @pytest.mark.slow
@@ -147,7 +157,7 @@ def test_a_pose_offset_presses_gently_but_cannot_hide_a_deviation(env):
     with pytest.raises(ValueError, match="offset_m"):
         DuploInsertEnv(offset_m=(0.0, 0.0, 0.06))  # refused before any server starts
     env._end_run()
-    m = T.run_episode(env.scene, SEED, ("schedule", T.HandSchedule(press_offset=True)))
+    m = T.run_episode(env.scene, SEED, ("schedule", T.HAND_PRESS))
     assert m["success"] and m["peak_force_n"] < 19.5 and m["deviation_m"] < env.task_cfg.corridor_m
     run = T.Run(env.scene, env.scene.episode(SEED), ("stream", 2000.0))
     while not run.done:

@@ -164,3 +164,33 @@ def test_an_exported_ppo_policy_with_an_offset_equals_the_library():
     assert np.all(lib_off[:, :2] == 0.0) and np.ptp(lib_off[:, 2]) > 0.01
     with pytest.raises(ValueError, match="offset_m"):
         RLP.to_residual(model, np.log(3.0), 6.5)  # a 4-wide policy exported as if it had no offset
+
+
+@pytest.mark.parametrize("width, hidden", [(3, (8,)), (6, (16, 16)), (6, (64, 64))])
+def test_the_compiled_residual_is_the_reference(width, hidden):
+    """The residual's kernel against its numpy reference, stiffness and offset, to 1e-12 — inputs beyond
+    the standardisation's clip, a saturated phase, and a NaN feature (which reaches k, as there)."""
+    from tests.unit.test_kernels import both
+
+    layers, n = [], 19
+    for i, out in enumerate((*hidden, width)):
+        act = model_pb2.ACTIVATION_TANH if i < len(hidden) else model_pb2.ACTIVATION_IDENTITY
+        layers.append(model_pb2.DenseLayer(in_features=n, out_features=out, weight=(RNG.normal(size=out * n) * 0.4).tolist(),
+                                           bias=(RNG.normal(size=out) * 0.4).tolist(), activation=act))
+        n = out
+    res = model_pb2.ResidualPolicy(input_mean=models.OBS_MEAN.tolist(), input_std=models.OBS_STD.tolist(),
+                                   input_clip=models.OBS_CLIP, layers=layers, action_clip=1.0, log_range=np.log(3.0),
+                                   phase_duration_s=6.5, offset_range=[0.01, 0.0, 0.05] if width == 6 else [])
+    full = models.with_residual(models.constant_model(), res)
+    mc, mr = both(lambda: MLP(full, (0.0, 5000.0)))
+    assert mc.residual._fast and not mr.residual._fast
+    obs = models.OBS_MEAN + models.OBS_STD * RNG.normal(size=(60, 19)) * 3.0
+    obs[5, 4] = np.nan
+    for i, o in enumerate(obs):
+        t = (i / 40) * 6.5  # the phase saturates at 1 from i = 40
+        kc = mc.residual.scale(np.full(3, 700.0), o[:18], t).copy()
+        kr = mr.residual.scale(np.full(3, 700.0), o[:18], t).copy()
+        np.testing.assert_allclose(kc, kr, rtol=1e-12, equal_nan=True)
+        if width == 6:
+            np.testing.assert_allclose(mc.residual.offset, mr.residual.offset, rtol=1e-12, atol=1e-17, equal_nan=True)
+    assert np.isnan(kc).sum() == 0 and np.isnan(mc.residual.scale(np.ones(3), obs[5, :18], 1.0)).all()

@@ -57,12 +57,14 @@ class RewardWeights:
     the corridor too), a policy that had not yet learned to hold the corridor saw pressing only as a
     cost and learned to press at 8 N (measured, 16 000 steps). Below about 12 N the fit does not start
     at all and the missing depth stops changing: a cliff with no gradient back, which 2 N per N above
-    17 N drove the policy over (24 576 steps: 11 N, nothing seated), hence 1 N per N above 18 N."""
+    17 N drove the policy over (24 576 steps: 11 N, nothing seated), hence 1 N per N above 18 N then.
+    With a pose offset in the action the press is cheap to find (40 960 steps: 94 % seated at 23.7 N
+    with 1 per N), and 2 per N above 18 N asks for the gentler press the offset makes possible."""
 
     deviation_m: float = 0.0005  # each 0.5 mm of the peak deviation costs 1
     force_free_n: float = 18.0  # the peak force seating takes is not penalised ...
     force_n: float = 1.0  # ... each N of peak above it costs `force`
-    force: float = 1.0
+    force: float = 2.0
     seated_bonus: float = 20.0
     success_bonus: float = 20.0  # on top: seated and inside the corridor
     depth_mm: float = 10.0  # per mm of depth missing at the end (at most 5 mm counted)

@@ -173,6 +173,12 @@ class HandSchedule:
         return np.array([self.k_lateral, self.k_lateral, kz]), None
 
 
+#: the press as ``vilc rl`` evaluates it: laterally soft after the transport, so the chamfers can turn
+#: the brick (with 1200 N/m the bricks with the largest yaw errors, 1.45°, stuck 2.8-3.1 mm short;
+#: with 300 N/m they seated, 18.6-18.8 N)
+HAND_PRESS = HandSchedule(press_offset=True, k_lateral=300.0)
+
+
 @dataclass(frozen=True)
 class ProfileSchedule:
     """A stiffness profile along the planned path, streamed each control period: ``K`` (N, 3, 3) [N/m]
@@ -228,7 +234,7 @@ class Run:
         move(arm, scene.clock, ep.start, 1.0)
         self.clips0 = arm.state.safety["stiffness_rate"]
         path = online.planned_path(arm.get_pose(), ep.plan_goal, cfg.path_s, cfg.rate_hz)
-        self.plan_x = path[:, 0, 3].copy()  # [m] the corridor's centre along the path, at cfg.rate_hz
+        self.plan = path[:, :3, 3].copy()  # [m] (N, 3) the planned positions at cfg.rate_hz (x: the corridor's centre)
         kind, value = controller
         kw = dict(goal_offset=P.GOAL_OFFSET, extend_s=cfg.extend_s, walls=ep.walls(cfg), block=False, name=name)
         self.stream: ImpedanceStream | None = None
@@ -259,11 +265,15 @@ class Run:
         """Time since the skill was submitted [s]."""
         return self.tick * self.scene.arm.info.tick_s
 
+    def planned(self, t: np.ndarray, axis: int) -> np.ndarray:
+        """The planned path's position along ``axis`` [m] at skill times ``t`` [s] (N,), interpolated as
+        the playback does (its last sample after it; the extension below the seat is not in it)."""
+        return np.interp(t, np.arange(len(self.plan)) / self.scene.cfg.rate_hz, self.plan[:, axis])
+
     def deviation(self, cols: dict, t: np.ndarray) -> np.ndarray:
         """(N,) [m] the end effector's distance across the corridor (x) from the planned path, for rows
         ``cols`` at skill times ``t`` [s]."""
-        path_t = np.arange(self.plan_x.size) / self.scene.cfg.rate_hz
-        return np.abs(cols["O_T_EE"][:, 12] - np.interp(t, path_t, self.plan_x))
+        return np.abs(cols["O_T_EE"][:, 12] - self.planned(t, 0))
 
     def advance(self, stiffness: np.ndarray | None = None, pose_offset: np.ndarray | None = None) -> dict:
         """Send ``stiffness`` (3,) [N/m] and ``pose_offset`` (3,) [m] (stream controllers; None: not
@@ -349,11 +359,12 @@ def measure(cols: dict, run: Run, ended: str) -> dict:
 
 def trace(cols: dict, run: Run, every: int = 10) -> dict:
     """A 100 Hz excerpt for the stiffness-profile plot: time, force, stiffness (3), depth to the seat
-    and the deviation across the corridor."""
+    (the TCP's and its target's) and the deviation across the corridor."""
     scene = run.scene
     t = (cols["seq"] - cols["seq"][0]) * scene.arm.info.tick_s
     return {"t": t[::every], "force": contact_force(cols)[::every], "K": cols["K"][::every][:, [0, 7, 14]],
             "depth": cols["O_T_EE"][::every, 14] - scene.true_goal()[2, 3],
+            "target_depth": cols["O_T_EE_d"][::every, 14] - scene.true_goal()[2, 3],
             "deviation": run.deviation(cols, t)[::every]}
 
 

@@ -58,24 +58,32 @@ def plot_pareto(sweep: list[dict], points: list[dict], path: Path) -> None:
 
 
 def plot_profile(traces: dict[str, dict], transport_s: float, path: Path) -> None:
-    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
-    for name, tr in traces.items():
-        style = {"rl": "-", "hand_schedule": "-.", "hand_press": ":"}.get(name, "--")
+    """One episode of each controller: a colour per controller, a line style per stiffness axis."""
+    fig, ax = plt.subplots(4, 1, figsize=(8.5, 10), sharex=True)
+    axis_style = {"x": "-", "y": "--", "z": ":"}
+    for c, (name, tr) in enumerate(traces.items()):
+        color = f"C{c}"
         for i, axis in enumerate("xyz"):
-            ax[0].plot(tr["t"], tr["K"][:, i], style, label=f"{name} K_{axis}")
-        ax[1].plot(tr["t"], tr["force"], style, label=name)
-        ax[2].plot(tr["t"], tr["depth"] * 1e3, style, label=name)
-        ax[3].plot(tr["t"], tr["deviation"] * 1e3, style, label=name)
-    ax[0].set_ylabel("stiffness [N/m]")
+            ax[0].plot(tr["t"], tr["K"][:, i], axis_style[axis], color=color, lw=1.4,
+                       label=f"{name} K_{axis}")
+        ax[1].plot(tr["t"], tr["force"], color=color, lw=1.2, label=name)
+        ax[2].plot(tr["t"], tr["depth"] * 1e3, color=color, lw=1.4, label=f"{name}: TCP")
+        if "target_depth" in tr:
+            ax[2].plot(tr["t"], np.asarray(tr["target_depth"]) * 1e3, ":", color=color, lw=1.0, label=f"{name}: target")
+        ax[3].plot(tr["t"], tr["deviation"] * 1e3, color=color, lw=1.2, label=name)
+    ax[0].set_ylabel("stiffness [N/m]\n(x solid, y dashed, z dotted)")
     ax[1].set_ylabel("contact force [N]")
-    ax[2].set_ylabel("TCP height above seated [mm]")
-    ax[2].set_ylim(-5, 40)
+    ax[2].set_ylabel("height above seated [mm]")
+    ax[2].set_ylim(-60, 45)
     ax[3].set_ylabel("deviation across [mm]")
     ax[3].set_xlabel("time in the skill [s]")
     for a in ax:
         a.axvline(transport_s, color="k", lw=0.8, ls=":")
         a.grid(alpha=0.3)
-        a.legend(fontsize=7, ncol=3)
+    ax[0].legend(fontsize=6.5, ncol=len(traces), loc="upper right")
+    ax[1].legend(fontsize=7, ncol=2)
+    ax[2].legend(fontsize=6.5, ncol=2, loc="lower left")
+    ax[3].legend(fontsize=7, ncol=2)
     ax[0].set_title("one episode: stiffness, force, depth and deviation (dotted: end of the transport)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

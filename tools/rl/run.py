@@ -26,7 +26,7 @@ from vilc.tools.rl import evaluate as E
 
 SWEEP = (100.0, 300.0, 500.0, 800.0, 1200.0, 1600.0, 2000.0)
 SOFT, STIFF = 300.0, 2000.0
-HAND_PRESS = T.HandSchedule(press_offset=True)
+HAND_PRESS = T.HAND_PRESS
 #: the variability baseline's stiffness range [N/m]: the range the RL residual reaches (800 / 3 .. 800 * 3)
 VARIABILITY_RANGE = (800.0 / 3.0, 2400.0)
 

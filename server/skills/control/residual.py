@@ -4,7 +4,8 @@ trained on top of the imitation model, evaluated in the tick after it.
 ``a = clip(layers(z), -action_clip, action_clip)`` for the 18 features and the phase (the skill's time
 over ``phase_duration_s``, at most 1), ``k = k_model * exp(log_range * a[:3])``; with ``offset_range``
 (VICES's pose offset) the network gives three more outputs, and ``offset_range * a[3:]`` [m] is added
-to the desired position. Checked once, when the skill is built; evaluated in numpy, float64, on
+to the desired position. Checked once, when the skill is built; evaluated in one compiled kernel
+(:func:`vilc.server.kernels.mlp.residual`), or in numpy on the reference path, float64, on
 preallocated buffers.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from vilc.protocol import limits, model_pb2
+from vilc.server import kernels
 from vilc.server.errors import Refusal
 from vilc.server.skills import validate as v
 from vilc.server.skills.control.learned import check_layers
@@ -63,6 +65,14 @@ class Residual:
         self.a = self._h[-1]
         self._log_factors = self.a[:3]
         self.offset = None if self.offset_range is None else np.zeros(3)
+        self._fast = kernels.compiled()
+        if self._fast:  # the whole residual in one kernel call
+            from vilc.server.kernels import mlp as kmlp
+
+            self._kernel = kmlp.residual
+            self._packed = kmlp.pack([np.hstack([W, b[:, None]]) for W, b in zip(self.W, self.b)], self.act)
+            self._offset_range = np.zeros(3) if self.offset_range is None else self.offset_range
+            self._offset = np.zeros(3) if self.offset is None else self.offset
 
     def action(self, features: np.ndarray, t: float) -> np.ndarray:
         """The clipped action (3,) or (6,) for features (18,) at skill time ``t`` [s] (a reused buffer)."""
@@ -86,6 +96,11 @@ class Residual:
 
     def scale(self, k: np.ndarray, features: np.ndarray, t: float) -> np.ndarray:
         """k (3,) [N/m] times exp(log_range * a[:3]), in place; the pose offset [m] into ``offset``."""
+        if self._fast:
+            flat, table, work = self._packed
+            self._kernel(features, min(t / self.phase_s, 1.0), self.inv_std, self._shift, self.clip, flat, table, work,
+                         self.action_clip, self.log_range, k, self._offset_range, self._offset)
+            return k
         a = self.action(features, t)
         if self.offset is not None and self.offset_range is not None:
             np.multiply(self.offset_range, a[3:], out=self.offset)
