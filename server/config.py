@@ -46,6 +46,9 @@ class SafetyConfig:
     # K times them rather than at the torque clamp [m], [rad]
     max_position_error: float = 0.1
     max_rotation_error: float = 0.5
+    #: a pose offset (streamed into a variable-impedance skill, or a policy's) moves the target at most
+    #: this fast [m/s]
+    max_offset_speed: float = 0.1
 
 
 @dataclass
@@ -193,7 +196,7 @@ class ServerConfig:
         for key in ("max_jump_m", "max_jump_rad", "max_lead_m", "max_lead_rad"):
             if not getattr(self.stream_gate, key) > 0:
                 raise ConfigError(f"stream_gate.{key}: {getattr(self.stream_gate, key)} must be > 0")
-        for key in ("max_position_error", "max_rotation_error"):
+        for key in ("max_position_error", "max_rotation_error", "max_offset_speed"):
             if not getattr(self.safety, key) > 0:
                 raise ConfigError(f"safety.{key}: {getattr(self.safety, key)} must be > 0")
         if not self.safety.max_rotation_error <= 3.14159:

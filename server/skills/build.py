@@ -21,6 +21,7 @@ from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
 from vilc.server.skills.control.guide_mode import GuideMode
 from vilc.server.skills.control.joint_impedance import JointImpedance
+from vilc.server.skills.control.offset import OffsetRamp
 from vilc.server.skills.control.torque import TorquePassThrough
 from vilc.server.skills.termination.compose import All, Any, Never
 from vilc.server.skills.termination.contact import Contact
@@ -200,7 +201,12 @@ def _cartesian_impedance(m: skill_pb2.CartesianImpedance, ctx: BuildContext) -> 
     law = CartesianLaw(inertia_shaping=m.inertia_shaping, K_M=K_M, geometric=m.geometric_stiffness,
                        coriolis=not m.no_coriolis, acceleration_feedforward=m.acceleration_feedforward,
                        q_null=q_null, K_null=k_null, D_null=d_null, max_error=max_pose_error(ctx))
-    return CartesianImpedance(K, diagonal, rule, law, variable=m.variable)
+    return CartesianImpedance(K, diagonal, rule, law, variable=m.variable, offset=offset_ramp(ctx))
+
+
+def offset_ramp(ctx: BuildContext) -> OffsetRamp:
+    """How fast a pose offset may move the target (safety.max_offset_speed), on the tick's period."""
+    return OffsetRamp(ctx.config.safety.max_offset_speed, ctx.config.tick_s)
 
 
 def max_pose_error(ctx: BuildContext) -> tuple[float, float]:

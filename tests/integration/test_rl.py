@@ -4,6 +4,8 @@ run inside the server's loop, a short PPO run that improves on imitation, the ve
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -138,13 +140,20 @@ def test_policy_in_the_server_loop_equals_the_reference(env):
     np.testing.assert_allclose(k[use], k_ref[use], rtol=1e-6)
     assert np.ptp(k[use][:, 0]) > 100  # it varies along the episode
     assert m["model_p99_us"] > 0
-    # the offset: the desired position is the plan's plus the policy's offset (before the extension)
-    off_ref = models.pose_offset(proto, obs)
+    # the offset: the desired position is the plan's plus the policy's offset, followed at the ramp's
+    # speed from zero (before the extension below the seat, which the plan does not hold)
+    step = json.loads(env.arm.info.config_json)["safety"]["max_offset_speed"] * env.arm.info.tick_s
+    want, value = models.pose_offset(proto, obs), np.zeros(3)
+    ramped = np.empty_like(want)
+    for i, w in enumerate(want):
+        d = w - value
+        n = np.linalg.norm(d)
+        value = value + d * (step / n) if n > step else w.copy()
+        ramped[i] = value
     on_path = t < (len(run.plan) - 1) / env.task_cfg.rate_hz
-    for axis in range(3):
-        off = cols["O_T_EE_d"][:, 12 + axis] - run.planned(t, axis)
-        np.testing.assert_allclose(off[on_path], off_ref[on_path, axis], atol=1e-9)
-    assert np.all(off_ref[:, 0] == 0.0) and np.ptp(off_ref[on_path, 2]) > 0.002
+    off = np.column_stack([cols["O_T_EE_d"][:, 12 + a] - run.planned(t, a) for a in range(3)])
+    np.testing.assert_allclose(off[on_path], ramped[on_path], atol=1e-9)
+    assert np.all(want[:, 0] == 0.0) and np.ptp(want[on_path, 2]) > 0.002
 
 
 @pytest.mark.slow

@@ -38,21 +38,27 @@ def _offer(h: Harness, msg: stream_pb2.StreamTarget) -> None:
     inbox.arrived(msg.sender, msg.seq)
 
 
-def test_a_streamed_offset_shifts_the_desired_position_until_the_next_one():
+def test_a_streamed_offset_shifts_the_desired_position_at_a_bounded_speed_until_the_next_one():
     h = Harness()
+    speed, dt = h.cfg.safety.max_offset_speed, h.cfg.tick_s
     sid = h.submit(_hold_here(h, variable=True))
     h.run(3)
     p0 = h.model.position.copy()
     _offer(h, _msg(h, sid, 1, p0, pose_offset=OFFSET.tolist()))
-    h.run(2)
-    np.testing.assert_allclose(h.engine.desired.position, p0 + OFFSET, atol=1e-9)
+    h.run(2)  # two ticks: the target has moved two steps of the ramp toward the offset
+    u = OFFSET / np.linalg.norm(OFFSET)
+    np.testing.assert_allclose(h.engine.desired.position, p0 + 2 * speed * dt * u, atol=1e-12)
+    n = int(np.ceil(np.linalg.norm(OFFSET) / (speed * dt)))
+    h.run(n)  # there, and kept while no new message comes
+    np.testing.assert_allclose(h.engine.desired.position, p0 + OFFSET, atol=1e-12)
     cols = h.columns()  # the telemetry's desired pose is the one the arm was pulled to
     np.testing.assert_allclose(cols["O_T_EE_d"][-1, 12:15], p0 + OFFSET, atol=1e-9)
-    h.run(200)  # kept while no new message comes: the arm follows it
-    assert h.model.position[2] < p0[2] - 0.005
+    ramp = np.linalg.norm(np.diff(cols["O_T_EE_d"][-n - 2:, 12:15], axis=0), axis=1)
+    assert ramp.max() <= speed * dt + 1e-12  # never a step
+    assert h.model.position[2] < p0[2] - 0.005  # the arm follows it
     _offer(h, _msg(h, sid, 2, p0, pose_offset=[0.0, 0.0, 0.0]))
-    h.run(1)
-    np.testing.assert_allclose(h.engine.desired.position, p0, atol=1e-9)
+    h.run(n + 1)
+    np.testing.assert_allclose(h.engine.desired.position, p0, atol=1e-12)
 
 
 @pytest.mark.parametrize("offset, field, reason", [
@@ -123,7 +129,8 @@ def test_a_bad_offset_head_is_refused_naming_the_field(width, offset_range, fiel
 
 
 def test_the_learned_controller_moves_the_target_by_the_offset_and_holds_it_on_a_bad_tick():
-    """In a running skill: the desired position is the playback's plus the residual's offset."""
+    """In a running skill: the desired position is the generator's plus the residual's offset (reached
+    at the ramp's speed)."""
     h = Harness()
     res = _residual(offset_range=(0.0, 0.0, 0.03))
     res.layers[-1].weight[:] = [0.0] * len(res.layers[-1].weight)  # a constant action: the bias
@@ -134,7 +141,7 @@ def test_the_learned_controller_moves_the_target_by_the_offset_and_holds_it_on_a
     h.run(2)
     p0 = h.model.position.copy()
     h.submit(req)
-    h.run(3)
+    h.run(200)  # 15 mm at 0.1 m/s: 150 ticks of the ramp
     np.testing.assert_allclose(h.engine.desired.position, p0 + [0.0, 0.0, -0.015], atol=1e-9)
     ctrl = h.engine.current.controller
     assert ctrl.offset is not None and ctrl.non_finite == 0

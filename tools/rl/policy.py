@@ -59,8 +59,14 @@ class Standardize(BaseFeaturesExtractor):
 
 def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learning_rate: float = 1e-3,
              n_epochs: int = 10, log_std_init: float = -1.5, hidden: tuple[int, ...] = (64, 64), use_sde: bool = True,
-             inputs=RESIDUAL_INPUTS, gamma: float = 0.995, **kw) -> PPO:
+             inputs=RESIDUAL_INPUTS, gamma: float = 0.995, lr_decay: bool = True, target_kl: float | None = 0.03,
+             **kw) -> PPO:
     """PPO with the residual's architecture; the action head zeroed so that it starts at imitation.
+
+    ``lr_decay``: the learning rate falls linearly to zero over the run, and ``target_kl`` ends an
+    update's epochs early when the policy has moved that far: at a constant 1e-3 without either, a
+    run of 81 920 steps climbed to a median return of +10 by 70 % of its steps and then collapsed
+    (-88, then -209, a policy that threw the brick onto the studs at 168 N).
 
     Exploration is state-dependent (gSDE, Raffin et al. 2022): the push acts over several steps, and
     noise drawn afresh every step averages out there; measured on this task, 1536 steps raised the
@@ -70,9 +76,10 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     policy_kwargs = {"features_extractor_class": Standardize, "features_extractor_kwargs": {"inputs": tuple(inputs)},
                      "net_arch": {"pi": list(hidden), "vf": list(hidden)},
                      "activation_fn": nn.Tanh, "log_std_init": log_std_init}
-    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, learning_rate=learning_rate,
+    lr = (lambda remaining: learning_rate * remaining) if lr_decay else learning_rate
+    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, learning_rate=lr,
                 n_epochs=n_epochs, gamma=gamma, gae_lambda=0.95, seed=seed, policy_kwargs=policy_kwargs,
-                use_sde=use_sde, device="cpu", verbose=0, **kw)
+                use_sde=use_sde, target_kl=target_kl, device="cpu", verbose=0, **kw)
     with torch.no_grad():
         model.policy.action_net.weight.zero_()
         model.policy.action_net.bias.zero_()

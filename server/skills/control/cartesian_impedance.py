@@ -16,6 +16,7 @@ from vilc.server import kernels
 from vilc.server.skills.base import Capabilities, Command, Desired, FeedbackController, Impedance, Space, TickContext
 from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
+from vilc.server.skills.control.offset import OffsetRamp
 
 
 class CartesianLawController(FeedbackController):
@@ -38,7 +39,7 @@ class CartesianLawController(FeedbackController):
 
 class CartesianImpedance(CartesianLawController):
     def __init__(self, K: np.ndarray, diagonal: bool, rule: DampingRule, law: CartesianLaw,
-                 variable: bool = False) -> None:
+                 variable: bool = False, offset: OffsetRamp | None = None) -> None:
         self.K0 = np.asarray(K, float).copy()
         self.diagonal0 = diagonal
         self.rule = rule
@@ -49,7 +50,8 @@ class CartesianImpedance(CartesianLawController):
         self.K = self.K0.copy()
         self.diagonal = diagonal
         self.D_stream: np.ndarray | None = None
-        self.offset: np.ndarray | None = None  # [m] (3,) the newest streamed pose offset
+        self.offset: np.ndarray | None = None  # [m] (3,) the newest streamed pose offset ...
+        self.ramp = offset if offset is not None else OffsetRamp.default()  # ... followed at a bounded speed
         self._fast = kernels.compiled()
         if self._fast:
             from vilc.server.kernels.impedance import target_stiffness
@@ -72,7 +74,7 @@ class CartesianImpedance(CartesianLawController):
         if self.variable and sample is not None and sample.pose_offset is not None:
             self.offset = sample.pose_offset
         if self.offset is not None:
-            desired.position += self.offset
+            desired.position += self.ramp.follow(self.offset)
         out.diagonal = self.diagonal
         if self._fast:
             self._target(self.K, desired.stiffness, out.K, out.K_q, out.D_q)

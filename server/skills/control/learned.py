@@ -26,6 +26,7 @@ from vilc.server.skills.base import Capabilities, Desired, FeedbackController, I
 from vilc.server.skills.control.cartesian_impedance import CartesianLawController
 from vilc.server.skills.control.cartesian_law import CartesianLaw
 from vilc.server.skills.control.damping import DampingRule
+from vilc.server.skills.control.offset import OffsetRamp
 
 N_FEATURES = 18
 DEFAULT_ROTATIONAL = (30.0, 30.0, 30.0)  # Table 5.1
@@ -199,7 +200,8 @@ class MLP:
 
 
 class LearnedImpedance(CartesianLawController):
-    def __init__(self, mlp: MLP, rotational: np.ndarray, rule: DampingRule, law: CartesianLaw, guard: bool) -> None:
+    def __init__(self, mlp: MLP, rotational: np.ndarray, rule: DampingRule, law: CartesianLaw, guard: bool,
+                 offset: OffsetRamp | None = None) -> None:
         self.mlp = mlp
         self.rotational = np.asarray(rotational, float)
         self.rule = rule
@@ -211,7 +213,8 @@ class LearnedImpedance(CartesianLawController):
         self.model_ns = 0
         self.non_finite = 0
         has_offset = mlp.residual is not None and mlp.residual.offset is not None
-        self.offset = np.zeros(3) if has_offset else None  # [m] the residual's last finite pose offset
+        self.offset = np.zeros(3) if has_offset else None  # [m] the residual's last finite pose offset ...
+        self.ramp = offset if offset is not None else OffsetRamp.default()  # ... followed at a bounded speed
 
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         t0 = time.perf_counter_ns()
@@ -229,7 +232,7 @@ class LearnedImpedance(CartesianLawController):
             if self.offset is not None and residual is not None and residual.offset is not None:  # one action
                 self.offset[:] = residual.offset
         if self.offset is not None:  # a policy's pose offset (VICES) on the generator's target
-            desired.position += self.offset
+            desired.position += self.ramp.follow(self.offset)
         self.model_ns = time.perf_counter_ns() - t0
         out.K[:] = 0.0
         out.K[0, 0], out.K[1, 1], out.K[2, 2] = self.k
@@ -242,7 +245,7 @@ class LearnedImpedance(CartesianLawController):
 
 def build_learned(m, ctx) -> FeedbackController:
     """From a ``LearnedImpedance`` message (skill.proto)."""
-    from vilc.server.skills.build import damping_rule, max_pose_error, nullspace_params
+    from vilc.server.skills.build import damping_rule, max_pose_error, nullspace_params, offset_ramp
 
     if not m.HasField("model"):
         raise Refusal("model", "is missing: export a trained model (vilc.client.learning.export) into this field")
@@ -256,4 +259,4 @@ def build_learned(m, ctx) -> FeedbackController:
     rule = damping_rule(None, [], m.damping_ratio if m.HasField("damping_ratio") else None)
     q_null, k_null, d_null = nullspace_params(m.nullspace, ctx)
     law = CartesianLaw(q_null=q_null, K_null=k_null, D_null=d_null, max_error=max_pose_error(ctx))
-    return LearnedImpedance(mlp, rot, rule, law, guard=not m.disable_stability_guard)
+    return LearnedImpedance(mlp, rot, rule, law, guard=not m.disable_stability_guard, offset=offset_ramp(ctx))
