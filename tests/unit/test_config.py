@@ -21,6 +21,7 @@ def test_defaults_and_overrides():
     ({"listen": "tcp/0.0.0.0:7447"}, "not a loopback endpoint"),
     ({"backend": "libfranka"}, "libfranka.robot_ip: the libfranka backend needs --robot-ip"),
     ({"mujoco": {"timestep": 0.0003}}, "must divide tick_s"),
+    ({"safety": {"max_offset_speed": 0.0}}, "safety.max_offset_speed: 0.0 must be > 0"),
 ])
 def test_bad_config_is_refused_with_its_path(override, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace("[", r"\[")):

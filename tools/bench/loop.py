@@ -193,9 +193,14 @@ def bench_model(seconds: float = 20.0) -> dict:
         n = int(seconds * 100)
         path = np.repeat(T[None], n, axis=0)
         path[:, 1, 3] += 0.04 * np.sin(np.linspace(0, 4 * np.pi, n))
-        for name in ("constant", "32x16", "256x128x64"):
+        for name in ("constant", "32x16", "256x128x64", RL_MODEL):
             kw = {}
-            if name != "constant":
+            if name == RL_MODEL:
+                kw["learned_model"] = _rl_model(export.to_proto(M.StiffnessNet(M.architecture("32x16"), np.zeros(18),
+                                                                                np.ones(18), z_clip=4.0)))
+                if kw["learned_model"] is None:
+                    continue
+            elif name != "constant":
                 net = M.StiffnessNet(M.architecture(name), np.zeros(18), np.ones(18), z_clip=4.0)
                 kw["learned_model"] = export.to_proto(net)
             r = arm.execute_pose_trajectory(path, 100.0, **kw)
@@ -209,8 +214,33 @@ def bench_model(seconds: float = 20.0) -> dict:
         arm.close()
     out["empty_loop"] = empty_loop(seconds)
     base = max(out["empty_loop"]["deadline_misses"], 1)
-    out["deadline_miss_ratio"] = {k: out[k]["deadline_misses"] / base for k in ("constant", "32x16", "256x128x64")}
+    out["deadline_miss_ratio"] = {k: out[k]["deadline_misses"] / base for k in ("constant", "32x16", "256x128x64", RL_MODEL)
+                                  if k in out}
     return out
+
+
+RL_MODEL = "32x16+rl"  # the imitation network with an RL residual as vilc rl exports it (64, 64, a pose offset)
+
+
+def _rl_model(imitation):
+    """``imitation`` with a residual of vilc rl's shape and random weights; None without the rl extra."""
+    try:
+        from vilc.gym import models
+    except ImportError:  # gymnasium: the rl extra
+        return None
+    from vilc.protocol import model_pb2
+
+    rng = np.random.default_rng(0)
+    layers, width = [], 19
+    for i, n in enumerate((64, 64, 6)):
+        layers.append(model_pb2.DenseLayer(in_features=width, out_features=n, weight=(rng.normal(size=n * width) * 0.2).tolist(),
+                                           bias=(rng.normal(size=n) * 0.1).tolist(),
+                                           activation=model_pb2.ACTIVATION_TANH if i < 2 else model_pb2.ACTIVATION_IDENTITY))
+        width = n
+    res = model_pb2.ResidualPolicy(input_mean=models.OBS_MEAN.tolist(), input_std=models.OBS_STD.tolist(),
+                                   input_clip=models.OBS_CLIP, layers=layers, action_clip=1.0, log_range=float(np.log(3.0)),
+                                   phase_duration_s=6.5, offset_range=[0.0, 0.0, 0.05])
+    return models.with_residual(imitation, res)
 
 
 # =========================================================================== libfranka against franky-sim

@@ -29,7 +29,8 @@ PERIOD = Target(1050, "µs", "p99")
 MISS_RATIO = Target(1.5, "×")
 TICK_SKILL = Target(200, "µs", "p99")
 STREAM_LATENCY = Target(1.5, "ms", "p99")
-MODEL = {"32x16": Target(20, "µs", "p99"), "256x128x64": Target(60, "µs", "p99")}
+MODEL = {"32x16": Target(20, "µs", "p99"), "256x128x64": Target(40, "µs", "p99"),
+         "32x16+rl": Target(40, "µs", "p99")}  # the RL model: no target of its own; the wide network's
 RECORDER_COST = Target(10, "µs added")
 ROUTER_RATIO = Target(1.1, "×")
 SIM_RATE = {"table": Target(10, "× real time", at_least=True), "duplo": Target(5, "× real time", at_least=True)}
@@ -77,6 +78,8 @@ def _skills_rows(r: dict) -> list[str]:
 def _model_rows(r: dict) -> list[str]:
     rows = []
     for name, target in MODEL.items():
+        if name not in r:
+            continue
         m = r[name]["model_us"]
         rows.append(row(f"model evaluation in the tick, {name} (p50 / p99)", f"{m['p50']:.1f} / {m['p99']:.1f} µs",
                         target, m["p99"]))
