@@ -1,7 +1,7 @@
 """A pose offset on the generator's target (VICES's other half), streamed or given by a policy: its
 newest value is followed at a bounded speed (``safety.max_offset_speed``), so that no message or
-policy output steps the target — a 5 cm offset set at once had thrown the brick onto the studs at
-100-160 N in the Duplo task."""
+policy output steps the target — in the Duplo task, an offset of about 3 cm set at once, before the
+brick touched, threw it onto the studs at 100-160 N."""
 
 from __future__ import annotations
 
