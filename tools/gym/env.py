@@ -160,10 +160,7 @@ class DuploInsertEnv(gym.Env):
         obs = self._obs()
         k = self._stiffness(obs, a[:3])
         self._k = k
-        offset = None
-        if self.offset_axes.size:
-            offset = np.zeros(3)
-            offset[self.offset_axes] = self.offset_m[self.offset_axes] * a[3:]
+        offset = models.action_offset(self.offset_m, a) if self.offset_axes.size else None
         if self.simulated:
             t0 = max(0.0, (self.run.tick - 1) * self.arm.info.tick_s)
             cols = self.run.advance(k, offset)
@@ -225,20 +222,16 @@ class DuploInsertEnv(gym.Env):
     # ------------------------------------------------------------------ a real arm (libfranka server)
     def _reset_real(self) -> None:
         """Back to where the first episode began under impedance, then a stream that holds that pose."""
-        from vilc.gym.task import ROTATIONAL, START_STIFFNESS
-
-        self.arm.goto_pose(self.home, 3.0, stiffness=START_STIFFNESS)
+        self.arm.goto_pose(self.home, 3.0, stiffness=T.START_STIFFNESS)
         self._real_s = self.episode_seconds or self.task_cfg.duration_s
-        self._real = self.arm.start_impedance_stream(stiffness=[models.THESIS_K] * 3 + list(ROTATIONAL), timeout_s=0.5)
-        self._real.send(self.home, stiffness=[models.THESIS_K] * 3 + list(ROTATIONAL))
+        self._real = self.arm.start_impedance_stream(stiffness=T.stiffness6(models.THESIS_K), timeout_s=0.5)
+        self._real.send(self.home, stiffness=T.stiffness6(models.THESIS_K))
         self._t_real = time.monotonic()
         self._next = self._t_real
         self._seq = self.arm.state.seq
 
     def _step_real(self, k: np.ndarray, offset: np.ndarray | None):
-        from vilc.gym.task import ROTATIONAL
-
-        self._real.send(self.home, stiffness=[*k, *ROTATIONAL], pose_offset=offset)
+        self._real.send(self.home, stiffness=T.stiffness6(k), pose_offset=offset)
         self._next += 1.0 / self.rate_hz
         time.sleep(max(0.0, self._next - time.monotonic()))
         seq = self.arm.state.seq

@@ -62,6 +62,17 @@ def stiffness(model: model_pb2.ImpedanceModel, obs: np.ndarray) -> np.ndarray:
     return k
 
 
+def action_offset(offset_m, a: np.ndarray) -> np.ndarray:
+    """The pose offset (..., 3) [m] of actions ``a`` (..., 3 + offset axes): their entries after the first
+    three, scaled by ``offset_m`` (3,) on the axes where it is not zero, in order; zero on the others."""
+    offset_m = np.asarray(offset_m, float)
+    a = np.asarray(a, float)
+    axes = np.flatnonzero(offset_m > 0)
+    out = np.zeros((*a.shape[:-1], 3))
+    out[..., axes] = offset_m[axes] * a[..., 3:]
+    return out
+
+
 def pose_offset(model: model_pb2.ImpedanceModel, obs: np.ndarray) -> np.ndarray:
     """The pose offset (..., 3) [m] the server's tick adds to the desired position for observations
     (..., 19): zero without a residual or without its ``offset_range``."""

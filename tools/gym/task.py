@@ -244,10 +244,9 @@ class Run:
         if kind == "schedule":
             kind, value = "stream", value(self)[0]
         if kind == "constant":
-            k = np.broadcast_to(np.asarray(value, float), (3,))
-            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[*k, *ROTATIONAL], **kw)
+            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=stiffness6(value), **kw)
         elif kind == "model":
-            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=[800.0] * 3 + list(ROTATIONAL),
+            self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=stiffness6(800.0),
                                                      learned_model=value, **kw)
         elif kind == "stream":
             self.skill = arm.execute_pose_trajectory(path, cfg.rate_hz, stiffness=stiffness6(value), variable=True, **kw)

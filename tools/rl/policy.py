@@ -142,8 +142,4 @@ def library_stiffness(model: PPO, imitation: model_pb2.ImpedanceModel, obs: np.n
 def library_offset(model: PPO, obs: np.ndarray, offset_m) -> np.ndarray:
     """The pose offset (N, 3) [m] the library's own deterministic policy gives for observations (N, 19)."""
     a, _ = model.predict(np.asarray(obs, np.float32), deterministic=True)
-    offset_m = np.asarray(offset_m, float)
-    axes = np.flatnonzero(offset_m > 0)
-    out = np.zeros((len(obs), 3))
-    out[:, axes] = offset_m[axes] * np.asarray(a, float)[:, 3:]
-    return out
+    return models.action_offset(offset_m, a)

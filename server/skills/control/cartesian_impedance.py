@@ -51,7 +51,8 @@ class CartesianImpedance(CartesianLawController):
         self.diagonal = diagonal
         self.D_stream: np.ndarray | None = None
         self.offset: np.ndarray | None = None  # [m] (3,) the newest streamed pose offset ...
-        self.ramp = offset if offset is not None else OffsetRamp.default()  # ... followed at a bounded speed
+        # ... followed at a bounded speed (a variable controller only: nothing else takes an offset)
+        self.ramp = (offset or OffsetRamp.default()) if variable else None
         self._fast = kernels.compiled()
         if self._fast:
             from vilc.server.kernels.impedance import target_stiffness
@@ -73,7 +74,7 @@ class CartesianImpedance(CartesianLawController):
             self.D_stream = sample.damping
         if self.variable and sample is not None and sample.pose_offset is not None:
             self.offset = sample.pose_offset
-        if self.offset is not None:
+        if self.offset is not None and self.ramp is not None:
             desired.position += self.ramp.follow(self.offset)
         out.diagonal = self.diagonal
         if self._fast:

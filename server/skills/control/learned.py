@@ -214,7 +214,7 @@ class LearnedImpedance(CartesianLawController):
         self.non_finite = 0
         has_offset = mlp.residual is not None and mlp.residual.offset is not None
         self.offset = np.zeros(3) if has_offset else None  # [m] the residual's last finite pose offset ...
-        self.ramp = offset if offset is not None else OffsetRamp.default()  # ... followed at a bounded speed
+        self.ramp = (offset or OffsetRamp.default()) if has_offset else None  # ... followed at a bounded speed
 
     def impedance(self, ctx: TickContext, desired: Desired, out: Impedance) -> None:
         t0 = time.perf_counter_ns()
@@ -231,7 +231,7 @@ class LearnedImpedance(CartesianLawController):
             self.k[:] = k
             if self.offset is not None and residual is not None and residual.offset is not None:  # one action
                 self.offset[:] = residual.offset
-        if self.offset is not None:  # a policy's pose offset (VICES) on the generator's target
+        if self.offset is not None and self.ramp is not None:  # a policy's pose offset (VICES) on the target
             desired.position += self.ramp.follow(self.offset)
         self.model_ns = time.perf_counter_ns() - t0
         out.K[:] = 0.0
