@@ -155,14 +155,18 @@ def test_an_exported_ppo_policy_with_an_offset_equals_the_library():
     from tests.unit.test_residual import box_env
     from vilc.tools.rl import policy as RLP
 
-    model = RLP.make_ppo(box_env(4), seed=3)
+    model = RLP.make_ppo(box_env(4), seed=3, standardisation=RLP.residual_standardisation(0.031))
     with torch.no_grad():
         for p in model.policy.parameters():
             p.add_(torch.randn_like(p) * 0.3)
     offset_m = (0.0, 0.0, 0.04)
     imitation = models.constant_model()
-    full = models.with_residual(imitation, RLP.to_residual(model, np.log(3.0), 6.5, offset_m))
+    res = RLP.to_residual(model, np.log(3.0), 6.5, offset_m)
+    z = models.OBS_NAMES.index("z")
+    assert res.input_mean[z] == pytest.approx(0.051) and res.input_std[z] == pytest.approx(0.01)  # the export carries it
+    full = models.with_residual(imitation, res)
     obs = (models.OBS_MEAN + models.OBS_STD * RNG.normal(size=(200, 19))).astype(np.float32)
+    obs[:, z] = RNG.uniform(0.025, 0.08, 200)  # the press's heights, where the finer scale matters
     obs[:, 18] = RNG.uniform(0, 1, 200)
     lib_off = RLP.library_offset(model, obs, offset_m)
     np.testing.assert_allclose(models.pose_offset(full, obs.astype(float)), lib_off, atol=2e-6)  # float32 in torch
@@ -171,6 +175,25 @@ def test_an_exported_ppo_policy_with_an_offset_equals_the_library():
     assert np.all(lib_off[:, :2] == 0.0) and np.ptp(lib_off[:, 2]) > 0.01
     with pytest.raises(ValueError, match="offset_m"):
         RLP.to_residual(model, np.log(3.0), 6.5)  # a 4-wide policy exported as if it had no offset
+
+
+def test_the_offset_explores_less_than_the_stiffness():
+    """PPO's initial spread of the offset actions is the offset's own (about 1 cm on a 5 cm range), the
+    stiffness's stays wider; a policy without an offset has only the stiffness's."""
+    import torch
+    from tests.unit.test_residual import box_env
+    from vilc.tools.rl import policy as RLP
+
+    obs = torch.as_tensor((models.OBS_MEAN + models.OBS_STD * RNG.normal(size=(256, 19))).astype(np.float32))
+
+    def spread(model):
+        model.policy.reset_noise(1)
+        return model.policy.get_distribution(obs).distribution.stddev.mean(0).detach().numpy()
+
+    s4 = spread(RLP.make_ppo(box_env(4), seed=3))
+    assert np.all(s4[:3] > 0.4) and 0.12 < s4[3] < 0.3, s4
+    s3 = spread(RLP.make_ppo(box_env(3), seed=3))
+    np.testing.assert_allclose(s3, s4[:3], rtol=0.2)
 
 
 @pytest.mark.parametrize("width, hidden", [(3, (8,)), (6, (16, 16)), (6, (64, 64))])

@@ -34,6 +34,22 @@ from vilc.protocol import model_pb2
 RESIDUAL_INPUTS = ("z", "fz", "phase")
 
 
+#: the residual's height scale [m]: the press's decisions lie in the last millimetres above the seat, and at
+#: the shared standardisation's 5 cm a millimetre is 0.02 units (easing 0.8 mm from full depth would
+#: take first-layer weights of about 50); centred 2 cm above the seat, clipped 5 cm either side
+Z_STD = 0.01
+Z_ABOVE_SEAT = 0.02
+
+
+def residual_standardisation(seat_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) (19,) of the residual's inputs for a task whose seat is at height ``seat_z`` [m]: the
+    shared ones (:data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``) with the height at :data:`Z_STD`."""
+    i = models.OBS_NAMES.index("z")
+    mean, std = models.OBS_MEAN.copy(), models.OBS_STD.copy()
+    mean[i], std[i] = seat_z + Z_ABOVE_SEAT, Z_STD
+    return mean, std
+
+
 def input_mask(names=RESIDUAL_INPUTS) -> np.ndarray:
     """(19,) 1.0 for the observations in ``names``, 0.0 for the others."""
     unknown = set(names) - set(models.OBS_NAMES)
@@ -60,8 +76,15 @@ class Standardize(BaseFeaturesExtractor):
 def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learning_rate: float = 1e-3,
              n_epochs: int = 10, log_std_init: float = -1.5, hidden: tuple[int, ...] = (64, 64), use_sde: bool = True,
              inputs=RESIDUAL_INPUTS, gamma: float = 0.995, lr_decay: bool = True, target_kl: float | None = 0.03,
-             **kw) -> PPO:
+             offset_log_std_init: float | None = -2.5, standardisation: tuple | None = None, **kw) -> PPO:
     """PPO with the residual's architecture; the action head zeroed so that it starts at imitation.
+    ``standardisation``: the inputs' (mean, std) (19,) (:func:`residual_standardisation`; default the
+    shared :data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``).
+
+    ``offset_log_std_init``: the exploration of the pose-offset actions (entries 3 on), below the
+    stiffness's: with gSDE the action's spread is the 64 hidden features times exp(log_std), 0.56 at
+    -1.5 — on an offset of 5 cm per unit, 2.8 cm of noise, about 17 N at 600 N/m, on a press that seats
+    at 18 N; at -2.5 it is 0.21 (1 cm).
 
     ``lr_decay``: the learning rate falls linearly to zero over the run, and ``target_kl`` ends an
     update's epochs early when the policy has moved that far: at a constant 1e-3 without either, a
@@ -73,7 +96,10 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     deterministic return on three seeds by 0.5 with independent noise and by 11.2 with gSDE. ``gamma``
     0.995: the seating bonus comes at the end, 110 steps after the transport's decisions (0.99 would
     discount it to a third there)."""
-    policy_kwargs = {"features_extractor_class": Standardize, "features_extractor_kwargs": {"inputs": tuple(inputs)},
+    extractor = {"inputs": tuple(inputs)}
+    if standardisation is not None:
+        extractor.update(mean=standardisation[0], std=standardisation[1])
+    policy_kwargs = {"features_extractor_class": Standardize, "features_extractor_kwargs": extractor,
                      "net_arch": {"pi": list(hidden), "vf": list(hidden)},
                      "activation_fn": nn.Tanh, "log_std_init": log_std_init}
     lr = (lambda remaining: learning_rate * remaining) if lr_decay else learning_rate
@@ -83,6 +109,8 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     with torch.no_grad():
         model.policy.action_net.weight.zero_()
         model.policy.action_net.bias.zero_()
+        if offset_log_std_init is not None and model.action_space.shape[0] > 3:
+            model.policy.log_std[..., 3:] = offset_log_std_init  # (features, actions) with gSDE, (actions,) without
     return model
 
 

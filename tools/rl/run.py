@@ -102,13 +102,14 @@ def best_constant(sweep: list[dict]) -> dict:
     return min(sweep, key=lambda r: (-r["success_rate"], r["peak_force_n"]))
 
 
-def train_policy(cfg: RLConfig, imitation) -> tuple:
-    """PPO for cfg.steps; returns (model, training dict, episode returns [(step, return)])."""
+def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
+    """PPO for cfg.steps, the residual's height standardised about ``seat_z`` [m] (the seat's height);
+    returns (model, training dict, episode returns [(step, return)])."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
     from vilc.gym.env import DuploInsertEnv
-    from vilc.tools.rl.policy import make_ppo
+    from vilc.tools.rl.policy import make_ppo, residual_standardisation
 
     curve: list[tuple[int, float]] = []
 
@@ -125,7 +126,8 @@ def train_policy(cfg: RLConfig, imitation) -> tuple:
     env = make_vec_env(DuploInsertEnv, n_envs=cfg.envs, seed=cfg.seed, env_kwargs=kw, vec_env_cls=vec_cls,
                        vec_env_kwargs=vec_kw)
     try:
-        model = make_ppo(env, seed=cfg.seed, n_steps=max(64, 512 // cfg.envs))
+        model = make_ppo(env, seed=cfg.seed, n_steps=max(64, 512 // cfg.envs),
+                         standardisation=residual_standardisation(seat_z))
         t0 = time.monotonic()
         model.learn(cfg.steps, callback=Curve())
         wall = time.monotonic() - t0
@@ -189,7 +191,7 @@ def run(cfg: RLConfig) -> dict:
         sweep = [_sweep_row(k, sweep_runs[f"constant_{k:.0f}"]) for k in cfg.sweep]
         sweep_s = time.monotonic() - t0
         _log(cfg, f"sweep done in {sweep_s:.0f} s; training PPO for {cfg.steps} steps on {cfg.envs} environment(s)")
-        model, training, curve = train_policy(cfg, imitation)
+        model, training, curve = train_policy(cfg, imitation, float(ev.scene.task.goal[2, 3]))
         model.save(cfg.out / "ppo_policy.zip")
         residual = RLP.to_residual(model, LOG_RANGE, cfg.task.duration_s, cfg.offset_m)
         rl_model = models.with_residual(imitation, residual)
