@@ -54,6 +54,11 @@ class Telemetry:
     def __init__(self, history_s: float, tick_s: float) -> None:
         self.capacity = max(1, int(round(history_s / tick_s)))
         self.ring = np.zeros((self.capacity, LAYOUT.size), dtype=np.uint8)
+        # Touch every page now, not in the tick. The zeros are mapped lazily, and numpy asks Linux for
+        # transparent huge pages on an array this large (madvise): the tick that first wrote each 2 MB
+        # of the ring took the page fault, with its zeroing and compaction — a 5-20 ms stall every 1.2 s
+        # (2 MB of 1750-byte records) through the server's first 30 s (measured, realtime clock).
+        self.ring.fill(0)
         self.latest = -1  # seq of the newest complete record
         e: Any = StateEncoder()  # its field views are attributes named by the layout's slots
         self.enc = e
