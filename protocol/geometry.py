@@ -138,7 +138,8 @@ def quat_log(quat: npt.ArrayLike) -> np.ndarray:
     angle = 2.0 * np.arctan2(s, q[..., 0])
     # angle / s → 2 as s → 0 (first-order series)
     scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0)
-    return v * scale[..., None]
+    out: np.ndarray = v * scale[..., None]
+    return out
 
 
 def impedance_features(

@@ -171,7 +171,8 @@ class Safety:
 
     def stiffness_floor(self, zeta: np.ndarray, mass: np.ndarray) -> np.ndarray:
         """Theorem 1's condition 1, alpha K_M <= K_D with d = 2 zeta sqrt(m k): k >= alpha² m / (4 zeta²)."""
-        return self.alpha**2 * mass / (4.0 * zeta**2)
+        floor: np.ndarray = self.alpha**2 * mass / (4.0 * zeta**2)
+        return floor
 
     def _axis_terms(self, zeta: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(condition 1's floor (3,), zeta alpha sqrt(m) (6,)) for the impedance's (6,) zeta and mass."""

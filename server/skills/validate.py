@@ -142,7 +142,8 @@ def quaternion(field: str, values: Sequence[float]) -> np.ndarray:
     norm = math.hypot(*q.tolist())
     if not abs(norm - 1.0) <= UNIT_QUATERNION_TOLERANCE:
         raise Refusal(field, f"is not a unit quaternion (norm {norm:.6g}); send (w, x, y, z) with norm 1")
-    return q / norm
+    unit: np.ndarray = q / norm
+    return unit
 
 
 def pose(field: str, msg: common_pb2.Pose) -> tuple[np.ndarray, np.ndarray]:

@@ -55,22 +55,19 @@ if __name__ == "__main__":
     print(json.dumps(measure()))
 
 
-
-
 def _resident(a) -> float:
-    """The resident share of array ``a``'s bytes, from Linux's smaps (each mapping that overlaps it
-    counted by the overlap's share of the mapping)."""
-    lo, hi = a.ctypes.data, a.ctypes.data + a.nbytes
-    resident, span = 0.0, None
-    for line in Path("/proc/self/smaps").read_text().splitlines():
-        head = line.split()[0]
-        if "-" in head and not head.endswith(":"):
-            a0, a1 = (int(x, 16) for x in head.split("-"))
-            overlap = min(hi, a1) - max(lo, a0)
-            span = (overlap, a1 - a0) if overlap > 0 else None
-        elif span is not None and head == "Rss:":
-            resident += int(line.split()[1]) * 1024 * span[0] / span[1]
-    return resident / a.nbytes
+    """The share of array ``a``'s pages that are in memory, from Linux's page map of this process (bit
+    63 of each page's entry: present)."""
+    import os
+
+    import numpy as np
+
+    page = os.sysconf("SC_PAGE_SIZE")
+    first, last = a.ctypes.data // page, (a.ctypes.data + a.nbytes - 1) // page
+    with open("/proc/self/pagemap", "rb") as f:
+        f.seek(first * 8)
+        entries = np.frombuffer(f.read((last - first + 1) * 8), dtype=np.uint64)
+    return float(np.mean((entries >> np.uint64(63)) & np.uint64(1)))
 
 
 def test_the_telemetry_ring_is_resident_before_the_first_tick():
@@ -79,13 +76,14 @@ def test_the_telemetry_ring_is_resident_before_the_first_tick():
     realtime loop for milliseconds every 1.2 s through the server's first 30 s."""
     import pytest
 
-    if not Path("/proc/self/smaps").exists():
+    if not Path("/proc/self/pagemap").exists():
         pytest.skip("residency read from Linux's /proc")
     import numpy as np
     from vilc.server.telemetry import Telemetry
 
     tel = Telemetry(30.0, 0.001)
     assert tel.ring.nbytes > 40e6
-    assert _resident(tel.ring) > 0.98, f"{_resident(tel.ring):.0%} of the ring resident"
-    lazy = np.zeros(tel.ring.shape, tel.ring.dtype)  # the same allocation untouched: the measure tells them apart
-    assert _resident(lazy) < 0.1
+    share = _resident(tel.ring)
+    assert share > 0.98, f"{share:.0%} of the ring resident"
+    lazy = _resident(np.zeros(tel.ring.shape, tel.ring.dtype))  # the same allocation untouched: the measure tells them apart
+    assert lazy < 0.1, f"{lazy:.0%} of an untouched array resident"
