@@ -383,12 +383,44 @@ class HistoryReader:
 
     def __init__(self, arm: Arm, check: HistoryCheck, period_s: float = 2.0) -> None:
         self.arm, self.check, self.period_s = arm, check, period_s
+        cfg = json.loads(arm.info.config_json)
+        self.capacity = int(round(cfg["history_s"] / cfg["tick_s"]))  # the server's ring [ticks]
         self.next_seq = arm.state.seq + 1
         self.first_seq = self.next_seq
         self.refused = 0  # fetches refused (rate limit) or failed, retried
         self.deadline_misses: list[tuple[int, int, float]] = []  # (seq, cumulative misses, wall time) per chunk
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._watch: threading.Thread | None = None
+
+    def due(self) -> bool:
+        """A sixth of the ring has run since the last fetch."""
+        return self.arm.state.seq - self.next_seq >= self.capacity // 6
+
+    def watch(self) -> None:
+        """Fetch in a thread of its own whenever :meth:`due`, until :meth:`stop_watching`: a lockstep
+        server free-runs while a skill is active, 40 000 ticks a second and more with MuJoCo 4, and
+        read only every 2 s (or between the flood's messages) its 30 s ring lost half of the ticks
+        before they were read (the checks saw 90 751 of 186 732)."""
+
+        def run() -> None:
+            while not self._stop.wait(0.02):
+                if self.due():
+                    self.fetch()
+
+        self._watch = threading.Thread(target=run, name="fuzz-history", daemon=True)
+        self._watch.start()
+
+    def stop_watching(self) -> None:
+        self._stop.set()
+        if self._watch is not None:
+            self._watch.join(timeout=30)
 
     def fetch(self) -> int:
+        with self._lock:
+            return self._fetch()
+
+    def _fetch(self) -> int:
         for _ in range(20):
             try:
                 cols = self.arm.history(since_seq=self.next_seq)
@@ -562,7 +594,7 @@ def rss_kib(pid: int) -> int | None:
 
 
 def flood(stranger: Stranger, gen: Generator, arm: Arm, n: int, rate_hz: float, on_tick=None, only: str | None = None,
-          tick_s: float = 1.0) -> float:
+          tick_s: float = 0.25) -> float:
     """Send ``n`` messages at ``rate_hz`` (0: as fast as the server answers); ``on_tick()`` about every
     ``tick_s``. ``only``: one key (e.g. ``info``) with valid messages. Returns the seconds it took."""
     t0 = time.perf_counter()
@@ -661,6 +693,7 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
     arm = Arm(connect=endpoint)
     check = HistoryCheck(Limits.of(arm))
     reader = HistoryReader(arm, check)
+    reader.watch()
     commander = Commander(arm)
     commander.thread.start()
     stranger = Stranger(endpoint, arm.robot, check.reset_seqs)
@@ -672,7 +705,7 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
     t_start = time.monotonic()
     last_fetch = [time.monotonic()]
 
-    def tick() -> None:  # about once a second while flooding: alive? memory; and the history
+    def tick() -> None:  # about 4 times a second while flooding: alive? memory; and the history
         kib = rss_kib(pid)
         if kib is None:
             raise ServerDied()
@@ -717,6 +750,7 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
     except ServerDied:
         crashed = True
     finally:
+        reader.stop_watching()
         commander.stop.set()
         commander.thread.join(timeout=15)
         stranger.wait_all(1.0 if crashed else QUERY_TIMEOUT_S + 5)
