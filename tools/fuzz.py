@@ -399,9 +399,9 @@ class HistoryReader:
 
     def watch(self) -> None:
         """Fetch in a thread of its own whenever :meth:`due`, until :meth:`stop_watching`: a lockstep
-        server free-runs while a skill is active, 40 000 ticks a second and more with MuJoCo 4, and
-        read only every 2 s (or between the flood's messages) its 30 s ring lost half of the ticks
-        before they were read (the checks saw 90 751 of 186 732)."""
+        server free-runs while a skill is active (186 732 ticks in one run of the test, about 10 s),
+        and read only every 2 s between the flood's messages its 30 s ring lost half of the ticks
+        before they were read (the checks saw 90 751)."""
 
         def run() -> None:
             while not self._stop.wait(0.02):
