@@ -56,7 +56,7 @@ class Telemetry:
         self.ring = np.zeros((self.capacity, LAYOUT.size), dtype=np.uint8)
         # Touch every page now, not in the tick. The zeros are mapped lazily, and numpy asks Linux for
         # transparent huge pages on an array this large (madvise): the tick that first wrote each 2 MB
-        # of the ring took the page fault, with its zeroing and compaction — a 5-20 ms stall every 1.2 s
+        # of the ring took the page fault, with its zeroing and compaction — a 3-10 ms stall every 1.2 s
         # (2 MB of 1750-byte records) through the server's first 30 s (measured, realtime clock).
         self.ring.fill(0)
         self.latest = -1  # seq of the newest complete record

@@ -1,7 +1,7 @@
 """``vilc rl``: the constant-stiffness sweep, RL on the impedance starting from imitation, the evaluation
 of six controllers on the same seeded episodes, and a report.
 
-    vilc rl [--seed 0] [--out vilc-rl] [--steps 30000] [--runs 50] [--envs 1] [--ray [--ray-address A]]
+    vilc rl [--seed 0] [--out vilc-rl] [--steps 122880] [--runs 50] [--envs 2] [--ray [--ray-address A]]
 
 Starts its own simulator servers (lockstep, Duplo scene): one for the sweep and the evaluation (or one
 per Ray worker with ``--ray``) and one per training environment. Writes DIR/results.json (``evaluation``,
@@ -35,10 +35,10 @@ VARIABILITY_RANGE = (800.0 / 3.0, 2400.0)
 class RLConfig:
     seed: int = 0
     out: Path = Path("vilc-rl")
-    steps: int = 30_000
+    steps: int = 122_880  # the README's run: about 20 minutes of training on 2 cores with 2 environments
     runs: int = 50  # evaluation episodes (start poses, goal errors, pushes), the same for every controller
     sweep: tuple[float, ...] = SWEEP
-    envs: int = 1  # training environments, each with its own server, in as many processes
+    envs: int = 2  # training environments, each with its own server, in as many processes
     ray: bool = False
     ray_address: str | None = None
     eval_workers: int = 2  # with --ray
@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=RLConfig.steps, help="PPO environment steps")
     ap.add_argument("--runs", type=int, default=RLConfig.runs, help="evaluation episodes per controller")
     ap.add_argument("--sweep", default=",".join(f"{k:.0f}" for k in SWEEP), help="constant stiffnesses [N/m]")
-    ap.add_argument("--envs", type=int, default=1, help="training environments (one server and process each)")
+    ap.add_argument("--envs", type=int, default=RLConfig.envs, help="training environments (one server and process each)")
     ap.add_argument("--ray", action="store_true", help="evaluation episodes on Ray workers (the ray extra)")
     ap.add_argument("--ray-address", default=None, help="a running Ray cluster (default: a local one)")
     ap.add_argument("--eval-workers", type=int, default=2, help="Ray workers (with --ray)")
