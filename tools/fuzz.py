@@ -594,7 +594,7 @@ def rss_kib(pid: int) -> int | None:
 
 
 def flood(stranger: Stranger, gen: Generator, arm: Arm, n: int, rate_hz: float, on_tick=None, only: str | None = None,
-          tick_s: float = 0.25) -> float:
+          tick_s: float = 1.0) -> float:
     """Send ``n`` messages at ``rate_hz`` (0: as fast as the server answers); ``on_tick()`` about every
     ``tick_s``. ``only``: one key (e.g. ``info``) with valid messages. Returns the seconds it took."""
     t0 = time.perf_counter()
@@ -705,7 +705,7 @@ def _run(endpoint, pid, server, messages, seed, rate_hz, window_s, rss_bound_mib
     t_start = time.monotonic()
     last_fetch = [time.monotonic()]
 
-    def tick() -> None:  # about 4 times a second while flooding: alive? memory; and the history
+    def tick() -> None:  # about once a second while flooding: alive? memory; and the history (also read when due)
         kib = rss_kib(pid)
         if kib is None:
             raise ServerDied()

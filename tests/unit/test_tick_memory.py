@@ -9,10 +9,14 @@ running (a Zenoh callback, a timer) would allocate in the server's code meanwhil
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tracemalloc
 from pathlib import Path
+
+import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SERVER = str(ROOT / "server")
@@ -51,17 +55,9 @@ def test_two_thousand_joint_hold_ticks_keep_no_allocation():
     assert r["peak_rise"] < 32 * 1024, f"the ticks' peak rose {r['peak_rise']} bytes above the start"
 
 
-if __name__ == "__main__":
-    print(json.dumps(measure()))
-
-
 def _resident(a) -> float:
     """The share of array ``a``'s pages that are in memory, from Linux's page map of this process (bit
     63 of each page's entry: present)."""
-    import os
-
-    import numpy as np
-
     page = os.sysconf("SC_PAGE_SIZE")
     first, last = a.ctypes.data // page, (a.ctypes.data + a.nbytes - 1) // page
     with open("/proc/self/pagemap", "rb") as f:
@@ -74,11 +70,8 @@ def test_the_telemetry_ring_is_resident_before_the_first_tick():
     """The 30 s ring (about 50 MB, in transparent huge pages: numpy asks for them on arrays this large)
     is faulted in when it is built; left to the ticks that first wrote each 2 MB, it stalled the
     realtime loop for milliseconds every 1.2 s through the server's first 30 s."""
-    import pytest
-
-    if not Path("/proc/self/pagemap").exists():
+    if not Path("/proc/self/pagemap").exists():  # not Linux (the portability tests run elsewhere)
         pytest.skip("residency read from Linux's /proc")
-    import numpy as np
     from vilc.server.telemetry import Telemetry
 
     tel = Telemetry(30.0, 0.001)
@@ -87,3 +80,7 @@ def test_the_telemetry_ring_is_resident_before_the_first_tick():
     assert share > 0.98, f"{share:.0%} of the ring resident"
     lazy = _resident(np.zeros(tel.ring.shape, tel.ring.dtype))  # the same allocation untouched: the measure tells them apart
     assert lazy < 0.1, f"{lazy:.0%} of an untouched array resident"
+
+
+if __name__ == "__main__":
+    print(json.dumps(measure()))
