@@ -9,6 +9,7 @@ running (a Zenoh callback, a timer) would allocate in the server's code meanwhil
 from __future__ import annotations
 
 import json
+import mmap
 import os
 import subprocess
 import sys
@@ -76,10 +77,17 @@ def test_the_telemetry_ring_is_resident_before_the_first_tick():
 
     tel = Telemetry(30.0, 0.001)
     assert tel.ring.nbytes > 40e6
+    # A fresh anonymous mapping that nothing has touched: where the page map calls it resident (a
+    # sandboxed kernel, or one that populates on map), the measure cannot tell the fix from its absence.
+    untouched = mmap.mmap(-1, tel.ring.nbytes)
+    view = np.frombuffer(untouched, dtype=np.uint8)
+    lazy = _resident(view)
+    del view  # the mapping closes only once no array exports it
+    untouched.close()
+    if lazy > 0.1:
+        pytest.skip(f"this kernel's page map reads {lazy:.0%} of an untouched mapping resident")
     share = _resident(tel.ring)
     assert share > 0.98, f"{share:.0%} of the ring resident"
-    lazy = _resident(np.zeros(tel.ring.shape, tel.ring.dtype))  # the same allocation untouched: the measure tells them apart
-    assert lazy < 0.1, f"{lazy:.0%} of an untouched array resident"
 
 
 if __name__ == "__main__":
