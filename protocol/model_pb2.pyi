@@ -67,7 +67,7 @@ class ImpedanceModel(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., name: _Optional[str] = ..., input_names: _Optional[_Iterable[str]] = ..., input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., orientation_reference: _Optional[_Iterable[float]] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., k_min: _Optional[float] = ..., k_max: _Optional[float] = ..., content_hash: _Optional[str] = ..., input_clip: _Optional[float] = ..., residual: _Optional[_Union[ResidualPolicy, _Mapping]] = ...) -> None: ...
 
 class ResidualPolicy(_message.Message):
-    __slots__ = ("input_mean", "input_std", "input_clip", "layers", "action_clip", "log_range", "phase_duration_s", "offset_range")
+    __slots__ = ("input_mean", "input_std", "input_clip", "layers", "action_clip", "log_range", "phase_duration_s", "offset_range", "offset_max")
     INPUT_MEAN_FIELD_NUMBER: _ClassVar[int]
     INPUT_STD_FIELD_NUMBER: _ClassVar[int]
     INPUT_CLIP_FIELD_NUMBER: _ClassVar[int]
@@ -76,6 +76,7 @@ class ResidualPolicy(_message.Message):
     LOG_RANGE_FIELD_NUMBER: _ClassVar[int]
     PHASE_DURATION_S_FIELD_NUMBER: _ClassVar[int]
     OFFSET_RANGE_FIELD_NUMBER: _ClassVar[int]
+    OFFSET_MAX_FIELD_NUMBER: _ClassVar[int]
     input_mean: _containers.RepeatedScalarFieldContainer[float]
     input_std: _containers.RepeatedScalarFieldContainer[float]
     input_clip: float
@@ -84,4 +85,5 @@ class ResidualPolicy(_message.Message):
     log_range: float
     phase_duration_s: float
     offset_range: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., input_clip: _Optional[float] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., action_clip: _Optional[float] = ..., log_range: _Optional[float] = ..., phase_duration_s: _Optional[float] = ..., offset_range: _Optional[_Iterable[float]] = ...) -> None: ...
+    offset_max: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, input_mean: _Optional[_Iterable[float]] = ..., input_std: _Optional[_Iterable[float]] = ..., input_clip: _Optional[float] = ..., layers: _Optional[_Iterable[_Union[DenseLayer, _Mapping]]] = ..., action_clip: _Optional[float] = ..., log_range: _Optional[float] = ..., phase_duration_s: _Optional[float] = ..., offset_range: _Optional[_Iterable[float]] = ..., offset_max: _Optional[_Iterable[float]] = ...) -> None: ...

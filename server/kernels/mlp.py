@@ -52,11 +52,12 @@ def forward(features, inv_std, shift, clip, Wt, layers, work, k_min, scale, k):
 
 
 @kernel
-def residual(features, phase, inv_std, shift, clip, Wt, layers, work, action_clip, log_range, k, offset_range, offset):
+def residual(features, phase, inv_std, shift, clip, Wt, layers, work, action_clip, log_range, k, offset_range,
+             offset_max, offset):
     """The RL residual (model.proto's ResidualPolicy) in place: a = clip(network(standardised [features
     (18,), phase]), ±action_clip) with the identity last; k (3,) [N/m] *= exp(log_range a[:3]); and with
-    a 6-wide network, offset (3,) [m] = offset_range * a[3:]. ``Wt``, ``layers``, ``work``: as
-    :func:`forward`'s."""
+    a 6-wide network, offset (3,) [m] = min(offset_range * a[3:], offset_max) (+inf: no bound).
+    ``Wt``, ``layers``, ``work``: as :func:`forward`'s."""
     n0 = features.shape[0]
     x = work[0]
     for i in range(n0):
@@ -67,7 +68,7 @@ def residual(features, phase, inv_std, shift, clip, Wt, layers, work, action_cli
         k[i] *= math.exp(log_range * nmax(nmin(a[i], action_clip), -action_clip))
     if layers[layers.shape[0] - 1, 0] == 6:
         for i in range(3):
-            offset[i] = offset_range[i] * nmax(nmin(a[3 + i], action_clip), -action_clip)
+            offset[i] = nmin(offset_range[i] * nmax(nmin(a[3 + i], action_clip), -action_clip), offset_max[i])
 
 
 @inline
@@ -167,4 +168,5 @@ def _warm() -> None:
     features(O_T_EE, np.eye(3), np.zeros(6), np.zeros(6), np.zeros((3, 3)), np.zeros(4), np.zeros(18))
     flat, table, work = pack([np.ones((4, 20)), np.ones((6, 5))], ["tanh", "identity"])
     z19 = np.zeros(19)
-    residual(z, 0.5, z19 + 1, z19, 5.0, flat, table, work, 1.0, 1.0, np.ones(3), np.ones(3), np.zeros(3))
+    residual(z, 0.5, z19 + 1, z19, 5.0, flat, table, work, 1.0, 1.0, np.ones(3), np.ones(3), np.full(3, np.inf),
+             np.zeros(3))

@@ -81,6 +81,14 @@ def samples() -> dict[str, object]:
                 layers=[model_pb2.DenseLayer(in_features=19, out_features=6, weight=[0.0] * 114,
                                              bias=[0.1, 0.0, -0.1, 0.0, 0.0, -0.5],
                                              activation=model_pb2.ACTIVATION_IDENTITY)])),
+        "model_residual_press": model_pb2.ImpedanceModel(
+            name="tiny+rl press", k_min=0.0, k_max=1500.0, content_hash="00",
+            residual=model_pb2.ResidualPolicy(
+                input_mean=[0.5] * 19, input_std=[0.1] * 19, input_clip=5.0, action_clip=1.0, log_range=1.0986,
+                phase_duration_s=6.49, offset_range=[0.0, 0.0, 0.05], offset_max=[0.05, 0.05, 0.0],
+                layers=[model_pb2.DenseLayer(in_features=19, out_features=6, weight=[0.0] * 114,
+                                             bias=[0.1, 0.0, -0.1, 0.0, 0.0, -0.5],
+                                             activation=model_pb2.ACTIVATION_IDENTITY)])),
     }
 
 

@@ -165,6 +165,10 @@ def test_a_pose_offset_presses_gently_but_cannot_hide_a_deviation(env):
     although the arm follows its target closely."""
     with pytest.raises(ValueError, match="offset_m"):
         DuploInsertEnv(offset_m=(0.0, 0.0, 0.06))  # refused before any server starts
+    with pytest.raises(ValueError, match="offset_max"):
+        DuploInsertEnv(offset_m=(0.0, 0.0, 0.03), offset_max=(0.0, 0.0, -0.04))  # below the whole range
+    with pytest.raises(ValueError, match="offset_max"):
+        DuploInsertEnv(offset_max=(0.0, 0.0, 0.0))  # a bound on an offset the action does not have
     env._end_run()
     m = T.run_episode(env.scene, SEED, ("schedule", T.HAND_PRESS))
     assert m["success"] and m["peak_force_n"] < 19.5 and m["deviation_m"] < env.task_cfg.corridor_m

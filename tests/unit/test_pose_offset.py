@@ -86,7 +86,7 @@ def test_a_skill_with_constant_impedance_does_not_take_an_offset():
 
 
 # ------------------------------------------------------------------------------ the residual's offset
-def _residual(width: int = 6, offset_range=(0.01, 0.02, 0.03)) -> model_pb2.ResidualPolicy:
+def _residual(width: int = 6, offset_range=(0.01, 0.02, 0.03), offset_max=()) -> model_pb2.ResidualPolicy:
     layers, n = [], 19
     for i, out in enumerate((8, width)):
         act = model_pb2.ACTIVATION_TANH if i == 0 else model_pb2.ACTIVATION_IDENTITY
@@ -95,12 +95,20 @@ def _residual(width: int = 6, offset_range=(0.01, 0.02, 0.03)) -> model_pb2.Resi
         n = out
     return model_pb2.ResidualPolicy(input_mean=models.OBS_MEAN.tolist(), input_std=models.OBS_STD.tolist(),
                                     input_clip=models.OBS_CLIP, layers=layers, action_clip=1.0,
-                                    log_range=np.log(3.0), phase_duration_s=6.5, offset_range=list(offset_range))
+                                    log_range=np.log(3.0), phase_duration_s=6.5, offset_range=list(offset_range),
+                                    offset_max=list(offset_max))
 
 
-def test_the_tick_evaluates_the_residuals_offset_as_the_reference_does():
-    full = models.with_residual(models.constant_model(), _residual())
-    mlp = MLP(full, (0.0, 5000.0))
+@pytest.mark.parametrize("mode", ["compiled", "reference"])
+@pytest.mark.parametrize("offset_max", [(), (0.05, 0.0, -0.005)])
+def test_the_tick_evaluates_the_residuals_offset_as_the_reference_does(mode, offset_max):
+    """The tick's offset (the compiled kernel, or numpy's reference path) is the client's numpy
+    reference's; with ``offset_max`` it never rises above the bound, and the bound binds."""
+    from tests.unit.test_kernels import path
+
+    full = models.with_residual(models.constant_model(), _residual(offset_max=offset_max))
+    with path(mode):
+        mlp = MLP(full, (0.0, 5000.0))
     obs = models.OBS_MEAN + models.OBS_STD * RNG.normal(size=(100, 19))
     obs[:, 18] = RNG.uniform(0, 1, 100)
     got_k, got_off = [], []
@@ -111,8 +119,29 @@ def test_the_tick_evaluates_the_residuals_offset_as_the_reference_does():
     np.testing.assert_allclose(got_off, models.pose_offset(full, obs), rtol=1e-12, atol=1e-15)
     off = np.array(got_off)
     assert np.all(np.abs(off) <= np.array([0.01, 0.02, 0.03]) + 1e-15) and np.ptp(off[:, 2]) > 0.01
+    if offset_max:
+        assert np.all(off <= np.array(offset_max)) and np.all(off[:, 0] < 0.05)
+        assert np.mean(off[:, 1] == 0.0) > 0.05 and np.mean(off[:, 2] == -0.005) > 0.05  # held at the bound
+        assert off[:, 1].min() < -0.005 and off[:, 2].min() < -0.015  # and free below it
+    else:
+        assert off[:, 1].max() > 0.005
     # without offset_range, the same network's first three outputs alone, and no offset
     assert np.all(models.pose_offset(models.constant_model(), obs) == 0.0)
+
+
+@pytest.mark.parametrize("offset_range, offset_max, field, reason", [
+    ((), (0.0, 0.0, 0.0), "model.residual.offset_max", "set offset_range too"),
+    ((0.0, 0.0, 0.03), (0.0, 0.0), "model.residual.offset_max", "expected 3"),
+    ((0.0, 0.0, 0.03), (0.0, 0.0, -0.031), "model.residual.offset_max[2]", "would be a constant"),
+    ((0.0, 0.0, 0.03), (-0.001, 0.0, 0.0), "model.residual.offset_max[0]", "would be a constant"),
+    ((0.0, 0.0, 0.03), (0.0, 0.06, 0.0), "model.residual.offset_max[1]", "above the maximum"),
+    ((0.0, 0.0, 0.03), (0.0, 0.0, float("nan")), "model.residual.offset_max[2]", "not a finite number"),
+])
+def test_a_bad_offset_bound_is_refused_naming_the_field(offset_range, offset_max, field, reason):
+    res = _residual(6 if offset_range else 3, offset_range, offset_max)
+    with pytest.raises(Refusal) as exc:
+        MLP(models.with_residual(models.constant_model(), res), (0.0, 5000.0))
+    assert exc.value.field == field and reason in exc.value.reason
 
 
 @pytest.mark.parametrize("width, offset_range, field", [
@@ -175,6 +204,13 @@ def test_an_exported_ppo_policy_with_an_offset_equals_the_library():
     assert np.all(lib_off[:, :2] == 0.0) and np.ptp(lib_off[:, 2]) > 0.01
     with pytest.raises(ValueError, match="offset_m"):
         RLP.to_residual(model, np.log(3.0), 6.5)  # a 4-wide policy exported as if it had no offset
+    # an offset that only presses (vilc rl's default): the export carries the bound, and agrees
+    bound = (0.05, 0.05, 0.0)
+    pressed = models.with_residual(imitation, RLP.to_residual(model, np.log(3.0), 6.5, offset_m, bound))
+    lib_press = RLP.library_offset(model, obs, offset_m, bound)
+    np.testing.assert_allclose(models.pose_offset(pressed, obs.astype(float)), lib_press, atol=2e-6)
+    np.testing.assert_array_equal(lib_press[:, 2], np.minimum(lib_off[:, 2], 0.0))
+    assert 0.1 < np.mean(lib_press[:, 2] == 0.0) < 0.9
 
 
 def test_the_offset_explores_less_than_the_stiffness():

@@ -5,7 +5,8 @@ environment over the ordinary client.
   (``connect=``), and holds its clock: each ``step`` advances exactly ``1000 / rate_hz`` ticks.
 * **Action** (after VICES, Martín-Martín et al. 2019): the translational stiffness, as a residual on
   the imitation model, ``K = K_imitation(x) * exp(log_range * a[:3])``, and, on the axes where
-  ``offset_m`` is not zero, a pose offset ``offset_m * a[3:]`` [m] on the playback's desired position;
+  ``offset_m`` is not zero, a pose offset ``offset_m * a[3:]`` [m] on the playback's desired position
+  (at most ``offset_max`` where that is given: 0 on z makes it an offset that can only press down);
   ``a`` in [-1, 1]^(3 + offset axes), at ``rate_hz`` (20–100 Hz), streamed into a running
   pose-playback skill — the server's safety layer and Theorem 1's guard act on it as on any stream.
 * **Observation**: the thesis's 18 features (:func:`vilc.protocol.geometry.impedance_features`) and the
@@ -104,13 +105,19 @@ class DuploInsertEnv(gym.Env):
                  imitation: model_pb2.ImpedanceModel | None = None, log_range: float = LOG_RANGE,
                  weights: RewardWeights = RewardWeights(), server_log: str | None = None,
                  episode_seconds: float | None = None, robot: str = "panda", tls: str | None = None,
-                 offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+                 offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 offset_max: tuple[float, float, float] | None = None) -> None:
         if not 20.0 <= rate_hz <= 100.0:
             raise ValueError(f"rate_hz {rate_hz}: the policy runs at 20..100 Hz")
         self.offset_m = np.asarray(offset_m, float)
         if self.offset_m.shape != (3,) or not np.all((self.offset_m >= 0) & (self.offset_m <= MAX_POSE_OFFSET_M)):
             raise ValueError(f"offset_m {offset_m}: three ranges [m] in [0, {MAX_POSE_OFFSET_M}] (0: no offset on that axis)")
         self.offset_axes = np.flatnonzero(self.offset_m > 0)
+        self.offset_max = None if offset_max is None else np.asarray(offset_max, float)
+        if self.offset_max is not None and (self.offset_max.shape != (3,) or not self.offset_axes.size or not np.all(
+                (self.offset_max >= -self.offset_m) & (self.offset_max <= MAX_POSE_OFFSET_M))):
+            raise ValueError(f"offset_max {offset_max}: three upper bounds [m] on the pose offset (so offset_m must "
+                             f"set one), each in [-offset_m, {MAX_POSE_OFFSET_M}]")
         self.task_cfg, self.rate_hz, self.log_range, self.weights = task, rate_hz, log_range, weights
         self.imitation = imitation if imitation is not None else models.constant_model()
         self.episode_seconds = episode_seconds  # a real arm: how long one episode streams
@@ -160,7 +167,7 @@ class DuploInsertEnv(gym.Env):
         obs = self._obs()
         k = self._stiffness(obs, a[:3])
         self._k = k
-        offset = models.action_offset(self.offset_m, a) if self.offset_axes.size else None
+        offset = models.action_offset(self.offset_m, a, self.offset_max) if self.offset_axes.size else None
         if self.simulated:
             t0 = max(0.0, (self.run.tick - 1) * self.arm.info.tick_s)
             cols = self.run.advance(k, offset)

@@ -62,15 +62,16 @@ def stiffness(model: model_pb2.ImpedanceModel, obs: np.ndarray) -> np.ndarray:
     return k
 
 
-def action_offset(offset_m, a: np.ndarray) -> np.ndarray:
+def action_offset(offset_m, a: np.ndarray, offset_max=None) -> np.ndarray:
     """The pose offset (..., 3) [m] of actions ``a`` (..., 3 + offset axes): their entries after the first
-    three, scaled by ``offset_m`` (3,) on the axes where it is not zero, in order; zero on the others."""
+    three, scaled by ``offset_m`` (3,) on the axes where it is not zero, in order, and at most
+    ``offset_max`` (3,) [m] where that is given (model.proto's ``offset_max``); zero on the others."""
     offset_m = np.asarray(offset_m, float)
     a = np.asarray(a, float)
     axes = np.flatnonzero(offset_m > 0)
     out = np.zeros((*a.shape[:-1], 3))
     out[..., axes] = offset_m[axes] * a[..., 3:]
-    return out
+    return out if offset_max is None else np.minimum(out, np.asarray(offset_max, float))
 
 
 def pose_offset(model: model_pb2.ImpedanceModel, obs: np.ndarray) -> np.ndarray:
@@ -79,7 +80,8 @@ def pose_offset(model: model_pb2.ImpedanceModel, obs: np.ndarray) -> np.ndarray:
     obs = np.asarray(obs, float)
     if not (model.HasField("residual") and len(model.residual.offset_range)):
         return np.zeros((*obs.shape[:-1], 3))
-    return np.asarray(model.residual.offset_range) * residual_action(model.residual, obs)[..., 3:]
+    out = np.asarray(model.residual.offset_range) * residual_action(model.residual, obs)[..., 3:]
+    return np.minimum(out, np.asarray(model.residual.offset_max)) if len(model.residual.offset_max) else out
 
 
 def constant_model(k: float = THESIS_K, k_max: float = 1500.0, name: str = "constant") -> model_pb2.ImpedanceModel:

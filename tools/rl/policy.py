@@ -124,10 +124,11 @@ def _dense(linear: nn.Linear, activation: int, mask: np.ndarray | None = None) -
 
 
 def to_residual(model: PPO, log_range: float, phase_duration_s: float,
-                offset_m=(0.0, 0.0, 0.0)) -> model_pb2.ResidualPolicy:
+                offset_m=(0.0, 0.0, 0.0), offset_max=None) -> model_pb2.ResidualPolicy:
     """The deterministic policy (the Gaussian's mean, clipped to the action space) as a ResidualPolicy;
     ``offset_m``: the environment's pose-offset ranges [m] (3,), its action's entries after the first
-    three going to the axes where it is not zero (the export's offset head has rows for all three)."""
+    three going to the axes where it is not zero (the export's offset head has rows for all three);
+    ``offset_max``: the environment's upper bounds on the offset [m] (3,), or None."""
     pol = model.policy
     ext = pol.features_extractor
     layers = []
@@ -158,7 +159,8 @@ def to_residual(model: PPO, log_range: float, phase_duration_s: float,
                                     input_std=ext.std.double().numpy().tolist(), input_clip=ext.clip,
                                     layers=layers, action_clip=high, log_range=log_range,
                                     phase_duration_s=phase_duration_s,
-                                    offset_range=offset_m.tolist() if axes.size else [])
+                                    offset_range=offset_m.tolist() if axes.size else [],
+                                    offset_max=[] if offset_max is None else [float(x) for x in offset_max])
 
 
 def library_stiffness(model: PPO, imitation: model_pb2.ImpedanceModel, obs: np.ndarray, log_range: float) -> np.ndarray:
@@ -167,7 +169,7 @@ def library_stiffness(model: PPO, imitation: model_pb2.ImpedanceModel, obs: np.n
     return models.imitation_stiffness(imitation, np.asarray(obs, float)[:, :18]) * np.exp(log_range * np.asarray(a, float)[:, :3])
 
 
-def library_offset(model: PPO, obs: np.ndarray, offset_m) -> np.ndarray:
+def library_offset(model: PPO, obs: np.ndarray, offset_m, offset_max=None) -> np.ndarray:
     """The pose offset (N, 3) [m] the library's own deterministic policy gives for observations (N, 19)."""
     a, _ = model.predict(np.asarray(obs, np.float32), deterministic=True)
-    return models.action_offset(offset_m, a)
+    return models.action_offset(offset_m, a, offset_max)

@@ -21,6 +21,7 @@ import numpy as np
 from vilc.client.learning.variability import stiffness_from_variability
 from vilc.gym import models
 from vilc.gym import task as T
+from vilc.protocol.limits import MAX_POSE_OFFSET_M
 from vilc.tools.duplo import pipeline as P
 from vilc.tools.rl import evaluate as E
 
@@ -46,6 +47,8 @@ class RLConfig:
     demos: int = 3
     rate_hz: float = 20.0
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # the action's pose-offset ranges [m]; 0: none
+    # the offset's upper bounds [m]: 0 on z, an offset that can only press down (None: either way)
+    offset_max: tuple[float, float, float] | None = (MAX_POSE_OFFSET_M, MAX_POSE_OFFSET_M, 0.0)
     quiet: bool = False
     task: T.TaskConfig = field(default_factory=T.TaskConfig)
 
@@ -120,7 +123,7 @@ def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
                     curve.append((self.num_timesteps, float(info["episode"]["r"])))
             return True
 
-    kw = dict(imitation=imitation, task=cfg.task, rate_hz=cfg.rate_hz, offset_m=cfg.offset_m)
+    kw = dict(imitation=imitation, task=cfg.task, rate_hz=cfg.rate_hz, offset_m=cfg.offset_m, offset_max=cfg.offset_max)
     vec_cls = SubprocVecEnv if cfg.envs > 1 else DummyVecEnv
     vec_kw = {"start_method": "spawn"} if cfg.envs > 1 else None  # not forked: no copied Zenoh sessions
     env = make_vec_env(DuploInsertEnv, n_envs=cfg.envs, seed=cfg.seed, env_kwargs=kw, vec_env_cls=vec_cls,
@@ -193,7 +196,7 @@ def run(cfg: RLConfig) -> dict:
         _log(cfg, f"sweep done in {sweep_s:.0f} s; training PPO for {cfg.steps} steps on {cfg.envs} environment(s)")
         model, training, curve = train_policy(cfg, imitation, float(ev.scene.task.goal[2, 3]))
         model.save(cfg.out / "ppo_policy.zip")
-        residual = RLP.to_residual(model, LOG_RANGE, cfg.task.duration_s, cfg.offset_m)
+        residual = RLP.to_residual(model, LOG_RANGE, cfg.task.duration_s, cfg.offset_m, cfg.offset_max)
         rl_model = models.with_residual(imitation, residual)
         (cfg.out / "rl_model.pb").write_bytes(rl_model.SerializeToString())
         _log(cfg, f"trained: {training['steps']} steps in {training['wall_s']:.0f} s; evaluating")
@@ -242,7 +245,8 @@ def run(cfg: RLConfig) -> dict:
     baseline = float(np.mean([r for _, r in curve[:5]])) if curve else 0.0
     R.plot_training(curve, baseline, cfg.out / "plots" / "training.png")
     results = {"config": {"seed": cfg.seed, "steps": cfg.steps, "runs": cfg.runs, "envs": cfg.envs, "ray": cfg.ray,
-                          "imitation": cfg.imitation, "rate_hz": cfg.rate_hz, "offset_m": list(cfg.offset_m)},
+                          "imitation": cfg.imitation, "rate_hz": cfg.rate_hz, "offset_m": list(cfg.offset_m),
+                          "offset_max": None if cfg.offset_max is None else list(cfg.offset_max)},
                "task": asdict(cfg.task), "imitation": {"model": imitation.name, **imit_info},
                "sweep": sweep, "best_constant_k": best["k"], "evaluation": evaluation,
                "training": {**training, "curve": curve}, "timing": {"sweep_s": sweep_s, "eval_s": eval_s},
@@ -272,6 +276,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=20.0)
     ap.add_argument("--offset-z", type=float, default=RLConfig.offset_m[2],
                     help="the action's vertical pose-offset range [m] (0: the stiffness alone)")
+    ap.add_argument("--offset-lifts", action="store_true",
+                    help="let the vertical offset lift the target as well as press it down (by default it "
+                         "only presses)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
     sweep = tuple(float(x) for x in a.sweep.split(","))
@@ -279,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--sweep must include 800 (the thesis's constant, a row of the evaluation)")
     cfg = RLConfig(seed=a.seed, out=a.out, steps=a.steps, runs=a.runs, sweep=sweep, envs=a.envs, ray=a.ray,
                    ray_address=a.ray_address, eval_workers=a.eval_workers, imitation=a.imitation, demos=a.demos,
-                   rate_hz=a.rate_hz, offset_m=(0.0, 0.0, a.offset_z), quiet=a.quiet)
+                   rate_hz=a.rate_hz, offset_m=(0.0, 0.0, a.offset_z), quiet=a.quiet,
+                   offset_max=None if a.offset_z == 0 or a.offset_lifts else RLConfig.offset_max)
     res = run(cfg)
     for t in res["targets"]:
         print(f"{'met   ' if t['met'] else 'MISSED'} {t['target']}: {t['measured']}")

@@ -3,8 +3,8 @@ trained on top of the imitation model, evaluated in the tick after it.
 
 ``a = clip(layers(z), -action_clip, action_clip)`` for the 18 features and the phase (the skill's time
 over ``phase_duration_s``, at most 1), ``k = k_model * exp(log_range * a[:3])``; with ``offset_range``
-(VICES's pose offset) the network gives three more outputs, and ``offset_range * a[3:]`` [m] is added
-to the desired position. Checked once, when the skill is built; evaluated in one compiled kernel
+(VICES's pose offset) the network gives three more outputs, and ``offset_range * a[3:]`` [m], at most
+``offset_max`` where that is set, is added to the desired position. Checked once, when the skill is built; evaluated in one compiled kernel
 (:func:`vilc.server.kernels.mlp.residual`), or in numpy on the reference path, float64, on
 preallocated buffers.
 """
@@ -51,6 +51,17 @@ class Residual:
         if len(m.offset_range):
             self.offset_range = v.vector(f"{f}.offset_range", m.offset_range, 3, lower=0.0,
                                          upper=limits.MAX_POSE_OFFSET_M / m.action_clip)
+        self.offset_max = np.full(3, np.inf)
+        if len(m.offset_max):
+            if self.offset_range is None:
+                raise Refusal(f"{f}.offset_max", "bounds an offset the residual does not give: set offset_range too")
+            self.offset_max = v.vector(f"{f}.offset_max", m.offset_max, 3, upper=limits.MAX_POSE_OFFSET_M)
+            low = -self.offset_range * m.action_clip
+            bad = np.flatnonzero(self.offset_max < low)
+            if bad.size:
+                i = bad[0]
+                raise Refusal(f"{f}.offset_max[{i}]", f"{self.offset_max[i]} is below the offset's whole range "
+                                                      f"(down to {low[i]:g} m): the offset would be a constant")
         width = self.W[-1].shape[0]
         want = 3 if self.offset_range is None else 6
         if width != want:
@@ -99,11 +110,12 @@ class Residual:
         if self._fast:
             flat, table, work = self._packed
             self._kernel(features, min(t / self.phase_s, 1.0), self.inv_std, self._shift, self.clip, flat, table, work,
-                         self.action_clip, self.log_range, k, self._offset_range, self._offset)
+                         self.action_clip, self.log_range, k, self._offset_range, self.offset_max, self._offset)
             return k
         a = self.action(features, t)
         if self.offset is not None and self.offset_range is not None:
             np.multiply(self.offset_range, a[3:], out=self.offset)
+            np.minimum(self.offset, self.offset_max, out=self.offset)
         a = self._log_factors
         a *= self.log_range
         np.exp(a, out=a)
