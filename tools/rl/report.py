@@ -45,8 +45,9 @@ def plot_pareto(sweep: list[dict], points: list[dict], path: Path) -> None:
         ax.annotate(f"{r['k']:.0f}", (r["deviation_m"] * 1e3, r["peak_force_n"]), textcoords="offset points",
                     xytext=(4, 4), fontsize=8)
     for p, marker in zip(points, ("s", "*", "P", "D", "^", "v")):
-        ax.plot(p["deviation_m"] * 1e3, p["peak_force_n"], marker, ms=12, label=f"{p['controller']} "
-                f"({p['success_rate'] * 100:.0f} % success)")
+        rl = p["controller"] == "rl"  # on top, outlined: the hand schedules often land beside it
+        ax.plot(p["deviation_m"] * 1e3, p["peak_force_n"], marker, ms=16 if rl else 12, zorder=4 if rl else 3,
+                mec="black" if rl else None, label=f"{p['controller']} ({p['success_rate'] * 100:.0f} % success)")
     ax.set_xlabel("free-space deviation under the push [mm] (mean of the runs' peaks)")
     ax.set_ylabel("peak contact force [N] (mean over runs)")
     ax.grid(alpha=0.3)
