@@ -69,6 +69,33 @@ def test_seed_repeats_an_episode_bit_for_bit(env):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
+def test_an_episode_ends_on_the_stepped_state_not_when_the_skill_status_arrives(env, monkeypatch):
+    """The skill's status is a message of its own; an episode whose status came a step late once ran a
+    period of hold more, and the brick's depth, measured after it, seated one episode of 50 that a
+    run with a prompt status did not."""
+    scene = env.scene
+    seed = SEED + 2
+
+    def episode():
+        run = T.Run(scene, scene.episode(seed), ("constant", 1200.0))
+        m = run.finish()
+        return run.tick, {k: v for k, v in m.items() if k not in ("tick_p99_us", "model_p99_us")}
+
+    ticks, prompt = episode()
+    real, seen = scene.arm.is_skill_done, [False]
+
+    def late(skill_id=None):  # each answer one call behind: the status a step late
+        out, seen[0] = seen[0], real(skill_id)
+        return out
+
+    monkeypatch.setattr(scene.arm, "is_skill_done", late)
+    ticks_late, delayed = episode()
+    assert ticks_late == ticks and ticks == pytest.approx(scene.cfg.duration_s * 1000, abs=50)
+    assert delayed == prompt
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_reward_and_success_come_from_the_server_and_the_simulator(env):
     """The step's reward is recomputed here from the server's history of its ticks; the success from the
     simulator's body poses: a soft policy is pushed out of the corridor and fails whatever it 'says'."""

@@ -297,7 +297,9 @@ class Run:
         seq = arm.state.seq
         cols = arm.history(since_seq=self.last_seq + 1, until_seq=seq)
         self.last_seq = seq
-        self.done = arm.is_skill_done(self.skill)
+        # over when the stepped state (the step's own reply) shows another skill: the skill's status is a
+        # message of its own, and waiting for it ran one more period of hold whenever it came late
+        self.done = arm.state.skill_id != self.skill
         return cols
 
     def finish(self) -> dict:
