@@ -314,3 +314,43 @@ def test_ray_workers_on_a_local_cluster_equal_a_local_run():
     for a, b in zip(remote["constant_2000"], local):
         for key in ("success", "peak_force_n", "deviation_m", "depth_mm"):
             assert a[key] == b[key], key
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_vilc_rl_writes_its_results_report_and_model(tmp_path):
+    """``vilc rl`` at a small size, end to end: results.json's rows are the issue's controllers and
+    agree with the episodes they summarise, the report and plots are written, and the exported model
+    carries the press-only offset."""
+    from vilc.protocol import model_pb2
+    from vilc.tools.rl import run as R
+
+    out = tmp_path / "rl"
+    assert R.main(["--seed", "0", "--steps", "128", "--runs", "2", "--sweep", "300,800,2000", "--demos", "2",
+                   "--quiet", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    rows = {r["controller"]: r for r in res["evaluation"]}
+    assert set(rows) == {"constant_800", "best_constant", "soft_constant", "stiff_constant", "imitation", "rl",
+                         "variability", "hand_schedule", "hand_press"}
+    for r in rows.values():
+        assert r["runs"] == 2
+        for key in ("success_rate", "peak_force_n", "mean_force_n", "deviation_m"):
+            assert np.isfinite(r[key]), (r["controller"], key)
+        assert "insertion_time_s" in r
+    episodes = res["runs_detail"]
+    assert set(episodes) >= {"constant_300", "constant_800", "constant_2000", "rl"}
+    for name, k in (("constant_800", 800), ("soft_constant", 300), ("stiff_constant", 2000)):
+        runs = episodes[f"constant_{k}"]
+        assert [e["seed"] for e in runs] == [10_000, 10_001]
+        assert rows[name]["peak_force_n"] == pytest.approx(np.mean([e["peak_force_n"] for e in runs]), rel=1e-12)
+    best = min(res["sweep"], key=lambda r: (-r["success_rate"], r["peak_force_n"]))
+    assert res["best_constant_k"] == best["k"] and rows["best_constant"]["peak_force_n"] == best["peak_force_n"]
+    assert rows["rl"]["success_rate"] == np.mean([e["success"] for e in episodes["rl"]])
+    assert res["training"]["steps"] >= 128 and res["training"]["wall_s"] > 0
+    assert {t["target"].split(" ")[0] for t in res["targets"]} >= {"RL", "training"}
+    report = (out / "report.md").read_text()
+    assert all(f"| {name} |" in report for name in rows)
+    for plot in ("sweep", "pareto", "profile", "training"):
+        assert (out / "plots" / f"{plot}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    model = model_pb2.ImpedanceModel.FromString((out / "rl_model.pb").read_bytes())
+    assert list(model.residual.offset_range)[2] > 0 and list(model.residual.offset_max)[2] == 0.0

@@ -5,7 +5,7 @@ of six controllers on the same seeded episodes, and a report.
 
 Starts its own simulator servers (lockstep, Duplo scene): one for the sweep and the evaluation (or one
 per Ray worker with ``--ray``) and one per training environment. Writes DIR/results.json (``evaluation``,
-``training``, ``sweep``, ``targets``), DIR/report.md, DIR/plots/*.png, the exported policy
+``training``, ``sweep``, ``targets``, every episode's figures in ``runs_detail``), DIR/report.md, DIR/plots/*.png, the exported policy
 (DIR/rl_model.pb, an ImpedanceModel with its ResidualPolicy) and the PPO checkpoint.
 """
 
@@ -250,7 +250,7 @@ def run(cfg: RLConfig) -> dict:
                "task": asdict(cfg.task), "imitation": {"model": imitation.name, **imit_info},
                "sweep": sweep, "best_constant_k": best["k"], "evaluation": evaluation,
                "training": {**training, "curve": curve}, "timing": {"sweep_s": sweep_s, "eval_s": eval_s},
-               "runs_detail": learned,
+               "runs_detail": {**sweep_runs, **learned},  # every episode's figures, by controller
                "hand_schedule": asdict(T.HandSchedule()), "hand_press": asdict(HAND_PRESS), "traces": traces}
     results["targets"] = targets(rows, sweep, cfg, training)
     results["wall_time_s"] = time.monotonic() - t_start
@@ -258,6 +258,29 @@ def run(cfg: RLConfig) -> dict:
     (cfg.out / "report.md").write_text(R.markdown(results))
     _log(cfg, f"done in {results['wall_time_s']:.0f} s: {cfg.out / 'report.md'}")
     return results
+
+
+def _checked(ap: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[float, ...]:
+    """The arguments checked before anything starts (a bad one would otherwise fail minutes in); the
+    sweep's stiffnesses [N/m]. Exits through ``ap.error`` naming the option and the reason."""
+    try:
+        sweep = tuple(float(x) for x in a.sweep.split(","))
+    except ValueError:
+        ap.error(f"--sweep {a.sweep!r}: comma-separated stiffnesses in N/m, e.g. 300,800,2000")
+    if not all(np.isfinite(k) and k > 0 for k in sweep):
+        ap.error(f"--sweep {a.sweep!r}: each stiffness must be a positive number of N/m")
+    if 800.0 not in sweep:
+        ap.error("--sweep must include 800 (the thesis's constant, a row of the evaluation)")
+    for name in ("steps", "runs", "envs", "eval_workers", "demos"):
+        if getattr(a, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} {getattr(a, name)}: must be at least 1")
+    if not 20.0 <= a.rate_hz <= 100.0:
+        ap.error(f"--rate-hz {a.rate_hz:g}: the policy runs at 20..100 Hz")
+    if not 0.0 <= a.offset_z <= MAX_POSE_OFFSET_M:
+        ap.error(f"--offset-z {a.offset_z:g}: the vertical offset's range is 0..{MAX_POSE_OFFSET_M:g} m (0: none)")
+    if a.offset_lifts and a.offset_z == 0:
+        ap.error("--offset-lifts needs a vertical offset: set --offset-z above 0")
+    return sweep
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -281,9 +304,7 @@ def main(argv: list[str] | None = None) -> int:
                          "only presses)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
-    sweep = tuple(float(x) for x in a.sweep.split(","))
-    if 800.0 not in sweep:
-        ap.error("--sweep must include 800 (the thesis's constant, a row of the evaluation)")
+    sweep = _checked(ap, a)
     cfg = RLConfig(seed=a.seed, out=a.out, steps=a.steps, runs=a.runs, sweep=sweep, envs=a.envs, ray=a.ray,
                    ray_address=a.ray_address, eval_workers=a.eval_workers, imitation=a.imitation, demos=a.demos,
                    rate_hz=a.rate_hz, offset_m=(0.0, 0.0, a.offset_z), quiet=a.quiet,

@@ -1,0 +1,40 @@
+"""``vilc rl``'s arguments are checked before anything starts: a bad one exits at once (argparse's
+status 2) with a message that names the option and the reason, where it used to fail with a traceback,
+or minutes in, after the imitation and the sweep."""
+
+from __future__ import annotations
+
+import pytest
+from vilc.tools.rl import run as R
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--sweep", "abc"], "--sweep 'abc': comma-separated stiffnesses"),
+    (["--sweep", "300,-800"], "each stiffness must be a positive number"),
+    (["--sweep", "300,nan,800"], "each stiffness must be a positive number"),
+    (["--sweep", "300,2000"], "--sweep must include 800"),
+    (["--runs", "0"], "--runs 0: must be at least 1"),
+    (["--steps", "-5"], "--steps -5: must be at least 1"),
+    (["--envs", "0"], "--envs 0: must be at least 1"),
+    (["--eval-workers", "0"], "--eval-workers 0: must be at least 1"),
+    (["--rate-hz", "5"], "--rate-hz 5: the policy runs at 20..100 Hz"),
+    (["--offset-z", "0.2"], "--offset-z 0.2: the vertical offset's range is 0..0.05 m"),
+    (["--offset-z", "0", "--offset-lifts"], "--offset-lifts needs a vertical offset"),
+])
+def test_a_bad_argument_exits_at_once_naming_the_option(args, says, capsys, monkeypatch, tmp_path):
+    monkeypatch.setattr(R, "run", lambda cfg: pytest.fail("run() started with a bad argument"))
+    with pytest.raises(SystemExit) as e:
+        R.main([*args, "--out", str(tmp_path)])
+    assert e.value.code == 2
+    assert says in capsys.readouterr().err
+
+
+def test_good_arguments_reach_the_run_as_given(monkeypatch, tmp_path):
+    seen = []
+    monkeypatch.setattr(R, "run", lambda cfg: seen.append(cfg) or {"targets": []})
+    assert R.main(["--sweep", "300,800", "--runs", "2", "--offset-z", "0.03", "--out", str(tmp_path)]) == 0
+    assert R.main(["--offset-z", "0.03", "--offset-lifts", "--out", str(tmp_path)]) == 0
+    press, lifts = seen
+    assert press.sweep == (300.0, 800.0) and press.runs == 2 and press.offset_m == (0.0, 0.0, 0.03)
+    assert press.offset_max == R.RLConfig.offset_max and press.offset_max[2] == 0.0  # it only presses
+    assert lifts.offset_max is None and lifts.sweep == R.SWEEP
