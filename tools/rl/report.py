@@ -99,6 +99,16 @@ def plot_training(curve: list[tuple[int, float]], baseline: float, path: Path) -
         if len(y) >= 5:
             w = max(5, len(y) // 20)
             ax.plot(x[w - 1:], np.convolve(y, np.ones(w) / w, "valid"), "-", label=f"running mean of {w}")
+        # the axis spans the bulk of the returns: a handful of thrown-brick episodes (-400 .. -2700) would
+        # squash the rest into a line; those below are drawn on the lower edge and counted
+        lo, hi = np.percentile(y, 1), max(float(y.max()), baseline)
+        lo = min(lo, baseline)
+        pad = 0.08 * (hi - lo or 1.0)
+        below = y < lo - pad
+        if below.any():
+            ax.set_ylim(lo - pad, hi + pad)
+            ax.plot(x[below], np.full(below.sum(), lo - 0.6 * pad), "v", color="C3", ms=5,
+                    label=f"{below.sum()} below the axis (lowest {y.min():.0f})")
     ax.axhline(baseline, color="k", ls=":", label="mean of the first 5 training episodes")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("return")
