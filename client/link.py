@@ -265,8 +265,15 @@ class ArmLink:
             return self._results.get(skill_id or self._last_skill)
 
     def is_skill_done(self, skill_id: int | None = None) -> bool:
-        """Whether ``skill_id`` (default: the last one submitted) has ended, as the server last reported."""
-        result = self.skill_result(skill_id)
+        """Whether ``skill_id`` (default: the last one submitted) has ended, as the server last reported.
+        Under a held clock also as the stepped states show it: over once a stepped state showed it
+        running and the newest shows another skill — its status is a message of its own and may come a
+        step later, and the ticks a caller steps must not depend on when it arrives."""
+        skill_id = skill_id or self._last_skill
+        with self._cond:
+            if self.stepper is not None and skill_id in self._ran and self._message().skill_id != skill_id:
+                return True
+            result = self._results.get(skill_id)
         return result is not None and result.finished
 
     def wait_for_skill(self, timeout: float | None = None, skill_id: int | None = None) -> SkillResult:

@@ -72,7 +72,9 @@ def test_seed_repeats_an_episode_bit_for_bit(env):
 def test_an_episode_ends_on_the_stepped_state_not_when_the_skill_status_arrives(env, monkeypatch):
     """The skill's status is a message of its own; an episode whose status came a step late once ran a
     period of hold more, and the brick's depth, measured after it, seated one episode of 50 that a
-    run with a prompt status did not."""
+    run with a prompt status did not. Under the held clock ``is_skill_done`` reads the stepped state."""
+    import time
+
     scene = env.scene
     seed = SEED + 2
 
@@ -82,13 +84,32 @@ def test_an_episode_ends_on_the_stepped_state_not_when_the_skill_status_arrives(
         return run.tick, {k: v for k, v in m.items() if k not in ("tick_p99_us", "model_p99_us")}
 
     ticks, prompt = episode()
-    real, seen = scene.arm.is_skill_done, [False]
+    steps = [0]
 
-    def late(skill_id=None):  # each answer one call behind: the status a step late
-        out, seen[0] = seen[0], real(skill_id)
+    class Late(dict):
+        """Skill results that become visible one step after they arrive (or, with no step, 0.5 s)."""
+
+        def __setitem__(self, key, value):
+            super().__setitem__(key, (value, steps[0], time.monotonic()))
+
+        def setdefault(self, key, value):
+            return super().setdefault(key, (value, -1, 0.0))[0]
+
+        def get(self, key, default=None):
+            if key not in self:
+                return default
+            value, at, t = super().__getitem__(key)
+            return value if steps[0] > at + 1 or time.monotonic() - t > 0.5 else default
+
+    real_step = scene.clock.step
+
+    def step(*a, **kw):
+        out = real_step(*a, **kw)
+        steps[0] += 1
         return out
 
-    monkeypatch.setattr(scene.arm, "is_skill_done", late)
+    monkeypatch.setattr(scene.arm, "_results", Late())
+    monkeypatch.setattr(scene.clock, "step", step)
     ticks_late, delayed = episode()
     assert ticks_late == ticks and ticks == pytest.approx(scene.cfg.duration_s * 1000, abs=50)
     assert delayed == prompt

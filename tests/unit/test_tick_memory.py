@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import mmap
 import os
+import resource
 import subprocess
 import sys
 import tracemalloc
@@ -67,27 +68,45 @@ def _resident(a) -> float:
     return float(np.mean((entries >> np.uint64(63)) & np.uint64(1)))
 
 
+def _write_faults(a) -> int:
+    """The minor page faults this thread takes writing one byte in every page of array ``a``: what the
+    tick that first writes there pays."""
+    who = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
+    b = a.reshape(-1).view(np.uint8)
+    before = resource.getrusage(who).ru_minflt
+    b[::os.sysconf("SC_PAGE_SIZE")] = 1
+    return resource.getrusage(who).ru_minflt - before
+
+
 def test_the_telemetry_ring_is_resident_before_the_first_tick():
     """The 30 s ring (about 50 MB, in transparent huge pages: numpy asks for them on arrays this large)
     is faulted in when it is built; left to the ticks that first wrote each 2 MB, it stalled the
-    realtime loop for milliseconds every 1.2 s through the server's first 30 s."""
+    realtime loop for milliseconds every 1.2 s through the server's first 30 s. Two measures, each
+    checked first on a fresh anonymous mapping that nothing has touched: the page map's present bits,
+    and the page faults that writing it takes. A kernel may blind one (CI's page map once called an
+    untouched mapping resident); the test skips only where both are blind."""
     if not Path("/proc/self/pagemap").exists():  # not Linux (the portability tests run elsewhere)
         pytest.skip("residency read from Linux's /proc")
     from vilc.server.telemetry import Telemetry
 
     tel = Telemetry(30.0, 0.001)
     assert tel.ring.nbytes > 40e6
-    # A fresh anonymous mapping that nothing has touched: where the page map calls it resident (a
-    # sandboxed kernel, or one that populates on map), the measure cannot tell the fix from its absence.
     untouched = mmap.mmap(-1, tel.ring.nbytes)
     view = np.frombuffer(untouched, dtype=np.uint8)
     lazy = _resident(view)
+    control_faults = _write_faults(view)
     del view  # the mapping closes only once no array exports it
     untouched.close()
-    if lazy > 0.1:
-        pytest.skip(f"this kernel's page map reads {lazy:.0%} of an untouched mapping resident")
-    share = _resident(tel.ring)
-    assert share > 0.98, f"{share:.0%} of the ring resident"
+    if lazy > 0.1 and control_faults < 10:
+        pytest.skip(f"neither measure sees a lazy mapping here: the page map reads {lazy:.0%} of an untouched "
+                    f"one resident, and writing it took {control_faults} page faults")
+    if lazy <= 0.1:
+        share = _resident(tel.ring)
+        assert share > 0.98, f"{share:.0%} of the ring resident"
+    if control_faults >= 10:
+        faults = _write_faults(tel.ring)
+        assert faults <= max(1, control_faults // 50), \
+            f"writing the ring took {faults} page faults (an untouched mapping of its size: {control_faults})"
 
 
 if __name__ == "__main__":

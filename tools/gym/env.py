@@ -107,8 +107,9 @@ class DuploInsertEnv(gym.Env):
                  episode_seconds: float | None = None, robot: str = "panda", tls: str | None = None,
                  offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  offset_max: tuple[float, float, float] | None = None) -> None:
-        if not 20.0 <= rate_hz <= 100.0:
-            raise ValueError(f"rate_hz {rate_hz}: the policy runs at 20..100 Hz")
+        lo, hi = T.POLICY_RATE_HZ
+        if not lo <= rate_hz <= hi:
+            raise ValueError(f"rate_hz {rate_hz}: the policy runs at {lo:g}..{hi:g} Hz")
         self.offset_m = np.asarray(offset_m, float)
         if self.offset_m.shape != (3,) or not np.all((self.offset_m >= 0) & (self.offset_m <= MAX_POSE_OFFSET_M)):
             raise ValueError(f"offset_m {offset_m}: three ranges [m] in [0, {MAX_POSE_OFFSET_M}] (0: no offset on that axis)")

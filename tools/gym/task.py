@@ -37,6 +37,7 @@ from vilc.tools.duplo import pipeline as P
 
 ROTATIONAL = (30.0, 30.0, 30.0)  # [Nm/rad] Table 5.1, for every controller
 START_STIFFNESS = [2500.0] * 3 + [200.0] * 3  # the move to the start pose
+POLICY_RATE_HZ = (20.0, 100.0)  # [Hz] the lowest and highest rate a policy streams at
 CONTACT_N = 2.0  # a force above this counts as contact (the Duplo pipeline's threshold)
 
 
@@ -297,9 +298,7 @@ class Run:
         seq = arm.state.seq
         cols = arm.history(since_seq=self.last_seq + 1, until_seq=seq)
         self.last_seq = seq
-        # over when the stepped state (the step's own reply) shows another skill: the skill's status is a
-        # message of its own, and waiting for it ran one more period of hold whenever it came late
-        self.done = arm.state.skill_id != self.skill
+        self.done = arm.is_skill_done(self.skill)  # under the held clock: as the stepped state shows it
         return cols
 
     def finish(self) -> dict:

@@ -274,8 +274,9 @@ def _checked(ap: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[float,
     for name in ("steps", "runs", "envs", "eval_workers", "demos"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} {getattr(a, name)}: must be at least 1")
-    if not 20.0 <= a.rate_hz <= 100.0:
-        ap.error(f"--rate-hz {a.rate_hz:g}: the policy runs at 20..100 Hz")
+    lo, hi = T.POLICY_RATE_HZ
+    if not lo <= a.rate_hz <= hi:
+        ap.error(f"--rate-hz {a.rate_hz:g}: the policy runs at {lo:g}..{hi:g} Hz")
     if not 0.0 <= a.offset_z <= MAX_POSE_OFFSET_M:
         ap.error(f"--offset-z {a.offset_z:g}: the vertical offset's range is 0..{MAX_POSE_OFFSET_M:g} m (0: none)")
     if a.offset_lifts and a.offset_z == 0:
