@@ -39,22 +39,14 @@ RESIDUAL_INPUTS = ("z", "fz", "phase")
 #: take first-layer weights of about 50); centred 2 cm above the seat, clipped 5 cm either side
 Z_STD = 0.01
 Z_ABOVE_SEAT = 0.02
-#: the residual's vertical-force scale [N]: the press's other decision is when to ease, and the press
-#: that seats the brick (about 13 N) and the force the target asks it to stay under (about 19 N) lie 0.6
-#: apart at the shared 10 N; centred on a 15 N press (the estimate reads the press as -z), clipped at 0
-#: and 30 N
-FZ_STD = 3.0
-FZ_PRESS = -15.0
 
 
 def residual_standardisation(seat_z: float) -> tuple[np.ndarray, np.ndarray]:
     """(mean, std) (19,) of the residual's inputs for a task whose seat is at height ``seat_z`` [m]: the
-    shared ones (:data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``) with the height at :data:`Z_STD` and
-    the vertical force at :data:`FZ_STD`."""
-    i, j = models.OBS_NAMES.index("z"), models.OBS_NAMES.index("fz")
+    shared ones (:data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``) with the height at :data:`Z_STD`."""
+    i = models.OBS_NAMES.index("z")
     mean, std = models.OBS_MEAN.copy(), models.OBS_STD.copy()
     mean[i], std[i] = seat_z + Z_ABOVE_SEAT, Z_STD
-    mean[j], std[j] = FZ_PRESS, FZ_STD
     return mean, std
 
 
