@@ -65,7 +65,7 @@ class RewardWeights:
     deviation_m: float = 0.0005  # each 0.5 mm of the peak deviation costs 1
     force_free_n: float = 18.0  # the peak force seating takes is not penalised ...
     force_n: float = 1.0  # ... each N of peak above it costs `force`
-    force: float = 3.0
+    force: float = 2.0
     seated_bonus: float = 20.0
     success_bonus: float = 20.0  # on top: seated and inside the corridor
     depth_mm: float = 10.0  # per mm of depth missing at the end (at most 5 mm counted)

@@ -24,9 +24,6 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.distributions import (DiagGaussianDistribution, Distribution,
-                                                    StateDependentNoiseDistribution)
-from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 from vilc.gym import models
@@ -76,34 +73,6 @@ class Standardize(BaseFeaturesExtractor):
         return torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip) * self.mask
 
 
-#: how far beyond the action's bound the Gaussian's mean may go (:func:`soft_bound`)
-BOUND_MARGIN = 0.5
-
-
-def soft_bound(mean: torch.Tensor, margin: float = BOUND_MARGIN) -> torch.Tensor:
-    """The policy's mean kept within ``1 + margin`` of zero: itself inside [-1, 1], and beyond it
-    ``±(1 + margin·tanh((|mean| - 1) / margin))`` (smooth at ±1). Clipped to the action space, it is
-    the mean clipped, so the exported policy (the action head, then the server's clip) is unchanged.
-    What it changes is exploration: PPO's mean, free beyond the bound, had run to -3.7 on K_z and -2.3 on
-    the offset (measured on the 100 %, 21.9 N policy), where every sample clips to the bound and no
-    sample ever tries less — the press could not learn to ease after the seat."""
-    excess = mean.abs() - 1.0
-    outside = torch.sign(mean) * (1.0 + margin * torch.tanh(torch.clamp(excess, min=0.0) / margin))
-    return torch.where(excess > 0, outside, mean)
-
-
-class BoundedMeanPolicy(ActorCriticPolicy):
-    """stable-baselines3's actor-critic with its Gaussian's mean through :func:`soft_bound`."""
-
-    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
-        mean = soft_bound(self.action_net(latent_pi))
-        if isinstance(self.action_dist, StateDependentNoiseDistribution):
-            return self.action_dist.proba_distribution(mean, self.log_std, latent_pi)
-        if isinstance(self.action_dist, DiagGaussianDistribution):
-            return self.action_dist.proba_distribution(mean, self.log_std)
-        raise TypeError(f"{type(self.action_dist).__name__}: the residual's actions are a Gaussian's")
-
-
 def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learning_rate: float = 1e-3,
              n_epochs: int = 10, log_std_init: float = -1.5, hidden: tuple[int, ...] = (64, 64), use_sde: bool = True,
              inputs=RESIDUAL_INPUTS, gamma: float = 0.995, lr_decay: bool = True, target_kl: float | None = 0.03,
@@ -134,7 +103,7 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
                      "net_arch": {"pi": list(hidden), "vf": list(hidden)},
                      "activation_fn": nn.Tanh, "log_std_init": log_std_init}
     lr = (lambda remaining: learning_rate * remaining) if lr_decay else learning_rate
-    model = PPO(BoundedMeanPolicy, env, n_steps=n_steps, batch_size=batch_size, learning_rate=lr,
+    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, learning_rate=lr,
                 n_epochs=n_epochs, gamma=gamma, gae_lambda=0.95, seed=seed, policy_kwargs=policy_kwargs,
                 use_sde=use_sde, target_kl=target_kl, device="cpu", verbose=0, **kw)
     with torch.no_grad():
