@@ -40,7 +40,7 @@ class _Wrench:
     torque: np.ndarray
     body: int
     point_local: np.ndarray  # application point in the body frame [m]
-    until: float  # sim time at which it stops [s] (inf: until cleared)
+    until: float  # the tick count at which it stops (inf: until cleared)
 
 
 class MujocoBackend(SimulatorBackend):
@@ -102,6 +102,9 @@ class MujocoBackend(SimulatorBackend):
             order = {id(st.tau_J): kmeas.TAU_J, id(st.q): kmeas.Q, id(st.dq): kmeas.DQ}
             self._noise_which = np.array([order[id(a)] for a in self._noisy], dtype=np.int64)
             self._no_noise = np.zeros((0, description.dof))
+        # robot time [s] is the tick count times the tick, not a running sum: a sum's rounding grows with
+        # the time, and a push of 0.3 s lasted 301 ticks once the server had run 250 s (300 before)
+        self.ticks = 0
         self.time = 0.0
         self.wrench: _Wrench | None = None
         self.gripper_target = cfg.gripper_width / 2  # per finger [m], what the servo is commanded now
@@ -141,8 +144,9 @@ class MujocoBackend(SimulatorBackend):
             for _ in range(self.substeps):  # the wrench's application point moves with its body
                 self._apply_wrench()
                 mujoco.mj_step(m, d)
-        self.time += self.tick_s
-        if self.wrench is not None and self.time >= self.wrench.until - 1e-12:
+        self.ticks += 1
+        self.time = self.ticks * self.tick_s
+        if self.wrench is not None and self.ticks >= self.wrench.until:
             self.wrench = None
             d.qfrc_applied[:] = 0.0
         self._measure()
@@ -249,7 +253,7 @@ class MujocoBackend(SimulatorBackend):
     def apply_wrench(self, wrench: np.ndarray, frame: str, duration: float) -> None:
         """Exert ``wrench`` (f, m) [N, Nm], base-frame components, at the origin of body ``frame``."""
         body = self.body_id(frame, "apply_wrench.frame")
-        until = self.time + duration if duration > 0 else np.inf
+        until = self.ticks + max(1, round(duration / self.tick_s)) if duration > 0 else np.inf
         self.wrench = _Wrench(np.array(wrench[:3], float), np.array(wrench[3:], float), body, np.zeros(3), until)
 
     def clear_wrench(self) -> None:

@@ -44,6 +44,23 @@ def test_applied_wrench_expires_after_its_duration():
     assert np.abs(h.state.O_F_ext_hat_K[:3]).max() < 0.1
 
 
+@pytest.mark.parametrize("after_s", [0.0, 250.0, 3600.0])
+def test_a_wrench_lasts_its_ticks_however_long_the_server_has_run(after_s):
+    """0.3 s is 300 ticks at any robot time: with the time a running sum, a push begun after 250 s of
+    simulation lasted 301 (the sum's rounding), so a seeded episode depended on what ran before it."""
+    h = Harness(mujoco={"noise": {"tau_J_std": 0.0}})
+    b = h.backend
+    b.ticks = int(round(after_s / b.tick_s))  # as if the server had run that long
+    b.apply_wrench(np.array([5.0, 0, 0, 0, 0, 0]), "ee", 0.3)
+    n = 0
+    while b.wrench_active:
+        b.write(np.zeros(7))
+        b.read()
+        n += 1
+    assert n == 300
+    assert b.time == pytest.approx(after_s + 0.3, abs=1e-9)
+
+
 def test_noise_is_seeded_and_of_the_configured_size():
     def tau_J(seed):
         h = Harness(mujoco={"seed": seed, "noise": {"tau_J_std": 0.2}})
