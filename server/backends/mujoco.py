@@ -105,7 +105,6 @@ class MujocoBackend(SimulatorBackend):
         # robot time [s] is the tick count times the tick, not a running sum: a sum's rounding grows with
         # the time, and a push of 0.3 s lasted 301 ticks once the server had run 250 s (300 before)
         self.ticks = 0
-        self.time = 0.0
         self.wrench: _Wrench | None = None
         self.gripper_target = cfg.gripper_width / 2  # per finger [m], what the servo is commanded now
         self._grip_goal = self.gripper_target  # per finger [m], where the target moves to
@@ -145,7 +144,6 @@ class MujocoBackend(SimulatorBackend):
                 self._apply_wrench()
                 mujoco.mj_step(m, d)
         self.ticks += 1
-        self.time = self.ticks * self.tick_s
         if self.wrench is not None and self.ticks >= self.wrench.until:
             self.wrench = None
             d.qfrc_applied[:] = 0.0
@@ -219,6 +217,11 @@ class MujocoBackend(SimulatorBackend):
         self._qfrc[:] = 0.0
         mujoco.mj_applyFT(self.m, d, w.force, w.torque, point, w.body, self._qfrc)
         d.qfrc_applied[:] = self._qfrc
+
+    @property
+    def time(self) -> float:
+        """Robot time [s]: the ticks stepped times the tick."""
+        return self.ticks * self.tick_s
 
     # ------------------------------------------------------------------ simulation operations
     def reset(self, q: np.ndarray | None = None, keep_objects: bool = False, seed: int = 0) -> None:
