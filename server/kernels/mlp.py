@@ -55,8 +55,9 @@ def forward(features, inv_std, shift, clip, Wt, layers, work, k_min, scale, k):
 def residual(features, phase, inv_std, shift, clip, Wt, layers, work, action_clip, log_range, k, offset_range,
              offset_max, offset):
     """The RL residual (model.proto's ResidualPolicy) in place: a = clip(network(standardised [features
-    (18,), phase]), ±action_clip) with the identity last; k (3,) [N/m] *= exp(log_range a[:3]); and with
-    a 6-wide network, offset (3,) [m] = min(offset_range * a[3:], offset_max) (+inf: no bound).
+    (18,), phase]), ±action_clip), the last layer the identity or tanh; k (3,) [N/m] *= exp(log_range
+    a[:3]); and with a 6-wide network, offset (3,) [m] = min(offset_range * a[3:], offset_max) (+inf: no
+    bound).
     ``Wt``, ``layers``, ``work``: as :func:`forward`'s."""
     n0 = features.shape[0]
     x = work[0]
@@ -64,9 +65,12 @@ def residual(features, phase, inv_std, shift, clip, Wt, layers, work, action_cli
         x[i] = standardise(features[i], inv_std[i], shift[i], clip)
     x[n0] = standardise(phase, inv_std[n0], shift[n0], clip)
     a = work[chain(Wt, layers, work, n0 + 1)]
+    last = layers.shape[0] - 1
+    for i in range(layers[last, 0]):  # the last layer's activation: tanh (a squashed policy) or the identity
+        a[i] = activation(a[i], layers[last, 3])
     for i in range(3):
         k[i] *= math.exp(log_range * nmax(nmin(a[i], action_clip), -action_clip))
-    if layers[layers.shape[0] - 1, 0] == 6:
+    if layers[last, 0] == 6:
         for i in range(3):
             offset[i] = nmin(offset_range[i] * nmax(nmin(a[3 + i], action_clip), -action_clip), offset_max[i])
 

@@ -177,14 +177,16 @@ def test_the_learned_controller_moves_the_target_by_the_offset_and_holds_it_on_a
     assert limits.MAX_POSE_OFFSET_M == 0.05
 
 
-def test_an_exported_ppo_policy_with_an_offset_equals_the_library():
-    """A PPO policy over stiffness and a vertical offset (a 4-wide action): the export's 6-wide head
-    gives the library's stiffness and offset, with zero offset on the axes the environment has none."""
+@pytest.mark.parametrize("squash", [False, True])
+def test_an_exported_ppo_policy_with_an_offset_equals_the_library(squash):
+    """A PPO policy over stiffness and a vertical offset (a 4-wide action), clipped or tanh-squashed: the
+    export's 6-wide head gives the library's stiffness and offset, with zero offset on the axes the
+    environment has none."""
     import torch
     from tests.unit.test_residual import box_env
     from vilc.tools.rl import policy as RLP
 
-    model = RLP.make_ppo(box_env(4), seed=3, standardisation=RLP.residual_standardisation(0.031))
+    model = RLP.make_ppo(box_env(4), seed=3, standardisation=RLP.residual_standardisation(0.031), squash=squash)
     with torch.no_grad():
         for p in model.policy.parameters():
             p.add_(torch.randn_like(p) * 0.3)
@@ -232,15 +234,18 @@ def test_the_offset_explores_less_than_the_stiffness():
     np.testing.assert_allclose(s3, s4[:3], rtol=0.2)
 
 
-@pytest.mark.parametrize("width, hidden", [(3, (8,)), (6, (16, 16)), (6, (64, 64))])
-def test_the_compiled_residual_is_the_reference(width, hidden):
+@pytest.mark.parametrize("width, hidden, last", [(3, (8,), "identity"), (6, (16, 16), "identity"),
+                                                (6, (64, 64), "identity"), (3, (8,), "tanh"), (6, (64, 64), "tanh")])
+def test_the_compiled_residual_is_the_reference(width, hidden, last):
     """The residual's kernel against its numpy reference, stiffness and offset, to 1e-12 — inputs beyond
-    the standardisation's clip, a saturated phase, and a NaN feature (which reaches k, as there)."""
+    the standardisation's clip, a saturated phase, and a NaN feature (which reaches k, as there); the
+    last layer the identity (clipped) or tanh (a squashed policy)."""
     from tests.unit.test_kernels import both
 
     layers, n = [], 19
+    head = model_pb2.ACTIVATION_TANH if last == "tanh" else model_pb2.ACTIVATION_IDENTITY
     for i, out in enumerate((*hidden, width)):
-        act = model_pb2.ACTIVATION_TANH if i < len(hidden) else model_pb2.ACTIVATION_IDENTITY
+        act = model_pb2.ACTIVATION_TANH if i < len(hidden) else head
         layers.append(model_pb2.DenseLayer(in_features=n, out_features=out, weight=(RNG.normal(size=out * n) * 0.4).tolist(),
                                            bias=(RNG.normal(size=out) * 0.4).tolist(), activation=act))
         n = out
@@ -260,3 +265,17 @@ def test_the_compiled_residual_is_the_reference(width, hidden):
         if width == 6:
             np.testing.assert_allclose(mc.residual.offset, mr.residual.offset, rtol=1e-12, atol=1e-17, equal_nan=True)
     assert np.isnan(kc).sum() == 0 and np.isnan(mc.residual.scale(np.ones(3), obs[5, :18], 1.0)).all()
+    # the last layer's activation is applied: a tanh head's action is its identity twin's tanh
+    twin = model_pb2.ResidualPolicy()
+    twin.CopyFrom(res)
+    twin.layers[-1].activation = model_pb2.ACTIVATION_IDENTITY
+    a, a_lin = models.residual_action(res, obs[:40]), models.residual_action(twin, obs[:40])
+    if last == "tanh":
+        pre = models.dense(res.layers[:-1], np.clip((obs[:40] - models.OBS_MEAN) / models.OBS_STD, -5, 5))
+        W = np.asarray(res.layers[-1].weight).reshape(width, -1)
+        np.testing.assert_allclose(a, np.tanh(pre @ W.T + np.asarray(res.layers[-1].bias)), rtol=1e-12)
+        finite = np.isfinite(a).all(axis=1)  # all but the NaN feature's row
+        assert finite.sum() == 39 and np.all(np.abs(a[finite]) < 1.0)
+        assert np.mean(np.abs(a_lin[finite]) == 1.0) > 0.1  # the clip binds on the twin alone
+    else:
+        np.testing.assert_array_equal(a, a_lin)

@@ -68,7 +68,7 @@ def test_phase_saturates_at_one():
 @pytest.mark.parametrize("edit, field", [
     (lambda r: r.input_std.__setitem__(4, 0.0), "model.residual.input_std[4]"),
     (lambda r: r.layers[1].__setattr__("in_features", 7), "model.residual.layers[1].in_features"),
-    (lambda r: r.layers[-1].__setattr__("activation", model_pb2.ACTIVATION_TANH), "model.residual.layers[2].activation"),
+    (lambda r: r.layers[-1].__setattr__("activation", model_pb2.ACTIVATION_SIGMOID), "model.residual.layers[2].activation"),
     (lambda r: r.layers[0].__setattr__("activation", model_pb2.ACTIVATION_SIGMOID), "model.residual.layers[0].activation"),
     (lambda r: r.__setattr__("log_range", 0.0), "model.residual.log_range"),
     (lambda r: r.__setattr__("phase_duration_s", -1.0), "model.residual.phase_duration_s"),
@@ -109,14 +109,16 @@ def box_env(actions: int = 3):
     return Box()
 
 
-def test_exported_ppo_policy_equals_the_library_on_recorded_inputs():
+@pytest.mark.parametrize("squash", [False, True])
+def test_exported_ppo_policy_equals_the_library_on_recorded_inputs(squash):
     """SB3's own deterministic policy and the exported ResidualPolicy evaluated as the tick does, on inputs
-    spread around the task's states (some beyond the standardisation's clip); the integration test
-    compares the server's in-loop stiffness with the reference on an episode's recorded states."""
+    spread around the task's states (some beyond the standardisation's clip), clipped or tanh-squashed;
+    the integration test compares the server's in-loop stiffness with the reference on an episode's
+    recorded states."""
     import torch
     from vilc.tools.rl import policy as RLP
 
-    model = RLP.make_ppo(box_env(), seed=1)
+    model = RLP.make_ppo(box_env(), seed=1, squash=squash)
     with torch.no_grad():  # away from the zero start, so the comparison sees every layer
         for p in model.policy.parameters():
             p.add_(torch.randn_like(p) * 0.3)
@@ -132,6 +134,12 @@ def test_exported_ppo_policy_equals_the_library_on_recorded_inputs():
     np.testing.assert_allclose(tick, lib, rtol=2e-5)  # float32 in torch, float64 in the tick
     np.testing.assert_allclose(models.stiffness(full, obs.astype(float)), tick, rtol=1e-12)
     assert np.mean(np.abs(np.log(lib / models.imitation_stiffness(imitation, obs[:, :18].astype(float))))) > 0.05
+    want = model_pb2.ACTIVATION_TANH if squash else model_pb2.ACTIVATION_IDENTITY
+    assert res.layers[-1].activation == want
+    # a squashed policy's factor is inside exp(±log_range) and never at it; a clipped one's reaches it
+    at_bound = np.isclose(np.abs(np.log(tick / models.imitation_stiffness(imitation, obs[:, :18].astype(float)))),
+                          np.log(3.0), rtol=1e-9)
+    assert (not at_bound.any()) if squash else at_bound.mean() > 0.05
 
 
 def test_the_residuals_masked_inputs_reach_neither_the_library_nor_the_export():
@@ -159,3 +167,11 @@ def test_the_residuals_masked_inputs_reach_neither_the_library_nor_the_export():
     np.testing.assert_allclose(models.residual_action(full.residual, moved), a(moved), atol=2e-5)
     with pytest.raises(ValueError, match="bogus"):
         RLP.input_mask(("z", "bogus"))
+
+
+def test_a_squashed_policy_needs_gsde():
+    from vilc.tools.rl import policy as RLP
+
+    with pytest.raises(ValueError, match="use_sde"):
+        RLP.make_ppo(box_env(), squash=True, use_sde=False)
+    assert RLP.make_ppo(box_env(), squash=True).policy.squash_output

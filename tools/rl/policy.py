@@ -76,7 +76,8 @@ class Standardize(BaseFeaturesExtractor):
 def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learning_rate: float = 1e-3,
              n_epochs: int = 10, log_std_init: float = -1.5, hidden: tuple[int, ...] = (64, 64), use_sde: bool = True,
              inputs=RESIDUAL_INPUTS, gamma: float = 0.995, lr_decay: bool = True, target_kl: float | None = 0.03,
-             offset_log_std_init: float | None = -2.5, standardisation: tuple | None = None, **kw) -> PPO:
+             offset_log_std_init: float | None = -2.5, standardisation: tuple | None = None, squash: bool = False,
+             **kw) -> PPO:
     """PPO with the residual's architecture; the action head zeroed so that it starts at imitation.
     ``standardisation``: the inputs' (mean, std) (19,) (:func:`residual_standardisation`; default the
     shared :data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``).
@@ -95,13 +96,22 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     noise drawn afresh every step averages out there; measured on this task, 1536 steps raised the
     deterministic return on three seeds by 0.5 with independent noise and by 11.2 with gSDE. ``gamma``
     0.995: the seating bonus comes at the end, 110 steps after the transport's decisions (0.99 would
-    discount it to a third there)."""
+    discount it to a third there).
+
+    ``squash``: the action is tanh of the Gaussian's sample (stable-baselines3's ``squash_output``, with
+    gSDE only) rather than the sample clipped to [-1, 1]. A clipped policy whose mean lies past the
+    bound explores nothing (every sample clips to the bound); a squashed one's samples still differ
+    there, if by less. The export's last layer is then tanh."""
     extractor = {"inputs": tuple(inputs)}
     if standardisation is not None:
         extractor.update(mean=standardisation[0], std=standardisation[1])
     policy_kwargs = {"features_extractor_class": Standardize, "features_extractor_kwargs": extractor,
                      "net_arch": {"pi": list(hidden), "vf": list(hidden)},
                      "activation_fn": nn.Tanh, "log_std_init": log_std_init}
+    if squash:
+        if not use_sde:
+            raise ValueError("squash=True needs use_sde=True (stable-baselines3 squashes gSDE's actions only)")
+        policy_kwargs["squash_output"] = True
     lr = (lambda remaining: learning_rate * remaining) if lr_decay else learning_rate
     model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=batch_size, learning_rate=lr,
                 n_epochs=n_epochs, gamma=gamma, gae_lambda=0.95, seed=seed, policy_kwargs=policy_kwargs,
@@ -125,7 +135,8 @@ def _dense(linear: nn.Linear, activation: int, mask: np.ndarray | None = None) -
 
 def to_residual(model: PPO, log_range: float, phase_duration_s: float,
                 offset_m=(0.0, 0.0, 0.0), offset_max=None) -> model_pb2.ResidualPolicy:
-    """The deterministic policy (the Gaussian's mean, clipped to the action space) as a ResidualPolicy;
+    """The deterministic policy (the Gaussian's mean, clipped to the action space, or its tanh for a
+    squashed policy) as a ResidualPolicy;
     ``offset_m``: the environment's pose-offset ranges [m] (3,), its action's entries after the first
     three going to the axes where it is not zero (the export's offset head has rows for all three);
     ``offset_max``: the environment's upper bounds on the offset [m] (3,), or None."""
@@ -139,7 +150,8 @@ def to_residual(model: PPO, log_range: float, phase_duration_s: float,
             act = model_pb2.ACTIVATION_TANH if isinstance(nxt, nn.Tanh) else (
                 model_pb2.ACTIVATION_RELU if isinstance(nxt, nn.ReLU) else model_pb2.ACTIVATION_IDENTITY)
             layers.append(_dense(m, act, ext.mask.double().numpy() if not layers else None))
-    head = _dense(pol.action_net, model_pb2.ACTIVATION_IDENTITY)
+    last = model_pb2.ACTIVATION_TANH if pol.squash_output else model_pb2.ACTIVATION_IDENTITY
+    head = _dense(pol.action_net, last)
     offset_m = np.asarray(offset_m, float)
     axes = np.flatnonzero(offset_m > 0)
     if pol.action_net.out_features != 3 + axes.size:
@@ -152,7 +164,7 @@ def to_residual(model: PPO, log_range: float, phase_duration_s: float,
         W[rows] = np.asarray(head.weight).reshape(-1, head.in_features)
         b[rows] = head.bias
         head = model_pb2.DenseLayer(in_features=head.in_features, out_features=6, weight=W.ravel().tolist(),
-                                    bias=b.tolist(), activation=model_pb2.ACTIVATION_IDENTITY)
+                                    bias=b.tolist(), activation=last)
     layers.append(head)
     high = float(np.max(model.action_space.high))
     return model_pb2.ResidualPolicy(input_mean=ext.mean.double().numpy().tolist(),

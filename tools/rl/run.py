@@ -49,6 +49,7 @@ class RLConfig:
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # the action's pose-offset ranges [m]; 0: none
     # the offset's upper bounds [m]: 0 on z, an offset that can only press down (None: either way)
     offset_max: tuple[float, float, float] | None = (MAX_POSE_OFFSET_M, MAX_POSE_OFFSET_M, 0.0)
+    squash: bool = False  # PPO's action tanh-squashed rather than clipped (make_ppo's squash)
     quiet: bool = False
     task: T.TaskConfig = field(default_factory=T.TaskConfig)
 
@@ -130,14 +131,14 @@ def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
                        vec_env_kwargs=vec_kw)
     try:
         model = make_ppo(env, seed=cfg.seed, n_steps=max(64, 512 // cfg.envs),
-                         standardisation=residual_standardisation(seat_z))
+                         standardisation=residual_standardisation(seat_z), squash=cfg.squash)
         t0 = time.monotonic()
         model.learn(cfg.steps, callback=Curve())
         wall = time.monotonic() - t0
     finally:
         env.close()
     return model, {"steps": int(model.num_timesteps), "wall_s": wall, "envs": cfg.envs, "rate_hz": cfg.rate_hz,
-                   "algorithm": "PPO (stable-baselines3)", "load": _load()}, curve
+                   "algorithm": "PPO (stable-baselines3)", "squash": cfg.squash, "load": _load()}, curve
 
 
 def _load() -> str:
@@ -303,12 +304,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--offset-lifts", action="store_true",
                     help="let the vertical offset lift the target as well as press it down (by default it "
                          "only presses)")
+    ap.add_argument("--squash", action="store_true",
+                    help="squash PPO's actions with tanh rather than clip them (the export's last layer tanh)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
     sweep = _checked(ap, a)
     cfg = RLConfig(seed=a.seed, out=a.out, steps=a.steps, runs=a.runs, sweep=sweep, envs=a.envs, ray=a.ray,
                    ray_address=a.ray_address, eval_workers=a.eval_workers, imitation=a.imitation, demos=a.demos,
-                   rate_hz=a.rate_hz, offset_m=(0.0, 0.0, a.offset_z), quiet=a.quiet,
+                   rate_hz=a.rate_hz, offset_m=(0.0, 0.0, a.offset_z), squash=a.squash, quiet=a.quiet,
                    offset_max=None if a.offset_z == 0 or a.offset_lifts else RLConfig.offset_max)
     res = run(cfg)
     for t in res["targets"]:

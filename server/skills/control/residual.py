@@ -2,11 +2,12 @@
 trained on top of the imitation model, evaluated in the tick after it.
 
 ``a = clip(layers(z), -action_clip, action_clip)`` for the 18 features and the phase (the skill's time
-over ``phase_duration_s``, at most 1), ``k = k_model * exp(log_range * a[:3])``; with ``offset_range``
-(VICES's pose offset) the network gives three more outputs, and ``offset_range * a[3:]`` [m], at most
-``offset_max`` where that is set, is added to the desired position. Checked once, when the skill is built; evaluated in one compiled kernel
-(:func:`vilc.server.kernels.mlp.residual`), or in numpy on the reference path, float64, on
-preallocated buffers.
+over ``phase_duration_s``, at most 1), the last layer the identity or tanh (a policy that squashes its
+actions), ``k = k_model * exp(log_range * a[:3])``; with ``offset_range`` (VICES's pose offset) the
+network gives three more outputs, and ``offset_range * a[3:]`` [m], at most ``offset_max`` where that
+is set, is added to the desired position. Checked once, when the skill is built; evaluated in one
+compiled kernel (:func:`vilc.server.kernels.mlp.residual`), or in numpy on the reference path, float64,
+on preallocated buffers.
 """
 
 from __future__ import annotations
@@ -67,9 +68,9 @@ class Residual:
         if width != want:
             what = "3 log-factors (x, y, z)" if want == 3 else "3 log-factors and, with offset_range, 3 offsets"
             raise Refusal(f"{f}.layers[{len(m.layers) - 1}].out_features", f"is {width}; the residual gives {what}")
-        if self.act[-1] != "identity":
-            raise Refusal(f"{f}.layers[{len(m.layers) - 1}].activation", "the last layer must be the identity "
-                                                                        "(its output is clipped and scaled)")
+        if self.act[-1] not in ("identity", "tanh"):
+            raise Refusal(f"{f}.layers[{len(m.layers) - 1}].activation", "the last layer must be the identity or "
+                                                                        "tanh (its output is clipped and scaled)")
         self._x = np.zeros(N_INPUTS)
         self._h = [np.zeros(W.shape[0]) for W in self.W]
         self._shift = -self.mean * self.inv_std
