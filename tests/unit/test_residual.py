@@ -169,9 +169,14 @@ def test_the_residuals_masked_inputs_reach_neither_the_library_nor_the_export():
         RLP.input_mask(("z", "bogus"))
 
 
-def test_a_squashed_policy_needs_gsde():
+def test_a_squashed_policy_needs_gsde_and_exports_only_from_the_unit_box():
+    import gymnasium as gym
     from vilc.tools.rl import policy as RLP
 
     with pytest.raises(ValueError, match="use_sde"):
         RLP.make_ppo(box_env(), squash=True, use_sde=False)
     assert RLP.make_ppo(box_env(), squash=True).policy.squash_output
+    wide = box_env()
+    wide.action_space = gym.spaces.Box(-2.0, 2.0, (3,), np.float32)
+    with pytest.raises(ValueError, match=r"\[-1, 1\] only"):  # SB3 would rescale tanh to ±2; the export cannot
+        RLP.to_residual(RLP.make_ppo(wide, squash=True), np.log(3.0), 6.5)

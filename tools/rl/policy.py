@@ -101,7 +101,8 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     ``squash``: the action is tanh of the Gaussian's sample (stable-baselines3's ``squash_output``, with
     gSDE only) rather than the sample clipped to [-1, 1]. A clipped policy whose mean lies past the
     bound explores nothing (every sample clips to the bound); a squashed one's samples still differ
-    there, if by less. The export's last layer is then tanh."""
+    there, if by little. The export's last layer is then tanh. Measured on the Duplo press, the squashed
+    mean ran further past the bound than the clipped one (the README's squash try): not the default."""
     extractor = {"inputs": tuple(inputs)}
     if standardisation is not None:
         extractor.update(mean=standardisation[0], std=standardisation[1])
@@ -150,6 +151,9 @@ def to_residual(model: PPO, log_range: float, phase_duration_s: float,
             act = model_pb2.ACTIVATION_TANH if isinstance(nxt, nn.Tanh) else (
                 model_pb2.ACTIVATION_RELU if isinstance(nxt, nn.ReLU) else model_pb2.ACTIVATION_IDENTITY)
             layers.append(_dense(m, act, ext.mask.double().numpy() if not layers else None))
+    if pol.squash_output and not (np.all(model.action_space.low == -1.0) and np.all(model.action_space.high == 1.0)):
+        raise ValueError(f"a squashed policy's actions are tanh in [-1, 1], rescaled to the action space; "
+                         f"the residual exports [-1, 1] only, not [{model.action_space.low}, {model.action_space.high}]")
     last = model_pb2.ACTIVATION_TANH if pol.squash_output else model_pb2.ACTIVATION_IDENTITY
     head = _dense(pol.action_net, last)
     offset_m = np.asarray(offset_m, float)
