@@ -57,7 +57,9 @@ class EmbeddedServer:
         raise ServerGone(f"vilc-server did not come up within {timeout:g} s; log: {self.log_path}")
 
     def log(self) -> str:
-        self._log.flush()
+        """The server's log so far (after :meth:`stop` too: the file outlives the process)."""
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def alive(self) -> bool:

@@ -138,3 +138,12 @@ def test_with_on_loss_finish_a_dead_commanders_move_runs_to_its_end(lockstep_ser
         _wait(skill_ended(watcher, proc.skill_id), 15.0, "the move ending")
         assert watcher.skill_result(proc.skill_id).state == "done"
         assert np.abs(watcher.get_joints() - AWAY).max() < 1e-3
+
+
+def test_an_embedded_servers_log_and_exit_code_outlive_it(tmp_path):
+    """What a failing test reports after the server stopped: its exit code and its log (the file is
+    closed by then, and reading it must not raise)."""
+    with EmbeddedServer(clock="lockstep", log_path=tmp_path / "server.log") as server:
+        pass
+    assert server.proc.returncode == 0
+    assert "vilc-server ready" in server.log() and server.log() == (tmp_path / "server.log").read_text()

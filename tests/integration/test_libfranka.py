@@ -390,7 +390,7 @@ def test_sim_server_runs_skills_through_the_client(franky_sim, tmp_path):
                 arm.gripper.move(0.5)
             time.sleep(0.2)
             assert arm.gripper.width == pytest.approx(0.03, abs=0.003)
-    assert server.proc.returncode == 0, server.log()[-3000:]
+    assert server.proc.returncode == 0, f"vilc-server exited with {server.proc.returncode}:\n{server.log()[-3000:]}"
 
 
 
@@ -423,7 +423,7 @@ def test_sim_gym_env_drives_the_libfranka_server_for_one_short_episode(franky_si
             assert np.linalg.norm(env.arm.get_pose()[:3, 3] - home[:3, 3]) < 0.01  # it held where it began
         finally:
             env.close()
-    assert server.proc.returncode == 0, server.log()[-3000:]
+    assert server.proc.returncode == 0, f"vilc-server exited with {server.proc.returncode}:\n{server.log()[-3000:]}"
 
 
 # =========================================================================== fakes
