@@ -66,8 +66,9 @@ def residual(features, phase, inv_std, shift, clip, Wt, layers, work, action_cli
     x[n0] = standardise(phase, inv_std[n0], shift[n0], clip)
     a = work[chain(Wt, layers, work, n0 + 1)]
     last = layers.shape[0] - 1
-    for i in range(layers[last, 0]):  # the last layer's activation: tanh (a squashed policy) or the identity
-        a[i] = activation(a[i], layers[last, 3])
+    if layers[last, 3] != IDENTITY:  # the last layer's activation: tanh, for a policy that squashes its actions
+        for i in range(layers[last, 0]):
+            a[i] = activation(a[i], layers[last, 3])
     for i in range(3):
         k[i] *= math.exp(log_range * nmax(nmin(a[i], action_clip), -action_clip))
     if layers[last, 0] == 6:

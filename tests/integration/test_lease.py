@@ -143,7 +143,6 @@ def test_with_on_loss_finish_a_dead_commanders_move_runs_to_its_end(lockstep_ser
 def test_an_embedded_servers_log_and_exit_code_outlive_it(tmp_path):
     """What a failing test reports after the server stopped: its exit code and its log (the file is
     closed by then, and reading it must not raise)."""
-    with EmbeddedServer(clock="lockstep", log_path=tmp_path / "server.log") as server:
-        pass
-    assert server.proc.returncode == 0
+    server = EmbeddedServer(clock="lockstep", log_path=tmp_path / "server.log")
+    assert server.stop() == 0 and server.proc.returncode == 0
     assert "vilc-server ready" in server.log() and server.log() == (tmp_path / "server.log").read_text()
