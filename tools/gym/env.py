@@ -9,6 +9,8 @@ environment over the ordinary client.
   (at most ``offset_max`` where that is given: 0 on z makes it an offset that can only press down);
   ``a`` in [-1, 1]^(3 + offset axes), at ``rate_hz`` (20–100 Hz), streamed into a running
   pose-playback skill — the server's safety layer and Theorem 1's guard act on it as on any stream.
+  With a vertical offset the offset is the policy's press, and the playback ends at the seat rather
+  than §5.1's 3 cm below it (:func:`vilc.gym.task.playback_goal_offset`).
 * **Observation**: the thesis's 18 features (:func:`vilc.protocol.geometry.impedance_features`) and the
   phase (the skill's time over its duration), float32 (19,).
 * **Reward**, from the server's telemetry of the step's ticks and the simulator's body poses: minus
@@ -154,7 +156,10 @@ class DuploInsertEnv(gym.Env):
         ep_seed = seed if seed is not None else int(self.np_random.integers(1 << 31))
         if self.simulated:
             self.episode = self.scene.episode(ep_seed)
-            self.run = T.Run(self.scene, self.episode, ("stream", models.THESIS_K), rate_hz=self.rate_hz)
+            stream = ("stream", models.THESIS_K)
+            # a vertical offset in the action is the policy's press: the playback then ends at the seat
+            goal = T.playback_goal_offset(stream, offset_press=bool(self.offset_m[2] > 0))
+            self.run = T.Run(self.scene, self.episode, stream, rate_hz=self.rate_hz, goal_offset=goal)
         else:
             self._reset_real()
         self._return = 0.0
