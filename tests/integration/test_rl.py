@@ -218,14 +218,22 @@ def test_a_pose_offset_presses_gently_but_cannot_hide_a_deviation(env):
     with pytest.raises(ValueError, match="offset_max"):
         DuploInsertEnv(offset_max=(0.0, 0.0, 0.0))  # a bound on an offset the action does not have
     env._end_run()
-    m = T.run_episode(env.scene, SEED, ("schedule", T.HAND_PRESS))
+    seat_z = env.scene.true_goal()[2, 3]
+    press = T.Run(env.scene, env.scene.episode(SEED), ("schedule", T.HAND_PRESS))
+    m = press.finish()
     assert m["success"] and m["peak_force_n"] < 19.5 and m["deviation_m"] < env.task_cfg.corridor_m
+    r = env.arm.skill_result(press.skill)
+    end = env.arm.history(since_seq=r.end_seq - 2, until_seq=r.end_seq - 1)
+    # its playback ends at the seat: the last desired height is the seat's plus the press's own offset
+    assert -0.05 <= press.sent_offset[2] < -0.01
+    assert end["O_T_EE_d"][-1, 14] - press.sent_offset[2] == pytest.approx(seat_z, abs=2e-4)
     run = T.Run(env.scene, env.scene.episode(SEED), ("stream", 2000.0))
     while not run.done:
         run.advance([2000.0] * 3, [0.02, 0.0, 0.0])
     m = run.finish()
     r = env.arm.skill_result(run.skill)
     cols = env.arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)
+    assert cols["O_T_EE_d"][-1, 14] == pytest.approx(seat_z - 0.03, abs=2e-4)  # the stiffness's press: 3 cm below
     followed = np.abs(cols["O_T_EE"][:, 12] - cols["O_T_EE_d"][:, 12])  # against the moved target
     assert m["deviation_m"] > 0.015 and not m["success"]
     assert np.median(followed[: len(followed) // 3]) < m["deviation_m"] - 0.01
@@ -375,3 +383,4 @@ def test_vilc_rl_writes_its_results_report_and_model(tmp_path):
         assert (out / "plots" / f"{plot}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     model = model_pb2.ImpedanceModel.FromString((out / "rl_model.pb").read_bytes())
     assert list(model.residual.offset_range)[2] > 0 and list(model.residual.offset_max)[2] == 0.0
+    assert res["config"]["rl_playback_goal_offset"] == [0.0, 0.0, 0.0]  # its press is its offset

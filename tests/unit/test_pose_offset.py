@@ -177,6 +177,26 @@ def test_the_learned_controller_moves_the_target_by_the_offset_and_holds_it_on_a
     assert limits.MAX_POSE_OFFSET_M == 0.05
 
 
+def test_a_controller_that_presses_with_its_offset_plays_the_path_to_the_seat():
+    """The thesis's playback ends 3 cm below the seat, so that a constant stiffness presses the brick;
+    a controller with a vertical offset of its own presses with that, and its playback ends at the seat
+    (with both, the press climbed after the brick was home)."""
+    from vilc.gym import task as T
+    from vilc.tools.duplo import pipeline as P
+
+    seat = (0.0, 0.0, 0.0)
+    assert P.GOAL_OFFSET == (0.0, 0.0, -0.03)
+    pressing = models.with_residual(models.constant_model(), _residual(offset_range=(0.0, 0.0, 0.05)))
+    lateral = models.with_residual(models.constant_model(), _residual(offset_range=(0.01, 0.0, 0.0)))
+    stiffness_only = models.with_residual(models.constant_model(), _residual(width=3, offset_range=()))
+    assert T.playback_goal_offset(("model", pressing)) == seat
+    for ctrl in (("model", lateral), ("model", stiffness_only), ("model", models.constant_model()),
+                 ("constant", 800.0), ("schedule", T.HandSchedule()), ("stream", 800.0)):
+        assert T.playback_goal_offset(ctrl) == P.GOAL_OFFSET, ctrl[0]
+    assert T.playback_goal_offset(("schedule", T.HAND_PRESS)) == seat
+    assert T.playback_goal_offset(("stream", 800.0), offset_press=True) == seat  # the environment's policy
+
+
 @pytest.mark.parametrize("squash", [False, True])
 def test_an_exported_ppo_policy_with_an_offset_equals_the_library(squash):
     """A PPO policy over stiffness and a vertical offset (a 4-wide action), clipped or tanh-squashed: the
