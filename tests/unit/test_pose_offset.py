@@ -235,6 +235,30 @@ def test_an_exported_ppo_policy_with_an_offset_equals_the_library(squash):
     assert 0.1 < np.mean(lib_press[:, 2] == 0.0) < 0.9
 
 
+@pytest.mark.parametrize("squash", [False, True])
+def test_the_policy_can_start_with_a_press(squash):
+    """``offset_init``: the deterministic policy starts at imitation's stiffness with that constant
+    offset, and the export carries it; vilc rl starts at §5.1's 3 cm below the path."""
+    from tests.unit.test_residual import box_env
+    from vilc.tools.rl import policy as RLP
+    from vilc.tools.rl import run as R
+
+    assert R.initial_offset(R.RLConfig()) == [pytest.approx(-0.6)]  # -3 cm on the 5 cm range
+    assert R.initial_offset(R.RLConfig(offset_m=(0.0, 0.0, 0.0), offset_max=None)) is None
+    assert R.initial_offset(R.RLConfig(offset_m=(0.01, 0.0, 0.02))) == [0.0, pytest.approx(-0.9)]  # clipped
+    model = RLP.make_ppo(box_env(4), seed=3, squash=squash, offset_init=[-0.6])
+    obs = (models.OBS_MEAN + models.OBS_STD * RNG.normal(size=(50, 19))).astype(np.float32)
+    a = model.predict(obs, deterministic=True)[0]
+    np.testing.assert_allclose(a[:, :3], 0.0, atol=1e-6)
+    np.testing.assert_allclose(a[:, 3], -0.6, atol=1e-6)
+    full = models.with_residual(models.constant_model(), RLP.to_residual(model, np.log(3.0), 6.5, (0.0, 0.0, 0.05),
+                                                                         (0.05, 0.05, 0.0)))
+    np.testing.assert_allclose(models.pose_offset(full, obs.astype(float))[:, 2], -0.03, atol=1e-7)
+    np.testing.assert_allclose(models.stiffness(full, obs.astype(float)), models.THESIS_K, rtol=1e-9)
+    with pytest.raises(ValueError, match="offset_init"):
+        RLP.make_ppo(box_env(4), offset_init=[-1.0])
+
+
 def test_the_offset_explores_less_than_the_stiffness():
     """PPO's initial spread of the offset actions is the offset's own (about 1 cm on a 5 cm range), the
     stiffness's stays wider; a policy without an offset has only the stiffness's."""

@@ -77,7 +77,7 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
              n_epochs: int = 10, log_std_init: float = -1.5, hidden: tuple[int, ...] = (64, 64), use_sde: bool = True,
              inputs=RESIDUAL_INPUTS, gamma: float = 0.995, lr_decay: bool = True, target_kl: float | None = 0.03,
              offset_log_std_init: float | None = -2.5, standardisation: tuple | None = None, squash: bool = False,
-             **kw) -> PPO:
+             offset_init=None, **kw) -> PPO:
     """PPO with the residual's architecture; the action head zeroed so that it starts at imitation.
     ``standardisation``: the inputs' (mean, std) (19,) (:func:`residual_standardisation`; default the
     shared :data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``).
@@ -86,6 +86,12 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     stiffness's: with gSDE the action's spread is the 64 hidden features times exp(log_std), 0.56 at
     -1.5 — on an offset of 5 cm per unit, 2.8 cm of noise, about 17 N at 600 N/m, on a press that seats
     at 18 N; at -2.5 it is 0.21 (1 cm).
+
+    ``offset_init``: the pose-offset actions' starting value, one per offset entry (in action units, in
+    (-1, 1); default 0): the head's bias, its weights still zero, so the policy starts at imitation's
+    stiffness with a constant offset. ``vilc rl`` starts the press there: §5.1's 3 cm below the seat,
+    as an offset rather than as the playback's extension (a start at no press learned none: the
+    README's "playback to the seat" try).
 
     ``lr_decay``: the learning rate falls linearly to zero over the run, and ``target_kl`` ends an
     update's epochs early when the policy has moved that far: at a constant 1e-3 without either, a
@@ -122,6 +128,12 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
         model.policy.action_net.bias.zero_()
         if offset_log_std_init is not None and model.action_space.shape[0] > 3:
             model.policy.log_std[..., 3:] = offset_log_std_init  # (features, actions) with gSDE, (actions,) without
+        if offset_init is not None:
+            init = np.asarray(offset_init, float)
+            if init.shape != (model.action_space.shape[0] - 3,) or not np.all(np.abs(init) < 1.0):
+                raise ValueError(f"offset_init {offset_init!r}: one starting action in (-1, 1) per offset entry "
+                                 f"({model.action_space.shape[0] - 3} here)")
+            model.policy.action_net.bias[3:] = torch.as_tensor(np.arctanh(init) if squash else init)
     return model
 
 

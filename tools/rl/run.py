@@ -106,6 +106,16 @@ def best_constant(sweep: list[dict]) -> dict:
     return min(sweep, key=lambda r: (-r["success_rate"], r["peak_force_n"]))
 
 
+def initial_offset(cfg: RLConfig) -> list[float] | None:
+    """The offset actions' starting value: with a vertical offset the playback ends at the seat
+    (:func:`vilc.gym.task.playback_goal_offset`), so the policy starts with §5.1's press as an offset,
+    3 cm below the path (clipped to the offset's range); None without one."""
+    axes = [i for i in range(3) if cfg.offset_m[i] > 0]
+    if 2 not in axes:
+        return None
+    return [float(np.clip(P.GOAL_OFFSET[2] / cfg.offset_m[2], -0.9, 0.9)) if i == 2 else 0.0 for i in axes]
+
+
 def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
     """PPO for cfg.steps, the residual's height standardised about ``seat_z`` [m] (the seat's height);
     returns (model, training dict, episode returns [(step, return)])."""
@@ -131,7 +141,8 @@ def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
                        vec_env_kwargs=vec_kw)
     try:
         model = make_ppo(env, seed=cfg.seed, n_steps=max(64, 512 // cfg.envs),
-                         standardisation=residual_standardisation(seat_z), squash=cfg.squash)
+                         standardisation=residual_standardisation(seat_z), squash=cfg.squash,
+                         offset_init=initial_offset(cfg))
         t0 = time.monotonic()
         model.learn(cfg.steps, callback=Curve())
         wall = time.monotonic() - t0
