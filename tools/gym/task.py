@@ -53,7 +53,7 @@ class TaskConfig:
     start_y: tuple[float, float] = (0.08, 0.14)  # [m] the start's distance from the seat along ±y
     start_z: tuple[float, float] = (0.07, 0.11)  # [m] the start's height above the seat
     path_s: float = 5.0  # [s] the planned path (online.planned_path: transport half of it, then down)
-    extend_s: float = 1.5  # [s] to the goal 3 cm below the seat, after the path
+    extend_s: float = 1.5  # [s] to the playback's goal after the path (3 cm below the seat, or the seat)
     rate_hz: float = 100.0  # the path's sample rate
 
     @property

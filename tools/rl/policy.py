@@ -89,9 +89,9 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
 
     ``offset_init``: the pose-offset actions' starting value, one per offset entry (in action units, in
     (-1, 1); default 0): the head's bias, its weights still zero, so the policy starts at imitation's
-    stiffness with a constant offset. ``vilc rl`` starts the press there: §5.1's 3 cm below the seat,
-    as an offset rather than as the playback's extension (a start at no press learned none: the
-    README's "playback to the seat" try).
+    stiffness with a constant offset. ``vilc rl`` starts the press there: §5.1's 3 cm below the path,
+    as an offset rather than as the playback's extension, which ends at the seat for such a policy (a
+    start at no press learned none: the README's "The press on top of the extension").
 
     ``lr_decay``: the learning rate falls linearly to zero over the run, and ``target_kl`` ends an
     update's epochs early when the policy has moved that far: at a constant 1e-3 without either, a
