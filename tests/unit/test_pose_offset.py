@@ -189,12 +189,12 @@ def test_a_controller_that_presses_with_its_offset_plays_the_path_to_the_seat():
     pressing = models.with_residual(models.constant_model(), _residual(offset_range=(0.0, 0.0, 0.05)))
     lateral = models.with_residual(models.constant_model(), _residual(offset_range=(0.01, 0.0, 0.0)))
     stiffness_only = models.with_residual(models.constant_model(), _residual(width=3, offset_range=()))
-    assert T.playback_goal_offset(("model", pressing)) == seat
+    assert T.playback_goal_offset(T.presses_with_offset(("model", pressing))) == seat
     for ctrl in (("model", lateral), ("model", stiffness_only), ("model", models.constant_model()),
                  ("constant", 800.0), ("schedule", T.HandSchedule()), ("stream", 800.0)):
-        assert T.playback_goal_offset(ctrl) == P.GOAL_OFFSET, ctrl[0]
-    assert T.playback_goal_offset(("schedule", T.HAND_PRESS)) == seat
-    assert T.playback_goal_offset(("stream", 800.0), offset_press=True) == seat  # the environment's policy
+        assert T.playback_goal_offset(T.presses_with_offset(ctrl)) == P.GOAL_OFFSET, ctrl[0]
+    assert T.playback_goal_offset(T.presses_with_offset(("schedule", T.HAND_PRESS))) == seat
+    assert T.playback_goal_offset(True) == seat  # the environment's policy with a vertical offset
 
 
 @pytest.mark.parametrize("squash", [False, True])

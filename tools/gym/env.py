@@ -156,10 +156,9 @@ class DuploInsertEnv(gym.Env):
         ep_seed = seed if seed is not None else int(self.np_random.integers(1 << 31))
         if self.simulated:
             self.episode = self.scene.episode(ep_seed)
-            stream = ("stream", models.THESIS_K)
             # a vertical offset in the action is the policy's press: the playback then ends at the seat
-            goal = T.playback_goal_offset(stream, offset_press=bool(self.offset_m[2] > 0))
-            self.run = T.Run(self.scene, self.episode, stream, rate_hz=self.rate_hz, goal_offset=goal)
+            self.run = T.Run(self.scene, self.episode, ("stream", models.THESIS_K), rate_hz=self.rate_hz,
+                             goal_offset=T.playback_goal_offset(bool(self.offset_m[2] > 0)))
         else:
             self._reset_real()
         self._return = 0.0

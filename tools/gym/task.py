@@ -230,15 +230,14 @@ def presses_with_offset(controller: tuple) -> bool:
     return kind == "schedule" and bool(getattr(value, "press_offset", False))
 
 
-def playback_goal_offset(controller: tuple, offset_press: bool | None = None) -> tuple[float, float, float]:
+def playback_goal_offset(offset_press: bool) -> tuple[float, float, float]:
     """The playback's goal relative to the seat [m] (the skill's ``goal_offset``, reached over ``extend_s``
     after the path): §5.1's 3 cm below it for a controller that presses with its stiffness alone, the
-    seat itself for one that presses with a vertical pose offset (``offset_press``, by default
+    seat itself for one that presses with a vertical pose offset (``offset_press``; for a controller,
     :func:`presses_with_offset`). That offset is its press; with the extension as well the two add up,
     and the RL policy's press climbed from 14 N to 21 N after the brick was home (measured: its peak
     force 22.1 N with the extension, 15.6 N without it, the same policy on the same 12 episodes)."""
-    pressed = presses_with_offset(controller) if offset_press is None else offset_press
-    return (0.0, 0.0, 0.0) if pressed else P.GOAL_OFFSET
+    return (0.0, 0.0, 0.0) if offset_press else P.GOAL_OFFSET
 
 
 class Run:
@@ -247,7 +246,8 @@ class Run:
     ``controller``: ``("constant", k)`` k in N/m; ``("model", ImpedanceModel)`` evaluated by the server
     every tick; ``("stream", k0)`` stiffness (and a pose offset) sent by the caller each period
     (``advance(k, offset)``); ``("schedule", HandSchedule)`` a stream the schedule gives each period.
-    ``goal_offset``: the playback's goal relative to the seat [m] (None: :func:`playback_goal_offset`)."""
+    ``goal_offset``: the playback's goal relative to the seat [m] (None: :func:`playback_goal_offset` of
+    :func:`presses_with_offset`)."""
 
     def __init__(self, scene: Scene, ep: Episode, controller: tuple, rate_hz: float = 20.0, name: str = "duplo_rl",
                  goal_offset=None) -> None:
@@ -259,7 +259,7 @@ class Run:
         path = online.planned_path(arm.get_pose(), ep.plan_goal, cfg.path_s, cfg.rate_hz)
         self.plan = path[:, :3, 3].copy()  # [m] (N, 3) the planned positions at cfg.rate_hz (x: the corridor's centre)
         kind, value = controller
-        goal_offset = playback_goal_offset(controller) if goal_offset is None else goal_offset
+        goal_offset = playback_goal_offset(presses_with_offset(controller)) if goal_offset is None else goal_offset
         kw = dict(goal_offset=list(goal_offset), extend_s=cfg.extend_s, walls=ep.walls(cfg), block=False, name=name)
         self.stream: ImpedanceStream | None = None
         self.schedule = value if kind == "schedule" else None
@@ -391,9 +391,9 @@ def trace(cols: dict, run: Run, every: int = 10) -> dict:
             "deviation": run.deviation(cols, t)[::every]}
 
 
-def run_episode(scene: Scene, seed: int, controller: tuple, keep_trace: bool = False, goal_offset=None) -> dict:
+def run_episode(scene: Scene, seed: int, controller: tuple, keep_trace: bool = False) -> dict:
     """One whole episode of a server-side controller (constant or model) or a hand schedule; its figures."""
-    run = Run(scene, scene.episode(seed), controller, goal_offset=goal_offset)
+    run = Run(scene, scene.episode(seed), controller)
     m = run.finish()
     if keep_trace:
         arm = scene.arm

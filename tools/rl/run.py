@@ -260,7 +260,7 @@ def run(cfg: RLConfig) -> dict:
                           "imitation": cfg.imitation, "rate_hz": cfg.rate_hz, "offset_m": list(cfg.offset_m),
                           "offset_max": None if cfg.offset_max is None else list(cfg.offset_max),
                           # the RL policy's playback goal relative to the seat [m] (its press is its offset)
-                          "rl_playback_goal_offset": list(T.playback_goal_offset(("stream", 0.0), cfg.offset_m[2] > 0))},
+                          "rl_playback_goal_offset": list(T.playback_goal_offset(cfg.offset_m[2] > 0))},
                "task": asdict(cfg.task), "imitation": {"model": imitation.name, **imit_info},
                "sweep": sweep, "best_constant_k": best["k"], "evaluation": evaluation,
                "training": {**training, "curve": curve}, "timing": {"sweep_s": sweep_s, "eval_s": eval_s},
