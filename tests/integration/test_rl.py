@@ -376,6 +376,7 @@ def test_vilc_rl_writes_its_results_report_and_model(tmp_path):
     assert res["best_constant_k"] == best["k"] and rows["best_constant"]["peak_force_n"] == best["peak_force_n"]
     assert rows["rl"]["success_rate"] == np.mean([e["success"] for e in episodes["rl"]])
     assert res["training"]["steps"] >= 128 and res["training"]["wall_s"] > 0
+    assert 0 < res["training"]["start_fit_error"] < 0.05  # the start's press was fitted (press_start)
     assert {t["target"].split(" ")[0] for t in res["targets"]} >= {"RL", "training"}
     report = (out / "report.md").read_text()
     assert all(f"| {name} |" in report for name in rows)

@@ -238,7 +238,7 @@ def test_an_exported_ppo_policy_with_an_offset_equals_the_library(squash):
 @pytest.mark.parametrize("squash", [False, True])
 def test_the_policy_can_start_with_a_press(squash):
     """``offset_init``: the deterministic policy starts at imitation's stiffness with that constant
-    offset, and the export carries it; vilc rl starts at §5.1's 3 cm below the path."""
+    offset, and the export carries it; vilc rl's press ends at §5.1's 3 cm below the path."""
     from tests.unit.test_residual import box_env
     from vilc.tools.rl import policy as RLP
     from vilc.tools.rl import run as R
@@ -257,6 +257,35 @@ def test_the_policy_can_start_with_a_press(squash):
     np.testing.assert_allclose(models.stiffness(full, obs.astype(float)), models.THESIS_K, rtol=1e-9)
     with pytest.raises(ValueError, match="offset_init"):
         RLP.make_ppo(box_env(4), offset_init=[-1.0])
+
+
+@pytest.mark.parametrize("squash", [False, True])
+def test_the_policy_starts_with_the_extensions_press(squash):
+    """vilc rl's start (``press_start`` fitted by ``fit_start``): imitation's stiffness, no offset during
+    the path, then §5.1's press as an offset, min-jerk to 3 cm below the path over the extension's
+    1.5 s — whatever the height and the force — and the export carries it."""
+    from tests.unit.test_residual import box_env
+    from vilc.tools.rl import policy as RLP
+    from vilc.tools.rl import run as R
+
+    cfg, seat = R.RLConfig(squash=squash), 0.05
+    assert R.press_start(R.RLConfig(offset_m=(0.0, 0.0, 0.0), offset_max=None), seat) is None
+    model = RLP.make_ppo(box_env(4), seed=3, squash=squash, standardisation=RLP.residual_standardisation(seat))
+    obs, actions = R.press_start(cfg, seat)
+    assert RLP.fit_start(model, obs, actions) < 0.05
+    full = models.with_residual(models.constant_model(), RLP.to_residual(model, np.log(3.0), cfg.task.duration_s,
+                                                                         cfg.offset_m, cfg.offset_max))
+    d, extend = cfg.task.duration_s, cfg.task.extend_s
+    t = np.array([0.0, 1.0, 2.5, 3.5, 4.5, d - extend, d - extend / 2, d, d + 1.0])
+    want = np.array([0, 0, 0, 0, 0, 0, -0.015, -0.03, -0.03])  # [m]: min-jerk is half-way at half its time
+    for z, fz in ((seat + 0.1, 0.0), (seat + 0.02, -2.0), (seat + 0.003, -20.0), (seat, 15.0)):
+        o = np.tile(models.OBS_MEAN, (t.size, 1))
+        o[:, models.OBS_NAMES.index("z")], o[:, models.OBS_NAMES.index("fz")] = z, fz
+        o[:, -1] = np.minimum(t / d, 1.0)
+        np.testing.assert_allclose(models.pose_offset(full, o)[:, 2], want, atol=0.0015, err_msg=f"z {z}, fz {fz}")
+        np.testing.assert_allclose(models.stiffness(full, o), models.THESIS_K, rtol=1e-9)
+    with pytest.raises(ValueError, match="fit_start"):
+        RLP.fit_start(model, obs, actions[:, :3])
 
 
 def test_the_offset_explores_less_than_the_stiffness():

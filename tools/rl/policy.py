@@ -137,6 +137,33 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
     return model
 
 
+def fit_start(model: PPO, obs: np.ndarray, actions: np.ndarray, steps: int = 600, lr: float = 3e-3) -> float:
+    """Fit the policy's deterministic action to ``actions`` (N, A) on observations ``obs`` (N, 19): a start
+    that a constant bias cannot give (a press that waits for a phase of the task). The actor's layers
+    (hidden and head) move; the value network, the exploration's spread and the fixed standardisation do
+    not. Returns the largest error left on ``obs`` (action units)."""
+    pol = model.policy
+    obs_t = torch.as_tensor(np.asarray(obs, np.float32))
+    target = torch.as_tensor(np.asarray(actions, np.float32))
+    if obs_t.ndim != 2 or target.shape != (obs_t.shape[0], model.action_space.shape[0]):
+        raise ValueError(f"fit_start: actions {tuple(target.shape)} must be one row of "
+                         f"{model.action_space.shape[0]} per observation ({obs_t.shape[0]} here)")
+    params = [*pol.mlp_extractor.policy_net.parameters(), *pol.action_net.parameters()]
+    opt = torch.optim.Adam(params, lr=lr)
+
+    def mean() -> torch.Tensor:
+        a = pol.action_net(pol.mlp_extractor.forward_actor(pol.extract_features(obs_t, pol.pi_features_extractor)))
+        return torch.tanh(a) if pol.squash_output else a
+
+    for _ in range(steps):
+        opt.zero_grad()
+        loss = torch.mean((mean() - target) ** 2)
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        return float(torch.max(torch.abs(mean() - target)))
+
+
 def _dense(linear: nn.Linear, activation: int, mask: np.ndarray | None = None) -> model_pb2.DenseLayer:
     W = linear.weight.detach().double().numpy()
     if mask is not None:  # the input mask folded into the weights: W (z * mask) = (W * mask) z

@@ -107,13 +107,47 @@ def best_constant(sweep: list[dict]) -> dict:
 
 
 def initial_offset(cfg: RLConfig) -> list[float] | None:
-    """The offset actions' starting value: with a vertical offset the playback ends at the seat
-    (:func:`vilc.gym.task.playback_goal_offset`), so the policy starts with §5.1's press as an offset,
-    3 cm below the path (clipped to the offset's range); None without one."""
+    """The offset actions' value at the end of the policy's starting press (:func:`press_start`): with a
+    vertical offset the playback ends at the seat (:func:`vilc.gym.task.playback_goal_offset`), so the
+    policy starts with §5.1's press as an offset, 3 cm below the path (clipped to the offset's range);
+    None without one."""
     axes = [i for i in range(3) if cfg.offset_m[i] > 0]
     if 2 not in axes:
         return None
     return [float(np.clip(P.GOAL_OFFSET[2] / cfg.offset_m[2], -0.9, 0.9)) if i == 2 else 0.0 for i in axes]
+
+
+def _min_jerk(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+def press_start(cfg: RLConfig, seat_z: float, n: int = 4096, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
+    """Where the policy starts, as (observations (n, 19), actions (n, A)) for :func:`policy.fit_start`:
+    imitation's stiffness (0) and §5.1's press as an offset that waits for the extension's phase — none
+    during the path, then min-jerk to :func:`initial_offset` over ``extend_s``, as the playback's
+    extension pressed — so that the start is §5.1's controller, with the press the policy's to change.
+    None without a vertical offset. The observations span the heights from 1 cm below the seat to
+    12 cm above it, vertical forces within ±40 N and every phase (a tenth at 1, where it saturates):
+    the residual reads those three (:data:`policy.RESIDUAL_INPUTS`), and the start must not depend on
+    the first two.
+
+    Why not a constant offset from the first tick: it presses into the descent, 29.6 N at 800 N/m and
+    72 N at the transport's 2400 N/m, and seed 1 learned to give the press up (the README's seed 1)."""
+    init = initial_offset(cfg)
+    if init is None:
+        return None
+    rng = np.random.default_rng(seed)
+    obs = np.tile(models.OBS_MEAN, (n, 1))
+    obs[:, models.OBS_NAMES.index("z")] = rng.uniform(seat_z - 0.01, seat_z + 0.12, n)
+    obs[:, models.OBS_NAMES.index("fz")] = rng.uniform(-40.0, 40.0, n)
+    phase = np.where(rng.random(n) < 0.1, 1.0, rng.random(n))
+    obs[:, models.OBS_NAMES.index("phase")] = phase
+    d, extend = cfg.task.duration_s, cfg.task.extend_s
+    press = _min_jerk((phase * d - (d - extend)) / extend)
+    actions = np.zeros((n, 3 + len(init)))
+    actions[:, 3:] = np.outer(press, init)
+    return obs.astype(np.float32), actions
 
 
 def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
@@ -123,7 +157,7 @@ def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
     from vilc.gym.env import DuploInsertEnv
-    from vilc.tools.rl.policy import make_ppo, residual_standardisation
+    from vilc.tools.rl.policy import fit_start, make_ppo, residual_standardisation
 
     curve: list[tuple[int, float]] = []
 
@@ -141,15 +175,17 @@ def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
                        vec_env_kwargs=vec_kw)
     try:
         model = make_ppo(env, seed=cfg.seed, n_steps=max(64, 512 // cfg.envs),
-                         standardisation=residual_standardisation(seat_z), squash=cfg.squash,
-                         offset_init=initial_offset(cfg))
+                         standardisation=residual_standardisation(seat_z), squash=cfg.squash)
+        start = press_start(cfg, seat_z, seed=cfg.seed)
+        start_error = fit_start(model, *start) if start is not None else 0.0
         t0 = time.monotonic()
         model.learn(cfg.steps, callback=Curve())
         wall = time.monotonic() - t0
     finally:
         env.close()
     return model, {"steps": int(model.num_timesteps), "wall_s": wall, "envs": cfg.envs, "rate_hz": cfg.rate_hz,
-                   "algorithm": "PPO (stable-baselines3)", "squash": cfg.squash, "load": _load()}, curve
+                   "algorithm": "PPO (stable-baselines3)", "squash": cfg.squash, "load": _load(),
+                   "start_fit_error": start_error}, curve
 
 
 def _load() -> str:
