@@ -38,3 +38,20 @@ def test_good_arguments_reach_the_run_as_given(monkeypatch, tmp_path):
     assert press.sweep == (300.0, 800.0) and press.runs == 2 and press.offset_m == (0.0, 0.0, 0.03)
     assert press.offset_max == R.RLConfig.offset_max and press.offset_max[2] == 0.0  # it only presses
     assert lifts.offset_max is None and lifts.sweep == R.SWEEP
+
+
+def test_the_training_time_is_reported_beside_the_cpu_steal(tmp_path):
+    """On a virtual machine the training's wall time scales with the hypervisor's steal, so the target's
+    line gives the share measured over the training (``/proc/stat``'s steal column)."""
+    assert R._steal((100, 1_000), (400, 2_000)) == pytest.approx(0.3)
+    assert R._steal(None, (400, 2_000)) is None and R._steal((1, 10), (1, 10)) is None
+    steal, total = R._cpu_times()
+    assert 0 <= steal <= total and total > 0
+    training = {"wall_s": 2168.0, "steps": 122_880, "load": "4.25", "cpu_steal": 0.31}
+    rows = {n: {"success_rate": 1.0, "peak_force_n": 20.0, "deviation_m": 0.006, "tick_p99_us": 100.0,
+                "model_p99_us": 10.0, "controller": n} for n in ("rl", "best_constant", "constant_800")}
+    line = next(t for t in R.targets(rows, [], R.RLConfig(out=tmp_path), training) if t["target"].startswith("training"))
+    assert line["measured"] == "36.1 min, 122880 steps (load 4.25, CPU steal 31 %)" and not line["met"]
+    del training["cpu_steal"]
+    line = next(t for t in R.targets(rows, [], R.RLConfig(out=tmp_path), training) if t["target"].startswith("training"))
+    assert line["measured"] == "36.1 min, 122880 steps (load 4.25)"

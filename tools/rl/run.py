@@ -178,14 +178,15 @@ def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
                          standardisation=residual_standardisation(seat_z), squash=cfg.squash)
         start = press_start(cfg, seat_z, seed=cfg.seed)
         start_error = fit_start(model, *start) if start is not None else 0.0
-        t0 = time.monotonic()
+        t0, cpu0 = time.monotonic(), _cpu_times()
         model.learn(cfg.steps, callback=Curve())
         wall = time.monotonic() - t0
+        steal = _steal(cpu0, _cpu_times())
     finally:
         env.close()
     return model, {"steps": int(model.num_timesteps), "wall_s": wall, "envs": cfg.envs, "rate_hz": cfg.rate_hz,
                    "algorithm": "PPO (stable-baselines3)", "squash": cfg.squash, "load": _load(),
-                   "start_fit_error": start_error}, curve
+                   "cpu_steal": steal, "start_fit_error": start_error}, curve
 
 
 def _load() -> str:
@@ -193,6 +194,24 @@ def _load() -> str:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
     except OSError:
         return "?"
+
+
+def _cpu_times() -> tuple[int, int] | None:
+    """(steal, total) of all CPUs since boot [jiffies], from /proc/stat; None where it cannot be read."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return (v[7] if len(v) == 8 else 0), sum(v)
+
+
+def _steal(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of the CPUs' time that the hypervisor gave to other guests between two readings of
+    :func:`_cpu_times` (a virtual machine's "steal"; the training's wall time scales with it)."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
 
 
 def targets(rows: dict[str, dict], sweep: list[dict], cfg: RLConfig, training: dict) -> list[dict]:
@@ -211,7 +230,9 @@ def targets(rows: dict[str, dict], sweep: list[dict], cfg: RLConfig, training: d
                                 f"({stiffest['controller']})",
                     "met": rl["deviation_m"] <= 1.2 * stiffest["deviation_m"]})
     out.append({"target": "training ≤ 30 min wall on this machine",
-                "measured": f"{training['wall_s'] / 60:.1f} min, {training['steps']} steps (load {training['load']})",
+                "measured": f"{training['wall_s'] / 60:.1f} min, {training['steps']} steps (load {training['load']}"
+                            + (f", CPU steal {training['cpu_steal'] * 100:.0f} %" if training.get("cpu_steal") is not None
+                               else "") + ")",
                 "met": training["wall_s"] <= 1800})
     # lockstep on a shared machine: the tick's absolute time measures the load, so the policy's tick is
     # compared with the constant's in the same run (the speed issue's realtime targets: vilc bench model)
