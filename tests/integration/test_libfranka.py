@@ -115,16 +115,35 @@ def _connect(ip: str, gripper: bool = False, timeout: float = 30.0):
 
 
 def _hold(backend, model, q_hold, ticks: int, seq0: int = 0, on_tick=None) -> list:
-    """Joint impedance at ``q_hold`` for ``ticks`` ticks (the server's idle hold, without the server)."""
+    """Joint impedance at ``q_hold`` for ``ticks`` ticks: the server's idle hold without the server, in a
+    thread at the server loop's priority (SCHED_FIFO where granted), as the server runs its loop — a
+    cycle lost here is then the backend's, not the test thread's place in the scheduler's queue (with
+    both cores busy, the same hold at the default priority lost 28-33 of 1200 cycles, at FIFO 1-5)."""
+    from vilc.server.clock import raise_priority
+    from vilc.server.config import ServerConfig
+
     D = 2 * np.sqrt(HOLD_K)
-    states = []
-    for i in range(ticks):
-        s = backend.read()
-        model.update(s.q, s.dq, seq0 + i)
-        backend.write(HOLD_K * (q_hold - s.q) - D * s.dq + model.coriolis)
-        states.append((s.time, s.error, s.q.copy()))
-        if on_tick is not None:
-            on_tick(i, s)
+    states, failed = [], []
+
+    def loop() -> None:
+        cfg = ServerConfig()
+        raise_priority(cfg.loop_nice, cfg.loop_rt_priority)
+        try:
+            for i in range(ticks):
+                s = backend.read()
+                model.update(s.q, s.dq, seq0 + i)
+                backend.write(HOLD_K * (q_hold - s.q) - D * s.dq + model.coriolis)
+                states.append((s.time, s.error, s.q.copy()))
+                if on_tick is not None:
+                    on_tick(i, s)
+        except BaseException as exc:  # re-raised in the test's thread
+            failed.append(exc)
+
+    t = threading.Thread(target=loop, name="hold")
+    t.start()
+    t.join()
+    if failed:
+        raise failed[0]
     return states
 
 

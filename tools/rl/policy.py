@@ -2,7 +2,8 @@
 
 Why PPO and not SAC: the residual must *start* at the thesis's answer, and PPO's Gaussian policy does
 — its mean is a network whose last layer is zeroed here, so before any update the policy is exactly
-K = K_imitation; SAC explores with random actions first and maximises entropy, which moves it away
+K = K_imitation (with a pose offset, ``vilc rl`` then fits the actor to §5.1's press as an offset:
+:func:`fit_start`, the stiffness still exactly imitation's); SAC explores with random actions first and maximises entropy, which moves it away
 from imitation at once. PPO's small clipped updates keep it near that start, its updates are cheap on
 two cores, and it runs N simulator servers in N processes as a vector environment without a replay
 buffer. Its price is sample efficiency, which the lockstep simulator, stepped as fast as it runs,
@@ -89,9 +90,9 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
 
     ``offset_init``: the pose-offset actions' starting value, one per offset entry (in action units, in
     (-1, 1); default 0): the head's bias, its weights still zero, so the policy starts at imitation's
-    stiffness with a constant offset. ``vilc rl`` starts the press there: §5.1's 3 cm below the path,
-    as an offset rather than as the playback's extension, which ends at the seat for such a policy (a
-    start at no press learned none: the README's "The press on top of the extension").
+    stiffness with a constant offset (a start at no press learned none: the README's "The press on top
+    of the extension"). ``vilc rl`` starts with a press that depends on the phase instead, which a bias
+    cannot give: :func:`fit_start` after this.
 
     ``lr_decay``: the learning rate falls linearly to zero over the run, and ``target_kl`` ends an
     update's epochs early when the policy has moved that far: at a constant 1e-3 without either, a
