@@ -2,12 +2,12 @@
 
 Why PPO and not SAC: the residual must *start* at the thesis's answer, and PPO's Gaussian policy does
 — its mean is a network whose last layer is zeroed here, so before any update the policy is exactly
-K = K_imitation (with a pose offset, ``vilc rl`` then fits the actor to §5.1's press as an offset:
-:func:`fit_start`, the stiffness still exactly imitation's); SAC explores with random actions first and maximises entropy, which moves it away
-from imitation at once. PPO's small clipped updates keep it near that start, its updates are cheap on
-two cores, and it runs N simulator servers in N processes as a vector environment without a replay
-buffer. Its price is sample efficiency, which the lockstep simulator, stepped as fast as it runs,
-affords.
+K = K_imitation (with a pose offset, ``vilc rl`` then fits the actor to §5.1's press as an offset,
+:func:`fit_start`, the stiffness still exactly imitation's); SAC explores with random actions first
+and maximises entropy, which moves it away from imitation at once. PPO's small clipped updates keep
+it near that start, its updates are cheap on two cores, and it runs N simulator servers in N
+processes as a vector environment without a replay buffer. Its price is sample efficiency, which the
+lockstep simulator, stepped as fast as it runs, affords.
 
 The policy's input standardisation is fixed (:data:`vilc.gym.models.OBS_MEAN`, ``OBS_STD``), so the
 exported ``ResidualPolicy`` is the policy: standardise, two tanh layers, the action head, clip.
@@ -141,8 +141,11 @@ def make_ppo(env, seed: int = 0, n_steps: int = 256, batch_size: int = 64, learn
 def fit_start(model: PPO, obs: np.ndarray, actions: np.ndarray, steps: int = 600, lr: float = 3e-3) -> float:
     """Fit the policy's deterministic action to ``actions`` (N, A) on observations ``obs`` (N, 19): a start
     that a constant bias cannot give (a press that waits for a phase of the task). The actor's layers
-    (hidden and head) move; the value network, the exploration's spread and the fixed standardisation do
-    not. Returns the largest error left on ``obs`` (action units)."""
+    (hidden and head) move; the value network, the exploration's log std and the fixed standardisation
+    do not (with gSDE the spread scales with the hidden features, so it moves a little: 0.34 to 0.40 of
+    the offset's action for ``vilc rl``'s start). An action whose target is 0 on every observation,
+    with its head row at 0, stays exactly 0 (its gradient is 0). Returns the largest error left on
+    ``obs`` (action units)."""
     pol = model.policy
     obs_t = torch.as_tensor(np.asarray(obs, np.float32))
     target = torch.as_tensor(np.asarray(actions, np.float32))
