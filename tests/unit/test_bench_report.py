@@ -102,7 +102,9 @@ def test_the_sim_rows_and_the_calibration_follow_the_figures():
                            "timings": {"start_s": 8.0, "teach_execute_s": 25.0, "train_s": 13.0, "online_s": 51.0,
                                        "workers": 2, "total_s": 107.0}}}}
     table = bench.markdown(r)
-    assert "700 / 2100 µs; load 0.50, 0.40, 0.30" in table
+    assert "700 / 2100 µs; load 0.50, 0.40, 0.30 |" in table
+    r["calibration"]["cpu_steal"] = 0.063
+    assert "700 / 2100 µs; load 0.50, 0.40, 0.30; CPU steal 6.3 % over the run |" in bench.markdown(r)
     assert _verdict(table, "lockstep, table scene, joint") == "met"  # 10.5x against >= 10x
     assert _verdict(table, "lockstep, table scene, cartesian") == "**gap**"
     assert _verdict(table, "lockstep, duplo scene, cartesian") == "met"  # 5.2x against >= 5x

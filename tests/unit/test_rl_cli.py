@@ -5,6 +5,7 @@ or minutes in, after the imitation and the sweep."""
 from __future__ import annotations
 
 import pytest
+from vilc.tools.bench.calibrate import cpu_times, steal
 from vilc.tools.rl import run as R
 
 
@@ -43,10 +44,10 @@ def test_good_arguments_reach_the_run_as_given(monkeypatch, tmp_path):
 def test_the_training_time_is_reported_beside_the_cpu_steal(tmp_path):
     """On a virtual machine the training's wall time scales with the hypervisor's steal, so the target's
     line gives the share measured over the training (``/proc/stat``'s steal column)."""
-    assert R._steal((100, 1_000), (400, 2_000)) == pytest.approx(0.3)
-    assert R._steal(None, (400, 2_000)) is None and R._steal((1, 10), (1, 10)) is None
-    steal, total = R._cpu_times()
-    assert 0 <= steal <= total and total > 0
+    assert steal((100, 1_000), (400, 2_000)) == pytest.approx(0.3)
+    assert steal(None, (400, 2_000)) is None and steal((1, 10), (1, 10)) is None
+    stolen, total = cpu_times()
+    assert 0 <= stolen <= total and total > 0
     training = {"wall_s": 2168.0, "steps": 122_880, "load": "4.25", "cpu_steal": 0.31}
     rows = {n: {"success_rate": 1.0, "peak_force_n": 20.0, "deviation_m": 0.006, "tick_p99_us": 100.0,
                 "model_p99_us": 10.0, "controller": n} for n in ("rl", "best_constant", "constant_800")}

@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from vilc.tools.bench.calibrate import calibrate
+from vilc.tools.bench.calibrate import calibrate, cpu_times, steal
 from vilc.tools.bench.libfranka import bench_libfranka, robot_cycle_gaps
 from vilc.tools.bench.loop import bench_loop, bench_model, bench_record, bench_skills
 from vilc.tools.bench.report import Target, markdown
@@ -37,6 +37,7 @@ def run(what: str, seconds: float, json_path: str | None, markdown_from: str | N
     from vilc.tools.bench import common
 
     common.SERVER_SETTINGS[:] = server_settings or []
+    cpu0 = cpu_times()
     results: dict = {"calibration": calibrate()}
     if common.SERVER_SETTINGS:
         results["server_settings"] = list(common.SERVER_SETTINGS)
@@ -70,6 +71,9 @@ def run(what: str, seconds: float, json_path: str | None, markdown_from: str | N
 
         results["inertia"] = inertia_study.run()
         print(inertia_study.markdown(results["inertia"]), file=sys.stderr)
+    # the host's share of the CPUs over the whole run, beside the calibration: a noisy neighbour slows
+    # the figures after the calibration as much as the calibration itself
+    results["calibration"]["cpu_steal"] = steal(cpu0, cpu_times())
     text = json.dumps(results, indent=2)
     print(text)
     print(markdown(results), file=sys.stderr)

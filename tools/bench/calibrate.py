@@ -1,7 +1,8 @@
 """The machine's speed in one figure, printed by every ``vilc bench``: a fixed pure-Python and a fixed
 numpy workload, the shape of the tick's work (small loops, 7x7 and 6x6 linear algebra), min of runs.
 Machines of the same kind differ by up to 4x from one day to the next; a figure divided by its run's
-calibration compares across them."""
+calibration compares across them. A virtual machine's host may also take CPU time from it while a
+benchmark runs (the "steal" of /proc/stat): :func:`cpu_times` and :func:`steal` measure that share."""
 
 from __future__ import annotations
 
@@ -53,3 +54,22 @@ def load() -> str:
         return ", ".join(f"{x:.2f}" for x in os.getloadavg())
     except OSError:
         return "unknown"
+
+
+def cpu_times() -> tuple[int, int] | None:
+    """(steal, total) of all CPUs since boot [jiffies], from /proc/stat; None where it cannot be read."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return (v[7] if len(v) == 8 else 0), sum(v)
+
+
+def steal(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of the CPUs' time that the hypervisor gave to other guests between two readings of
+    :func:`cpu_times` (a virtual machine's "steal": a benchmark's wall times scale with it); None where
+    either reading is missing or no time passed."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])

@@ -171,8 +171,9 @@ def markdown(results: dict) -> str:
     rows = ["| what | measured | target | |", "|---|---|---|---|"]
     if "calibration" in results:
         c = results["calibration"]
+        stolen = f"; CPU steal {c['cpu_steal'] * 100:.1f} % over the run" if c.get("cpu_steal") is not None else ""
         rows.append(row("machine calibration (fixed pure-Python / numpy workload, min of runs)",
-                        f"{c['python_us']:.0f} / {c['numpy_us']:.0f} µs; load {c['load']}"))
+                        f"{c['python_us']:.0f} / {c['numpy_us']:.0f} µs; load {c['load']}{stolen}"))
     if results.get("server_settings"):
         rows.append(row("server settings (vilc bench --set)", ", ".join(f"`{kv}`" for kv in results["server_settings"])))
     for key, section in SECTIONS[:5]:

@@ -12,7 +12,6 @@ per Ray worker with ``--ray``) and one per training environment. Writes DIR/resu
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ from vilc.client.learning.variability import stiffness_from_variability
 from vilc.gym import models
 from vilc.gym import task as T
 from vilc.protocol.limits import MAX_POSE_OFFSET_M
+from vilc.tools.bench.calibrate import cpu_times, load, steal
 from vilc.tools.duplo import pipeline as P
 from vilc.tools.rl import evaluate as E
 
@@ -178,40 +178,15 @@ def train_policy(cfg: RLConfig, imitation, seat_z: float) -> tuple:
                          standardisation=residual_standardisation(seat_z), squash=cfg.squash)
         start = press_start(cfg, seat_z, seed=cfg.seed)
         start_error = fit_start(model, *start) if start is not None else 0.0
-        t0, cpu0 = time.monotonic(), _cpu_times()
+        t0, cpu0 = time.monotonic(), cpu_times()
         model.learn(cfg.steps, callback=Curve())
         wall = time.monotonic() - t0
-        steal = _steal(cpu0, _cpu_times())
+        cpu_steal = steal(cpu0, cpu_times())
     finally:
         env.close()
     return model, {"steps": int(model.num_timesteps), "wall_s": wall, "envs": cfg.envs, "rate_hz": cfg.rate_hz,
-                   "algorithm": "PPO (stable-baselines3)", "squash": cfg.squash, "load": _load(),
-                   "cpu_steal": steal, "start_fit_error": start_error}, curve
-
-
-def _load() -> str:
-    try:
-        return " ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:
-        return "?"
-
-
-def _cpu_times() -> tuple[int, int] | None:
-    """(steal, total) of all CPUs since boot [jiffies], from /proc/stat; None where it cannot be read."""
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return None
-    return (v[7] if len(v) == 8 else 0), sum(v)
-
-
-def _steal(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
-    """The share of the CPUs' time that the hypervisor gave to other guests between two readings of
-    :func:`_cpu_times` (a virtual machine's "steal"; the training's wall time scales with it)."""
-    if before is None or after is None or after[1] <= before[1]:
-        return None
-    return (after[0] - before[0]) / (after[1] - before[1])
+                   "algorithm": "PPO (stable-baselines3)", "squash": cfg.squash, "load": load(),
+                   "cpu_steal": cpu_steal, "start_fit_error": start_error}, curve
 
 
 def targets(rows: dict[str, dict], sweep: list[dict], cfg: RLConfig, training: dict) -> list[dict]:
