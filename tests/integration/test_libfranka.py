@@ -45,6 +45,12 @@ SIM_HOST_2 = "127.0.0.3"
 #: franky-sim's start posture (franky_sim.DEFAULT_INITIAL_JOINT_POS)
 SIM_START_Q = np.array(START_Q)
 HOLD_K = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
+#: Lost libfranka cycles allowed in a hold, as a share of its ticks: a sanity bound, not a timing. On a
+#: quiet machine a hold at the loop's priority loses 0-5 of 1200; a stall loses all the cycles it lasts
+#: (a hand's move in the loop's thread, 800 of them; a model update over a cycle, half). franky-sim shares
+#: the 2 cores: in one CI run (2026-12-25) it ran at a third of real time for some seconds, and the
+#: hold lost 40 of 1200. ``vilc bench libfranka`` measures the cycle gaps.
+MAX_LOST = 0.1
 
 NEEDS_SIM = "needs pylibfranka and franky-sim: pip install pylibfranka franky-sim"
 needs_sim = pytest.mark.skipif(not HAVE_SIM, reason=NEEDS_SIM)
@@ -190,7 +196,7 @@ def test_sim_backend_holds_and_its_model_is_libfrankas(franky_sim):
         assert all(not e for _, e, _ in ticks)
         steps = np.round(np.diff(times) * 1000).astype(int)
         assert steps.min() >= 1  # one robot cycle per read, never the same state twice
-        assert backend.missed_cycles <= 30, f"{backend.missed_cycles} of 1500 cycles without a command"
+        assert backend.missed_cycles <= MAX_LOST * 1500, f"{backend.missed_cycles} of 1500 cycles without a command"
         s = backend.state
         assert np.abs(s.q - q0).max() < 0.01  # held
         # the state: O_T_EE converted from libfranka's column-major 16 values
@@ -338,9 +344,10 @@ def test_sim_gripper_works_and_does_not_stall_the_loop(franky_sim):
         mover.start()
         ticks = _hold(backend, model, q0, 1200)
         mover.join(10)
-        assert backend.missed_cycles <= 30, f"{backend.missed_cycles} cycles lost while the hand moved"
+        assert backend.missed_cycles <= MAX_LOST * 1200, f"{backend.missed_cycles} cycles lost while the hand moved"
         assert abs(g.width() - 0.07) < 0.005
-        assert abs(ticks[-1][0] - ticks[0][0] - 1.199) < 0.04
+        # one robot cycle per read, and at most the lost ones between them
+        assert 1.199 - 1e-6 <= ticks[-1][0] - ticks[0][0] <= 1.199 + 0.001 * backend.missed_cycles + 1e-6
         assert backend.state.gripper_width == pytest.approx(g.width(), abs=2e-3)
     finally:
         backend.stop()
@@ -360,7 +367,11 @@ def test_sim_server_runs_skills_through_the_client(franky_sim, tmp_path):
             s0 = arm.state
             np.testing.assert_allclose(s0.q, SIM_START_Q, atol=0.05)
             time.sleep(1.0)
-            assert arm.state.seq - s0.seq > 300  # paced by franky-sim (~0.9x real time when the machine is quiet)
+            s1 = arm.state
+            # paced by franky-sim (about 0.9x real time on a quiet machine, a third of it in a starved minute):
+            # its robot time runs, and the server's loop takes its cycles (then 289 of 329; a stalled loop none)
+            cycles = round((s1.time - s0.time) / arm.info.tick_s)
+            assert cycles > 100 and s1.seq - s0.seq >= 0.5 * cycles, (cycles, s1.seq - s0.seq)
             q0 = arm.get_joints()
             goal = q0 + np.array([0.2, -0.2, 0.2, 0.3, 0.2, 0.3, 0.3])
             result = arm.goto_joints(goal, duration=3.0)
