@@ -21,6 +21,7 @@ from vilc.client.learning.variability import stiffness_from_variability
 from vilc.gym import models
 from vilc.gym import task as T
 from vilc.protocol.limits import MAX_POSE_OFFSET_M
+from vilc.server.skills.trajectory.profiles import min_jerk
 from vilc.tools.bench.calibrate import cpu_times, load, steal
 from vilc.tools.duplo import pipeline as P
 from vilc.tools.rl import evaluate as E
@@ -117,11 +118,6 @@ def initial_offset(cfg: RLConfig) -> list[float] | None:
     return [float(np.clip(P.GOAL_OFFSET[2] / cfg.offset_m[2], -0.9, 0.9)) if i == 2 else 0.0 for i in axes]
 
 
-def _min_jerk(s: np.ndarray) -> np.ndarray:
-    s = np.clip(s, 0.0, 1.0)
-    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
-
-
 def press_start(cfg: RLConfig, seat_z: float, n: int = 4096, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
     """Where the policy starts, as (observations (n, 19), actions (n, A)) for :func:`policy.fit_start`:
     imitation's stiffness (0) and §5.1's press as an offset that waits for the extension's phase — none
@@ -144,7 +140,7 @@ def press_start(cfg: RLConfig, seat_z: float, n: int = 4096, seed: int = 0) -> t
     phase = np.where(rng.random(n) < 0.1, 1.0, rng.random(n))
     obs[:, models.OBS_NAMES.index("phase")] = phase
     d, extend = cfg.task.duration_s, cfg.task.extend_s
-    press = _min_jerk((phase * d - (d - extend)) / extend)
+    press = np.array([min_jerk(t - (d - extend), extend)[0] for t in phase * d])  # the extension's own profile
     actions = np.zeros((n, 3 + len(init)))
     actions[:, 3:] = np.outer(press, init)
     return obs.astype(np.float32), actions
