@@ -13,7 +13,7 @@ import pytest
 
 from vilc.gym import models
 from vilc.gym import task as T
-from vilc.gym.env import DuploInsertEnv, RewardWeights, make_vector, step_reward
+from vilc.gym.env import DuploInsertEnv, Peaks, RewardWeights, make_vector, step_reward
 
 SEED = 10_003
 
@@ -122,26 +122,30 @@ def test_reward_and_success_come_from_the_server_and_the_simulator(env):
     simulator's body poses: a soft policy is pushed out of the corridor and fails whatever it 'says'."""
     obs, _ = env.reset(seed=SEED)
     run = env.run
-    w, peaks, total = RewardWeights(), (0.0, 0.0), 0.0
+    w, peaks, total = RewardWeights(), Peaks(), 0.0
     for _ in range(30):
         seq0 = env.arm.state.seq
         t0 = max(0.0, (run.tick - 1) * env.arm.info.tick_s)
         obs, r, term, _, info = env.step(np.array([-1.0, -1.0, -1.0]))
         cols = env.arm.history(since_seq=seq0 + 1, until_seq=env.arm.state.seq)
-        r_ref, dev, force = step_reward(cols, run, t0, w, peaks)
-        peaks = (max(peaks[0], dev), max(peaks[1], force))
+        r_ref, step = step_reward(cols, run, t0, w, peaks)
+        peaks = peaks.raised(step)
         total += r
         assert r == pytest.approx(r_ref, abs=1e-12)
-        assert info["deviation_m"] == dev and info["peak_force_n"] == force
-        np.testing.assert_allclose(info["stiffness"], 800.0 / 3.0, rtol=1e-6)  # K = 800 * exp(-log 3)
+        assert (info["deviation_m"], info["peak_force_n"], info["below_path_m"]) == tuple(step)
+        # K = 800 * exp(-log_range): the residual's floor
+        np.testing.assert_allclose(info["stiffness"], 800.0 / np.exp(env.log_range), rtol=1e-6)
     # the steps pay for the running peaks: their sum is the cost of the peaks so far
-    assert total == pytest.approx(-w.cost(*peaks), abs=1e-9) and peaks[0] > 1e-4
+    assert total == pytest.approx(-w.cost(peaks), abs=1e-9) and peaks.deviation_m > 1e-4
+    # a transport lowered below the planned path costs beyond its tolerance, as the deviation does
+    lowered = peaks._replace(below_m=w.below_free_m + 0.005)
+    assert w.cost(lowered) - w.cost(peaks._replace(below_m=w.below_free_m)) == pytest.approx(0.005 / w.below_m)
     while not term:
         obs, r, term, _, info = env.step(np.array([-1.0, -1.0, -1.0]))
     m = info["metrics"]
     seated, depth, lateral = T.seated_now(env.sim)
     assert m["seated"] == seated and m["depth_mm"] == pytest.approx(depth * 1e3)
-    assert m["deviation_m"] > env.task_cfg.corridor_m and not m["success"]  # 267 N/m: pushed out
+    assert m["deviation_m"] > env.task_cfg.corridor_m and not m["success"]  # 320 N/m: pushed out
     # the last reward carries no success bonus, and the missing depth's cost when the brick is not home
     assert r < 0 and w.terminal(m) == pytest.approx(w.seated_bonus * m["seated"] - w.depth_mm * min(max(m["depth_mm"], 0), 5)
                                                     - w.wall_penalty * m["wall"])
@@ -222,15 +226,17 @@ def test_a_pose_offset_presses_gently_but_cannot_hide_a_deviation(env):
     press = T.Run(env.scene, env.scene.episode(SEED), ("schedule", T.HAND_PRESS))
     m = press.finish()
     assert m["success"] and m["peak_force_n"] < 19.5 and m["deviation_m"] < env.task_cfg.corridor_m
+    assert m["below_path_m"] < 0.004  # its offset waits for the contact: the transport follows the path
     r = env.arm.skill_result(press.skill)
     end = env.arm.history(since_seq=r.end_seq - 2, until_seq=r.end_seq - 1)
     # its playback ends at the seat: the last desired height is the seat's plus the press's own offset
     assert -0.05 <= press.sent_offset[2] < -0.01
     assert end["O_T_EE_d"][-1, 14] - press.sent_offset[2] == pytest.approx(seat_z, abs=2e-4)
     run = T.Run(env.scene, env.scene.episode(SEED), ("stream", 2000.0))
-    while not run.done:
-        run.advance([2000.0] * 3, [0.02, 0.0, 0.0])
+    while not run.done:  # 2 cm across the corridor throughout, and 3 cm down during the transport
+        run.advance([2000.0] * 3, [0.02, 0.0, -0.03 if run.t < env.task_cfg.transport_s - 0.5 else 0.0])
     m = run.finish()
+    assert m["below_path_m"] == pytest.approx(0.03, abs=0.004)  # measured against the path, not the target
     r = env.arm.skill_result(run.skill)
     cols = env.arm.history(since_seq=r.start_seq, until_seq=r.end_seq - 1)
     assert cols["O_T_EE_d"][-1, 14] == pytest.approx(seat_z - 0.03, abs=2e-4)  # the stiffness's press: 3 cm below

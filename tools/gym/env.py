@@ -14,8 +14,9 @@ environment over the ordinary client.
 * **Observation**: the thesis's 18 features (:func:`vilc.protocol.geometry.impedance_features`) and the
   phase (the skill's time over its duration), float32 (19,).
 * **Reward**, from the server's telemetry of the step's ticks and the simulator's body poses: minus
-  the episode's peak deviation across the corridor during the transport, minus its peak contact force
-  after it above what seating takes (each step pays for how much it raised the running peaks, see
+  the episode's peak deviation across the corridor during the transport, minus how far it took the
+  brick below the planned path then (beyond a tolerance), minus its peak contact force after it above
+  what seating takes (each step pays for how much it raised the running peaks, see
   :class:`RewardWeights`), plus ``seated_bonus`` when the brick ends seated and ``success_bonus`` when
   the episode ends in success (seated, inside the corridor), minus the depth still missing at the end,
   minus ``wall_penalty`` when the walls ended it.
@@ -29,9 +30,9 @@ deviation terms only.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -39,11 +40,24 @@ from vilc.client import Arm, Sim
 from vilc.client.learning.dataset import R_REF
 from vilc.client.stream import ImpedanceStream
 from vilc.gym import models
+from vilc.gym.models import LOG_RANGE
 from vilc.gym import task as T
 from vilc.protocol import geometry, model_pb2
 from vilc.protocol.limits import MAX_POSE_OFFSET_M
 
-LOG_RANGE = math.log(3.0)  # the residual scales the imitation's stiffness by 1/3 .. 3
+
+
+class Peaks(NamedTuple):
+    """An episode's running peaks, what the reward charges: the deviation across the corridor during
+    the transport [m], the contact force after it [N], and how far the TCP went below the planned path
+    during the transport [m]."""
+
+    deviation_m: float = 0.0
+    force_n: float = 0.0
+    below_m: float = 0.0
+
+    def raised(self, other: Peaks) -> Peaks:
+        return Peaks(*(max(a, b) for a, b in zip(self, other)))
 
 
 @dataclass(frozen=True)
@@ -62,7 +76,10 @@ class RewardWeights:
     at all and the missing depth stops changing: a cliff with no gradient back, which 2 N per N above
     17 N drove the policy over (24 576 steps: 11 N, nothing seated), hence 1 N per N above 18 N then.
     With a pose offset in the action the press is cheap to find (40 960 steps: 94 % seated at 23.7 N
-    with 1 per N), and 2 per N above 18 N asks for the gentler press the offset makes possible."""
+    with 1 per N), and 2 per N above 18 N asks for the gentler press the offset makes possible.
+    ``below_m``: the transport lowered below the planned path costs beyond ``below_free_m`` (one seed's
+    policy pressed its offset from the transport's start, 25-50 mm below the path, and the bricks that
+    started low caught the base's edge 28.5 mm short: a cost only once the brick hit something)."""
 
     deviation_m: float = 0.0005  # each 0.5 mm of the peak deviation costs 1
     force_free_n: float = 18.0  # the peak force seating takes is not penalised ...
@@ -72,10 +89,13 @@ class RewardWeights:
     success_bonus: float = 20.0  # on top: seated and inside the corridor
     depth_mm: float = 10.0  # per mm of depth missing at the end (at most 5 mm counted)
     wall_penalty: float = 10.0
+    below_free_m: float = 0.01  # [m] the transport may run this far below the planned path for free ...
+    below_m: float = 0.0005  # ... each 0.5 mm beyond costs 1
 
-    def cost(self, deviation_m: float, force_n: float) -> float:
-        """The cost of an episode's peak deviation [m] and peak force [N]."""
-        return deviation_m / self.deviation_m + self.force * max(0.0, force_n - self.force_free_n) / self.force_n
+    def cost(self, p: Peaks) -> float:
+        """The cost of an episode's peaks."""
+        return (p.deviation_m / self.deviation_m + self.force * max(0.0, p.force_n - self.force_free_n) / self.force_n
+                + max(0.0, p.below_m - self.below_free_m) / self.below_m)
 
     def terminal(self, m: dict) -> float:
         """The end-of-episode term from the episode's figures (:func:`vilc.gym.task.measure`)."""
@@ -85,19 +105,23 @@ class RewardWeights:
 
 
 def step_reward(cols: dict, run: T.Run, t0: float, w: RewardWeights,
-                peaks: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float, float]:
-    """(reward, peak deviation [m], peak force [N]) of one step of ``run``, from its telemetry (server
-    history columns); ``t0``: the skill time of its first row [s]; ``peaks``: the episode's
-    (deviation, force) peaks before this step. Deviation (from the planned path) counts during the
-    transport, force after; the step pays for how much it raised the peaks."""
+                peaks: Peaks = Peaks()) -> tuple[float, Peaks]:
+    """(reward, the step's own peaks) of one step of ``run``, from its telemetry (server history
+    columns); ``t0``: the skill time of its first row [s]; ``peaks``: the episode's peaks before this
+    step. Deviation and drop (from the planned path) count during the transport, force after; the step
+    pays for how much it raised the peaks."""
     if cols["seq"].size == 0:
-        return 0.0, 0.0, 0.0
+        return 0.0, Peaks()
     t = t0 + (cols["seq"] - cols["seq"][0]) * run.scene.arm.info.tick_s
     transport = t < run.scene.cfg.transport_s
-    dev = float(run.deviation(cols, t)[transport].max()) if transport.any() else 0.0
+    if transport.any():
+        dev = float(run.deviation(cols, t)[transport].max())
+        below = float(run.below(cols, t)[transport].max())
+    else:
+        dev = below = 0.0
     force = float(T.contact_force(cols)[~transport].max()) if (~transport).any() else 0.0
-    r = w.cost(*peaks) - w.cost(max(peaks[0], dev), max(peaks[1], force))
-    return r, dev, force
+    step = Peaks(dev, force, max(below, 0.0))
+    return w.cost(peaks) - w.cost(peaks.raised(step)), step
 
 
 class DuploInsertEnv(gym.Env):
@@ -162,7 +186,7 @@ class DuploInsertEnv(gym.Env):
         else:
             self._reset_real()
         self._return = 0.0
-        self._peaks = (0.0, 0.0)  # the episode's running (deviation, force) peaks: what the reward charges
+        self._peaks = Peaks()  # the episode's running peaks: what the reward charges
         obs = self._obs()
         self._k = self._stiffness(obs, np.zeros(3))
         return obs, {"episode_seed": ep_seed}
@@ -176,10 +200,11 @@ class DuploInsertEnv(gym.Env):
         if self.simulated:
             t0 = max(0.0, (self.run.tick - 1) * self.arm.info.tick_s)
             cols = self.run.advance(k, offset)
-            r, dev, force = step_reward(cols, self.run, t0, self.weights, self._peaks)
-            self._peaks = (max(self._peaks[0], dev), max(self._peaks[1], force))
+            r, p = step_reward(cols, self.run, t0, self.weights, self._peaks)
+            self._peaks = self._peaks.raised(p)
             terminated = self.run.done
-            info = {"deviation_m": dev, "peak_force_n": force, "stiffness": k.copy(), "pose_offset": offset}
+            info = {"deviation_m": p.deviation_m, "peak_force_n": p.force_n, "below_path_m": p.below_m,
+                    "stiffness": k.copy(), "pose_offset": offset}
             if terminated:
                 m = self.run.finish()
                 info["metrics"] = m
@@ -254,8 +279,8 @@ class DuploInsertEnv(gym.Env):
             force = float(T.contact_force(cols).max())
         else:
             dev = force = 0.0
-        peaks = (max(self._peaks[0], dev), max(self._peaks[1], force))
-        r = self.weights.cost(*self._peaks) - self.weights.cost(*peaks)
+        peaks = self._peaks.raised(Peaks(dev, force))
+        r = self.weights.cost(self._peaks) - self.weights.cost(peaks)
         self._peaks = peaks
         done = time.monotonic() - self._t_real >= self._real_s or self.arm.is_skill_done(self._real.skill_id)
         if done:

@@ -298,6 +298,10 @@ class Run:
         ``cols`` at skill times ``t`` [s]."""
         return np.abs(cols["O_T_EE"][:, 12] - self.planned(t, 0))
 
+    def below(self, cols: dict, t: np.ndarray) -> np.ndarray:
+        """(N,) [m] how far the end effector is below the planned path (negative: above it)."""
+        return self.planned(t, 2) - cols["O_T_EE"][:, 14]
+
     def advance(self, stiffness: np.ndarray | None = None, pose_offset: np.ndarray | None = None) -> dict:
         """Send ``stiffness`` (3,) [N/m] and ``pose_offset`` (3,) [m] (stream controllers; None: not
         sent), step one control period (applying the push at its tick), and return the period's
@@ -366,13 +370,14 @@ def measure(cols: dict, run: Run, ended: str) -> dict:
     at = (np.abs(p[:, 2] - seat[2]) <= P.SEATED_DEPTH_M) & (np.linalg.norm(p[:, :2] - seat[:2], axis=1) < P.LATERAL_M)
     first = int(np.argmax(at)) if at.any() else None
     dev = float(run.deviation(cols, t)[transport].max()) if transport.any() else 0.0
+    below = float(run.below(cols, t)[transport].max()) if transport.any() else 0.0
     wall = ended == "virtual_wall"
     ok = seated and dev <= cfg.corridor_m and not wall
     return {"seed": ep.seed, "success": bool(ok), "seated": bool(seated), "in_corridor": dev <= cfg.corridor_m,
             "wall": wall, "ended": ended, "depth_mm": depth * 1e3, "lateral_mm": lateral * 1e3,
             "peak_force_n": float(force[~transport].max()) if (~transport).any() else 0.0,
             "mean_force_n": float(force[contact].mean()) if contact.any() else 0.0,
-            "deviation_m": dev,
+            "deviation_m": dev, "below_path_m": below,
             "insertion_time_s": float(t[first]) if first is not None else float("nan"),
             "guard_clips": int(cols["safety.stiffness_rate"][-1] - run.clips0),
             "tick_p99_us": float(np.percentile(cols["compute_ns"], 99) / 1e3),

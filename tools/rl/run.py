@@ -12,6 +12,7 @@ per Ray worker with ``--ray``) and one per training environment. Writes DIR/resu
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,8 +30,8 @@ from vilc.tools.rl import evaluate as E
 SWEEP = (100.0, 300.0, 500.0, 800.0, 1200.0, 1600.0, 2000.0)
 SOFT, STIFF = 300.0, 2000.0
 HAND_PRESS = T.HAND_PRESS
-#: the variability baseline's stiffness range [N/m]: the range the RL residual reaches (800 / 3 .. 800 * 3)
-VARIABILITY_RANGE = (800.0 / 3.0, 2400.0)
+#: the variability baseline's stiffness range [N/m]: the range the RL residual reaches about 800 N/m
+VARIABILITY_RANGE = (models.THESIS_K / math.exp(models.LOG_RANGE), models.THESIS_K * math.exp(models.LOG_RANGE))
 
 
 @dataclass
@@ -215,7 +216,6 @@ def targets(rows: dict[str, dict], sweep: list[dict], cfg: RLConfig, training: d
 
 
 def run(cfg: RLConfig) -> dict:
-    from vilc.gym.env import LOG_RANGE
     from vilc.tools.rl import policy as RLP
     from vilc.tools.rl import report as R
 
@@ -236,7 +236,7 @@ def run(cfg: RLConfig) -> dict:
         _log(cfg, f"sweep done in {sweep_s:.0f} s; training PPO for {cfg.steps} steps on {cfg.envs} environment(s)")
         model, training, curve = train_policy(cfg, imitation, float(ev.scene.task.goal[2, 3]))
         model.save(cfg.out / "ppo_policy.zip")
-        residual = RLP.to_residual(model, LOG_RANGE, cfg.task.duration_s, cfg.offset_m, cfg.offset_max)
+        residual = RLP.to_residual(model, models.LOG_RANGE, cfg.task.duration_s, cfg.offset_m, cfg.offset_max)
         rl_model = models.with_residual(imitation, residual)
         (cfg.out / "rl_model.pb").write_bytes(rl_model.SerializeToString())
         _log(cfg, f"trained: {training['steps']} steps in {training['wall_s']:.0f} s; evaluating")
