@@ -145,7 +145,7 @@ def test_reward_and_success_come_from_the_server_and_the_simulator(env):
     m = info["metrics"]
     seated, depth, lateral = T.seated_now(env.sim)
     assert m["seated"] == seated and m["depth_mm"] == pytest.approx(depth * 1e3)
-    assert m["deviation_m"] > env.task_cfg.corridor_m and not m["success"]  # 320 N/m: pushed out
+    assert m["deviation_m"] > env.task_cfg.corridor_m and not m["success"]  # 267 N/m: pushed out
     # the last reward carries no success bonus, and the missing depth's cost when the brick is not home
     assert r < 0 and w.terminal(m) == pytest.approx(w.seated_bonus * m["seated"] - w.depth_mm * min(max(m["depth_mm"], 0), 5)
                                                     - w.wall_penalty * m["wall"])

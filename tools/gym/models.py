@@ -10,10 +10,8 @@ from vilc.client.learning.dataset import FEATURE_NAMES, R_REF
 from vilc.protocol import codec, geometry, model_pb2
 
 THESIS_K = 800.0  # [N/m]
-#: the RL residual scales the imitation's stiffness by exp(±LOG_RANGE): about 800 N/m, 320 .. 2000 (the
-#: best constant's); 320 N/m over the pose offset's 5 cm is a 16 N press, where 1/3 (267 N/m) gave 13.3 N,
-#: slow to seat the bricks with the largest yaw errors (README)
-LOG_RANGE = math.log(2.5)
+#: the RL residual scales the imitation's stiffness by exp(±LOG_RANGE): about 800 N/m, 267 .. 2400
+LOG_RANGE = math.log(3.0)
 #: residual inputs: the 18 features and the phase; their standardisation (the spreads of the task's
 #: states: position and orientation in the cell, velocities, forces up to tens of N, the phase in [0, 1])
 OBS_NAMES = (*FEATURE_NAMES, "phase")
