@@ -175,10 +175,13 @@ class Arm(ArmLink):
         return result
 
     def run_guide_mode(self, duration: float, *, block: bool = True, damping: npt.ArrayLike | None = None,
-                       termination: Termination | None = None, name: str = "guide_mode") -> SkillResult | int:
-        """Gravity compensation only for ``duration`` [s]: the arm can be moved by hand (kinaesthetic teaching)."""
+                       termination: Termination | None = None, timeout: float | None = None,
+                       name: str = "guide_mode") -> SkillResult | int:
+        """Gravity compensation only for ``duration`` [s]: the arm can be moved by hand (kinaesthetic
+        teaching). ``timeout`` [s]: how long a blocking call waits (wall time, or robot time under a held
+        lockstep clock), by default the duration + 10 s."""
         return self._run(rq.guide_mode(duration, damping=damping, termination=termination, name=name), block,
-                         duration + 10.0)
+                         timeout if timeout is not None else duration + 10.0)
 
     def hold(self, *, block: bool = False, termination: Termination | None = None, name: str = "hold",
              stiffness: npt.ArrayLike | None = None) -> SkillResult | int:

@@ -51,6 +51,10 @@ HOLD_K = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
 #: the 2 cores: in one CI run (2026-12-25) it ran at a third of real time for some seconds, and the
 #: hold lost 40 of 1200. ``vilc bench libfranka`` measures the cycle gaps.
 MAX_LOST = 0.1
+#: [s] wall-clock bound on a skill against franky-sim: a skill's duration is robot time, and franky-sim's
+#: runs at 0.9x the wall clock on a quiet machine and at a fifth to a third of it when starved (one CI run,
+#: 2026-12-25: a 3 s move not done after 13 s). A sanity limit, not a timing.
+SIM_WAIT_S = 60.0
 
 NEEDS_SIM = "needs pylibfranka and franky-sim: pip install pylibfranka franky-sim"
 needs_sim = pytest.mark.skipif(not HAVE_SIM, reason=NEEDS_SIM)
@@ -374,14 +378,14 @@ def test_sim_server_runs_skills_through_the_client(franky_sim, tmp_path):
             assert cycles > 100 and s1.seq - s0.seq >= 0.5 * cycles, (cycles, s1.seq - s0.seq)
             q0 = arm.get_joints()
             goal = q0 + np.array([0.2, -0.2, 0.2, 0.3, 0.2, 0.3, 0.3])
-            result = arm.goto_joints(goal, duration=3.0)
+            result = arm.goto_joints(goal, duration=3.0, timeout=SIM_WAIT_S)
             assert result.state == "done", result
             assert np.abs(arm.get_joints() - goal).max() < 5e-3
             cols = arm.history(since_seq=result.start_seq, until_seq=result.end_seq)
             assert np.all(np.abs(cols["tau_c"]) <= [87, 87, 87, 87, 12, 12, 12])
             # Cartesian impedance: 4 cm down in the base frame
             T0 = arm.get_pose()
-            result = arm.goto_pose_delta([0.0, 0.0, -0.04], duration=2.0)
+            result = arm.goto_pose_delta([0.0, 0.0, -0.04], duration=2.0, timeout=SIM_WAIT_S)
             assert result.state == "done", result
             # franky-sim's own gravity model differs from its hand by a few newtons: millimetres at 1500 N/m
             assert np.linalg.norm(arm.get_pose()[:3, 3] - (T0[:3, 3] + [0, 0, -0.04])) < 0.01
@@ -390,29 +394,30 @@ def test_sim_server_runs_skills_through_the_client(franky_sim, tmp_path):
             target = T1.copy()
             target[1, 3] += 0.03
             with arm.start_impedance_stream(stiffness=[600] * 3 + [30] * 3, timeout_s=0.5) as stream:
-                for _ in range(150):  # 1.5 s at 100 Hz
+                t_end, give_up = arm.state.time + 1.5, time.monotonic() + SIM_WAIT_S
+                while arm.state.time < t_end and time.monotonic() < give_up:  # 1.5 s of robot time at 100 Hz
                     stream.send(target, stiffness=[1200, 1200, 1200, 40, 40, 40])
                     time.sleep(0.01)
                 assert arm.state.K[0, 0] == pytest.approx(1200) and arm.state.K[4, 4] == pytest.approx(40)
                 assert abs(arm.get_pose()[1, 3] - target[1, 3]) < 0.01
             # guide mode: gravity only (the robot compensates it), the arm stays where it is left
             q_guide = arm.get_joints()
-            result = arm.run_guide_mode(1.0)
+            result = arm.run_guide_mode(1.0, timeout=SIM_WAIT_S)
             assert result.state == "done", result
             assert np.abs(arm.get_joints() - q_guide).max() < 0.05
             # a reflex mid-move fails the skill with the robot's message; the server keeps streaming
             skill = arm.goto_joints(q0, duration=3.0, block=False)
             time.sleep(0.5)
             franky_sim.reflex()
-            result = arm.wait_for_skill(10.0, skill)
+            result = arm.wait_for_skill(SIM_WAIT_S, skill)
             assert result.state == "failed" and result.reason == "robot_error", result
             assert "reflex" in result.detail and "recover()" in result.detail
             seq = arm.state.seq
-            arm.wait_for_state(seq + 200, timeout=5.0)
+            arm.wait_for_state(seq + 200, timeout=SIM_WAIT_S)
             with pytest.raises(Refused, match="not under control: .*reflex"):
                 arm.goto_joints(q0, duration=1.0)  # it would command nothing
             arm.recover()
-            result = arm.goto_joints(q0, duration=3.0)
+            result = arm.goto_joints(q0, duration=3.0, timeout=SIM_WAIT_S)
             assert result.state == "done", result
             assert np.abs(arm.get_joints() - q0).max() < 5e-3
             assert arm.gripper.move(0.03) == pytest.approx(0.03, abs=0.003)
@@ -448,8 +453,9 @@ def test_sim_gym_env_drives_the_libfranka_server_for_one_short_episode(franky_si
                 ks.append(np.diag(env.arm.state.K)[:3].copy())  # (6, 6)
                 assert np.isfinite(r) and r <= 0.0  # force and deviation terms only: no success on a real arm
             assert 15 <= steps <= 25  # 1 s at 20 Hz
-            # the streamed stiffness reached the tick: 800 * exp(±0.5 ln 3)
-            np.testing.assert_allclose(ks[-1], [800 * 3 ** 0.5, 800 * 3 ** 0.5, 800 / 3 ** 0.5], rtol=0.02)
+            # the streamed stiffness reached the tick: 800 * exp(±0.5 log_range)
+            up, down = 800 * np.exp(0.5 * env.log_range), 800 * np.exp(-0.5 * env.log_range)
+            np.testing.assert_allclose(ks[-1], [up, up, down], rtol=0.02)
             assert np.linalg.norm(env.arm.get_pose()[:3, 3] - home[:3, 3]) < 0.01  # it held where it began
         finally:
             env.close()
