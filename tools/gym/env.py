@@ -40,11 +40,10 @@ from vilc.client import Arm, Sim
 from vilc.client.learning.dataset import R_REF
 from vilc.client.stream import ImpedanceStream
 from vilc.gym import models
-from vilc.gym.models import LOG_RANGE
 from vilc.gym import task as T
+from vilc.gym.models import LOG_RANGE
 from vilc.protocol import geometry, model_pb2
 from vilc.protocol.limits import MAX_POSE_OFFSET_M
-
 
 
 class Peaks(NamedTuple):
