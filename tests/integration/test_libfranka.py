@@ -52,8 +52,9 @@ HOLD_K = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
 #: hold lost 40 of 1200. ``vilc bench libfranka`` measures the cycle gaps.
 MAX_LOST = 0.1
 #: [s] wall-clock bound on a skill against franky-sim: a skill's duration is robot time, and franky-sim's
-#: runs at 0.9x the wall clock on a quiet machine and at a fifth to a third of it when starved (one CI run,
-#: 2026-12-25: a 3 s move not done after 13 s). A sanity limit, not a timing.
+#: runs at 0.9x the wall clock on a quiet machine and at a third of it or less when starved (one CI run,
+#: 2026-12-25: a 3 s move, at most 5 s of robot time with its settling, not done after 13 s). A sanity
+#: limit, not a timing.
 SIM_WAIT_S = 60.0
 
 NEEDS_SIM = "needs pylibfranka and franky-sim: pip install pylibfranka franky-sim"
