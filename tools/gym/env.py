@@ -112,14 +112,10 @@ def step_reward(cols: dict, run: T.Run, t0: float, w: RewardWeights,
     if cols["seq"].size == 0:
         return 0.0, Peaks()
     t = t0 + (cols["seq"] - cols["seq"][0]) * run.scene.arm.info.tick_s
-    transport = t < run.scene.cfg.transport_s
-    if transport.any():
-        dev = float(run.deviation(cols, t)[transport].max())
-        below = float(run.below(cols, t)[transport].max())
-    else:
-        dev = below = 0.0
-    force = float(T.contact_force(cols)[~transport].max()) if (~transport).any() else 0.0
-    step = Peaks(dev, force, max(below, 0.0))
+    after = t >= run.scene.cfg.transport_s
+    force = float(T.contact_force(cols)[after].max()) if after.any() else 0.0
+    dev, below = run.transport_peaks(cols, t)
+    step = Peaks(dev, force, below)
     return w.cost(peaks) - w.cost(peaks.raised(step)), step
 
 

@@ -302,6 +302,14 @@ class Run:
         """(N,) [m] how far the end effector is below the planned path (negative: above it)."""
         return self.planned(t, 2) - cols["O_T_EE"][:, 14]
 
+    def transport_peaks(self, cols: dict, t: np.ndarray) -> tuple[float, float]:
+        """(peak deviation across the corridor, peak drop below the planned path, at least 0) [m] over
+        the rows of ``cols`` (skill times ``t``) that fall in the transport; (0, 0) for none."""
+        transport = t < self.scene.cfg.transport_s
+        if not transport.any():
+            return 0.0, 0.0
+        return float(self.deviation(cols, t)[transport].max()), max(0.0, float(self.below(cols, t)[transport].max()))
+
     def advance(self, stiffness: np.ndarray | None = None, pose_offset: np.ndarray | None = None) -> dict:
         """Send ``stiffness`` (3,) [N/m] and ``pose_offset`` (3,) [m] (stream controllers; None: not
         sent), step one control period (applying the push at its tick), and return the period's
@@ -369,8 +377,7 @@ def measure(cols: dict, run: Run, ended: str) -> dict:
     seat = scene.true_goal()[:3, 3]
     at = (np.abs(p[:, 2] - seat[2]) <= P.SEATED_DEPTH_M) & (np.linalg.norm(p[:, :2] - seat[:2], axis=1) < P.LATERAL_M)
     first = int(np.argmax(at)) if at.any() else None
-    dev = float(run.deviation(cols, t)[transport].max()) if transport.any() else 0.0
-    below = float(run.below(cols, t)[transport].max()) if transport.any() else 0.0
+    dev, below = run.transport_peaks(cols, t)
     wall = ended == "virtual_wall"
     ok = seated and dev <= cfg.corridor_m and not wall
     return {"seed": ep.seed, "success": bool(ok), "seated": bool(seated), "in_corridor": dev <= cfg.corridor_m,
